@@ -1,2 +1,6 @@
 //! placeholder
+pub mod cli;
 pub mod io;
+pub mod reconstruct;
+pub mod synthetic;
+pub mod take;

@@ -1,1 +1,99 @@
-//! io
+//! File formats and the only library code that touches paths.
+//!
+//! Formats: centroid takes ([`centroids`]), BVH ([`bvh`]), NumPy arrays ([`npy`]) for
+//! ground truth, `report.json` ([`report`]), reconstructed points ([`points`]).
+//! Every writer goes through [`write_atomic`]: the file is written under a temporary name
+//! beside the target and renamed, so a failed run never leaves a half-written output.
+//! Axis conversions between our Z-up world and Y-up formats live in [`axes`].
+
+pub mod axes;
+pub mod bvh;
+pub mod centroids;
+pub mod npy;
+pub mod points;
+pub mod report;
+pub mod truth;
+
+use std::io::Write;
+use std::path::Path;
+
+/// Errors of the io module family.
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    /// A binary file is malformed at a byte offset.
+    #[error("{what}: byte {offset}: {msg}")]
+    Format {
+        /// The file (or stream) name.
+        what: String,
+        /// Byte offset of the fault.
+        offset: usize,
+        /// What is wrong.
+        msg: String,
+    },
+    /// A text file is malformed at a line.
+    #[error("{what}: line {line}: {msg}")]
+    Line {
+        /// The file name.
+        what: String,
+        /// 1-based line.
+        line: usize,
+        /// What is wrong.
+        msg: String,
+    },
+    /// The operating system refused a read or write.
+    #[error("{path}: {source}")]
+    Os {
+        /// The path.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+impl IoError {
+    /// Wraps an OS error with its path.
+    pub fn os(path: &Path, source: std::io::Error) -> Self {
+        Self::Os {
+            path: path.display().to_string(),
+            source,
+        }
+    }
+}
+
+/// Writes a file under a temporary name in the same folder, then renames it into place.
+/// `fill` writes the content; on any error the temporary file is removed.
+pub fn write_atomic(
+    path: &Path,
+    fill: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> std::io::Result<()>,
+) -> Result<(), IoError> {
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let file = std::fs::File::create(&tmp)?;
+        let mut w = std::io::BufWriter::new(file);
+        fill(&mut w)?;
+        w.flush()?;
+        w.into_inner()
+            .map_err(std::io::IntoInnerError::into_error)?
+            .sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(IoError::os(path, e));
+    }
+    Ok(())
+}
+
+/// Writes text atomically (see [`write_atomic`]).
+pub fn write_text_atomic(path: &Path, text: &str) -> Result<(), IoError> {
+    write_atomic(path, |w| w.write_all(text.as_bytes()))
+}
+
+/// Reads a text file, naming the path on failure.
+pub fn read_text(path: &Path) -> Result<String, IoError> {
+    std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))
+}

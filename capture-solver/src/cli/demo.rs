@@ -1,0 +1,139 @@
+//! `capture-solver demo`: the whole pipeline on the embedded synthetic capture.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+
+use crate::io::{self, report::Report, write_atomic, write_text_atomic};
+use crate::reconstruct::labelled::{camera_map, reconstruct_labelled, LabelledConfig};
+use crate::reconstruct::metrics::labelled_accuracy;
+use crate::synthetic::{self, SceneConfig};
+
+/// Runs the demo into `out`.
+pub fn run(out: &Path, config: Option<&Path>) -> Result<()> {
+    let start = Instant::now();
+    let (cfg, bvh) = match config {
+        Some(path) => super::load_scene(path)?,
+        None => (SceneConfig::default(), None),
+    };
+    let bar = super::spinner("synthesising capture");
+    let t = Instant::now();
+    let scene = synthetic::generate(&cfg, bvh.as_ref()).context("generating the demo scene")?;
+    let synth_secs = t.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    super::write_scene(out, &scene)?;
+
+    let bar = super::spinner("triangulating labelled centroids");
+    let t = Instant::now();
+    let (points, rec) = reconstruct_labelled(
+        &scene.rig,
+        &scene.info,
+        &scene.frames,
+        &LabelledConfig::default(),
+    )?;
+    let rec_secs = t.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    write_atomic(&out.join("points.csv"), |w| {
+        io::points::write_points_csv(w, &points, &scene.info.labels, &scene.info.cameras)
+    })?;
+
+    let projectors: Vec<_> = scene
+        .rig
+        .cameras
+        .iter()
+        .map(calibration::Camera::projector)
+        .collect();
+    let camera_of = camera_map(&scene.rig, &scene.info)?;
+    let acc = labelled_accuracy(
+        &projectors,
+        &camera_of,
+        &scene.frames,
+        &points,
+        |f| scene.truth_at(f),
+        cfg.noise.centroid_sigma_px,
+    );
+
+    let mut report = Report::new();
+    report.input.frames = Some(scene.frames.len());
+    report.input.cameras = Some(scene.rig.cameras.len());
+    report.input.markers = Some(scene.markers.len());
+    report.input.rate_hz = Some(cfg.rate_hz);
+    report.reconstruction.rmse_mm = acc.rmse_mm;
+    report.reconstruction.crlb_mm = acc.crlb_mm;
+    report.reconstruction.recall = acc.recall;
+    report.reconstruction.mean_residual_px = rec.mean_residual_px();
+    report.reconstruction.frames_per_second = Some(scene.frames.len() as f64 / rec_secs.max(1e-9));
+    report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
+    write_text_atomic(&out.join("report.json"), &report.to_json())?;
+
+    let centroids: usize = scene.frames.iter().map(|f| f.centroids.len()).sum();
+    let ghosts: usize = scene
+        .frames
+        .iter()
+        .map(|f| f.centroids.iter().filter(|c| c.label.is_none()).count())
+        .sum();
+    let fmt = |v: Option<f64>, digits: usize| {
+        v.map_or_else(|| "-".to_owned(), |v| format!("{v:.digits$}"))
+    };
+    println!(
+        "capture-solver demo: {} cameras, {} markers, {} frames at {} Hz ({} s)",
+        scene.rig.cameras.len(),
+        scene.markers.len(),
+        scene.frames.len(),
+        cfg.rate_hz,
+        cfg.duration_secs
+    );
+    println!();
+    println!("  {:<16} {:<58} {:>8}", "stage", "result", "time");
+    println!(
+        "  {:<16} {:<58} {:>7.2}s",
+        "synthesis",
+        format!(
+            "{centroids} centroids, {:.1} % ghosts, σ = {} px",
+            100.0 * ghosts as f64 / centroids.max(1) as f64,
+            cfg.noise.centroid_sigma_px
+        ),
+        synth_secs
+    );
+    println!(
+        "  {:<16} {:<58} {:>7.2}s",
+        "reconstruction",
+        format!(
+            "labelled DLT: {} points, recall {} %, {:.0} frames/s",
+            rec.points,
+            fmt(acc.recall.map(|r| r * 100.0), 2),
+            scene.frames.len() as f64 / rec_secs.max(1e-9)
+        ),
+        rec_secs
+    );
+    println!(
+        "  {:<16} {:<58}",
+        "  accuracy",
+        format!(
+            "RMS {} mm, CRLB {} mm, ratio {}, residual {} px",
+            fmt(acc.rmse_mm, 3),
+            fmt(acc.crlb_mm, 3),
+            fmt(acc.rmse_mm.zip(acc.crlb_mm).map(|(a, b)| a / b), 3),
+            fmt(rec.mean_residual_px(), 3)
+        )
+    );
+    for stage in [
+        "calibration",
+        "tracking",
+        "labelling",
+        "gap fill",
+        "ik solve",
+    ] {
+        println!(
+            "  {stage:<16} {:<58}",
+            "not yet implemented (null in report.json)"
+        );
+    }
+    println!();
+    println!(
+        "  outputs in {}: rig.json centroids.cst truth.json truth_*.npy points.csv report.json",
+        out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,432 @@
+//! The `capture-solver` command line: the only place with paths, `anyhow` and progress bars.
+
+mod demo;
+
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use calibration::CameraRig;
+use clap::{Parser, Subcommand};
+use glam::{DVec2, DVec3};
+
+use crate::io::{self, centroids, write_atomic, write_text_atomic};
+use crate::reconstruct::labelled::{camera_map, reconstruct_labelled, LabelledConfig};
+use crate::synthetic::{self, MotionConfig, SceneConfig};
+
+/// Optical marker motion capture: calibration, reconstruction, tracking, solving, export.
+#[derive(Debug, Parser)]
+#[command(name = "capture-solver", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Runs every pipeline stage on the embedded synthetic capture and writes a report.
+    Demo {
+        /// Output folder.
+        #[arg(long, default_value = "demo-out")]
+        out: PathBuf,
+        /// Use this scene instead of the embedded default.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Generates a synthetic capture (rig, centroids, ground truth) from a scene config.
+    Synth {
+        /// Scene config (JSON); a BVH path inside is relative to this file.
+        #[arg(long)]
+        config: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Triangulates a labelled centroid take into 3D points (`points.csv`).
+    Reconstruct {
+        /// Camera rig (rig.json).
+        #[arg(long)]
+        rig: PathBuf,
+        /// Centroid take (.cst).
+        #[arg(long)]
+        centroids: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Fewest cameras per point.
+        #[arg(long, default_value_t = 2)]
+        min_cameras: usize,
+    },
+    /// Projects world points (CSV `x_m,y_m,z_m`) into every camera of a rig.
+    Project {
+        /// Camera rig (rig.json).
+        #[arg(long)]
+        rig: PathBuf,
+        /// Points CSV.
+        #[arg(long)]
+        points: PathBuf,
+        /// Output CSV `camera,point,x_px,y_px,in_front,in_image`.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Unprojects pixels (CSV `camera,x_px,y_px`) into normalized coordinates and rays.
+    Unproject {
+        /// Camera rig (rig.json).
+        #[arg(long)]
+        rig: PathBuf,
+        /// Pixels CSV.
+        #[arg(long)]
+        pixels: PathBuf,
+        /// Output CSV `camera,x_n,y_n,dir_x,dir_y,dir_z`.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Imports or exports camera rigs.
+    Rig {
+        #[command(subcommand)]
+        command: RigCommand,
+    },
+    /// Converts centroid takes.
+    Centroids {
+        #[command(subcommand)]
+        command: CentroidCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum RigCommand {
+    /// Reads a Pose2Sim calibration TOML and writes rig.json.
+    Import {
+        /// Pose2Sim calibration TOML.
+        #[arg(long)]
+        pose2sim: PathBuf,
+        /// Output rig.json.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Writes a rig as Pose2Sim calibration TOML.
+    Export {
+        /// rig.json.
+        #[arg(long)]
+        rig: PathBuf,
+        /// Output TOML.
+        #[arg(long)]
+        pose2sim: PathBuf,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum CentroidCommand {
+    /// Converts a hand-made CSV (`frame,camera,x_px,y_px[,radius_px][,label]`) into a take.
+    ImportCsv {
+        /// Input CSV.
+        #[arg(long)]
+        csv: PathBuf,
+        /// The rig whose camera names the CSV uses.
+        #[arg(long)]
+        rig: PathBuf,
+        /// Frame rate, Hz.
+        #[arg(long)]
+        rate_hz: f64,
+        /// Output take (.cst).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+/// Parses the command line and runs it.
+pub fn run() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Demo { out, config } => demo::run(&out, config.as_deref()),
+        Command::Synth { config, out } => synth(&config, &out),
+        Command::Reconstruct {
+            rig,
+            centroids,
+            out,
+            min_cameras,
+        } => reconstruct(&rig, &centroids, &out, min_cameras),
+        Command::Project { rig, points, out } => project(&rig, &points, &out),
+        Command::Unproject { rig, pixels, out } => unproject(&rig, &pixels, &out),
+        Command::Rig { command } => match command {
+            RigCommand::Import { pose2sim, out } => {
+                let text = io::read_text(&pose2sim)?;
+                let rig = calibration::pose2sim::rig_from_pose2sim_toml(&text)
+                    .with_context(|| format!("{}", pose2sim.display()))?;
+                write_text_atomic(&out, &rig.to_json())?;
+                Ok(())
+            }
+            RigCommand::Export { rig, pose2sim } => {
+                let rig = load_rig(&rig)?;
+                write_text_atomic(
+                    &pose2sim,
+                    &calibration::pose2sim::rig_to_pose2sim_toml(&rig),
+                )?;
+                Ok(())
+            }
+        },
+        Command::Centroids { command } => match command {
+            CentroidCommand::ImportCsv {
+                csv,
+                rig,
+                rate_hz,
+                out,
+            } => import_csv(&csv, &rig, rate_hz, &out),
+        },
+    }
+}
+
+/// Reads and validates a rig.json, naming the file in errors.
+pub fn load_rig(path: &Path) -> Result<CameraRig> {
+    let text = io::read_text(path)?;
+    CameraRig::from_json(&text).with_context(|| format!("{}", path.display()))
+}
+
+/// Loads a scene config and, if it names one, its BVH motion.
+pub fn load_scene(path: &Path) -> Result<(SceneConfig, Option<io::bvh::Bvh>)> {
+    let text = io::read_text(path)?;
+    let config: SceneConfig = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a valid scene config", path.display()))?;
+    config
+        .validate()
+        .with_context(|| format!("{}", path.display()))?;
+    let bvh = match &config.motion {
+        MotionConfig::Walk => None,
+        MotionConfig::Bvh { path: bvh_path, .. } => {
+            let base = path.parent().unwrap_or(Path::new("."));
+            let full = base.join(bvh_path);
+            Some(
+                io::bvh::read_bvh(&full)
+                    .with_context(|| format!("motion of {}", path.display()))?,
+            )
+        }
+    };
+    Ok((config, bvh))
+}
+
+/// Writes a scene's rig, centroids and truth into `out`.
+pub fn write_scene(out: &Path, scene: &synthetic::Scene) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_text_atomic(&out.join("rig.json"), &scene.rig.to_json())?;
+    write_atomic(&out.join("centroids.cst"), |w| {
+        let mut writer = centroids::CentroidWriter::new(w, &scene.info)?;
+        for f in &scene.frames {
+            writer.write_frame(f)?;
+        }
+        writer.finish().map(|_| ())
+    })?;
+    io::truth::write_truth(out, scene)?;
+    Ok(())
+}
+
+fn synth(config: &Path, out: &Path) -> Result<()> {
+    let (cfg, bvh) = load_scene(config)?;
+    let bar = spinner("synthesising capture");
+    let scene = synthetic::generate(&cfg, bvh.as_ref())
+        .with_context(|| format!("scene {}", config.display()))?;
+    bar.finish_and_clear();
+    write_scene(out, &scene)?;
+    let centroids: usize = scene.frames.iter().map(|f| f.centroids.len()).sum();
+    println!(
+        "wrote {} frames, {} cameras, {} markers, {centroids} centroids to {}",
+        scene.frames.len(),
+        scene.rig.cameras.len(),
+        scene.markers.len(),
+        out.display()
+    );
+    Ok(())
+}
+
+fn reconstruct(rig_path: &Path, take: &Path, out: &Path, min_cameras: usize) -> Result<()> {
+    let rig = load_rig(rig_path)?;
+    let file = std::fs::File::open(take).with_context(|| format!("opening {}", take.display()))?;
+    let what = take.display().to_string();
+    let (info, frames) = centroids::read_all(BufReader::new(file), &what)?;
+    camera_map(&rig, &info).with_context(|| format!("{what} against {}", rig_path.display()))?;
+    let bar = spinner("triangulating");
+    let config = LabelledConfig { min_cameras };
+    let (points, report) = reconstruct_labelled(&rig, &info, &frames, &config)?;
+    bar.finish_and_clear();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_atomic(&out.join("points.csv"), |w| {
+        io::points::write_points_csv(w, &points, &info.labels, &info.cameras)
+    })?;
+    println!(
+        "{} frames, {} points, mean residual {} px; rejected {:?}",
+        report.frames,
+        report.points,
+        report
+            .mean_residual_px()
+            .map_or("-".into(), |r| format!("{r:.3}")),
+        report.rejected
+    );
+    Ok(())
+}
+
+/// Reads a CSV with a header into rows of cells, checking the header names.
+fn read_csv(path: &Path, columns: &[&str]) -> Result<Vec<(usize, Vec<String>)>> {
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut lines = BufReader::new(file).lines();
+    let header = lines
+        .next()
+        .transpose()
+        .with_context(|| format!("reading {}", path.display()))?
+        .unwrap_or_default();
+    let got: Vec<&str> = header.trim().split(',').map(str::trim).collect();
+    if got != columns {
+        bail!(
+            "{}: line 1: header is {:?}, expected {:?}",
+            path.display(),
+            header.trim(),
+            columns.join(",")
+        );
+    }
+    let mut rows = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let line = line.with_context(|| format!("reading {}", path.display()))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cells: Vec<String> = line.split(',').map(|c| c.trim().to_owned()).collect();
+        if cells.len() != columns.len() {
+            bail!(
+                "{}: line {}: {} cells, expected {}",
+                path.display(),
+                i + 2,
+                cells.len(),
+                columns.len()
+            );
+        }
+        rows.push((i + 2, cells));
+    }
+    Ok(rows)
+}
+
+fn parse_f64(path: &Path, line: usize, column: &str, cell: &str) -> Result<f64> {
+    let v: f64 = cell
+        .parse()
+        .ok()
+        .filter(|v: &f64| v.is_finite())
+        .with_context(|| {
+            format!(
+                "{}: line {line}: {column} {cell:?} is not a finite number",
+                path.display()
+            )
+        })?;
+    Ok(v)
+}
+
+fn project(rig_path: &Path, points: &Path, out: &Path) -> Result<()> {
+    let rig = load_rig(rig_path)?;
+    let rows = read_csv(points, &["x_m", "y_m", "z_m"])?;
+    let mut pts = Vec::with_capacity(rows.len());
+    for (line, cells) in &rows {
+        pts.push(DVec3::new(
+            parse_f64(points, *line, "x_m", &cells[0])?,
+            parse_f64(points, *line, "y_m", &cells[1])?,
+            parse_f64(points, *line, "z_m", &cells[2])?,
+        ));
+    }
+    write_atomic(out, |w| {
+        writeln!(w, "camera,point,x_px,y_px,in_front,in_image")?;
+        for cam in &rig.cameras {
+            let p = cam.projector();
+            for (i, x) in pts.iter().enumerate() {
+                match p.project(*x) {
+                    Some(px) => {
+                        let visible = p.project_visible(*x).is_ok();
+                        writeln!(
+                            w,
+                            "{},{i},{},{},1,{}",
+                            cam.name,
+                            px.x,
+                            px.y,
+                            u8::from(visible)
+                        )?;
+                    }
+                    None => writeln!(w, "{},{i},,,0,0", cam.name)?,
+                }
+            }
+        }
+        Ok(())
+    })?;
+    Ok(())
+}
+
+fn unproject(rig_path: &Path, pixels: &Path, out: &Path) -> Result<()> {
+    let rig = load_rig(rig_path)?;
+    let rows = read_csv(pixels, &["camera", "x_px", "y_px"])?;
+    let projectors: Vec<_> = rig
+        .cameras
+        .iter()
+        .map(calibration::Camera::projector)
+        .collect();
+    let mut lines = Vec::with_capacity(rows.len());
+    for (line, cells) in &rows {
+        let c = rig.camera_index(&cells[0]).with_context(|| {
+            format!(
+                "{}: line {line}: camera {:?} is not in {}",
+                pixels.display(),
+                cells[0],
+                rig_path.display()
+            )
+        })?;
+        let px = DVec2::new(
+            parse_f64(pixels, *line, "x_px", &cells[1])?,
+            parse_f64(pixels, *line, "y_px", &cells[2])?,
+        );
+        let p = &projectors[c];
+        match (p.undistort(px), p.ray_in_world(px)) {
+            (Some(n), Some(d)) => lines.push(format!(
+                "{},{},{},{},{},{}",
+                cells[0], n.x, n.y, d.x, d.y, d.z
+            )),
+            _ => lines.push(format!("{},,,,,", cells[0])),
+        }
+    }
+    write_atomic(out, |w| {
+        writeln!(w, "camera,x_n,y_n,dir_x,dir_y,dir_z")?;
+        for l in &lines {
+            writeln!(w, "{l}")?;
+        }
+        Ok(())
+    })?;
+    Ok(())
+}
+
+fn import_csv(csv: &Path, rig_path: &Path, rate_hz: f64, out: &Path) -> Result<()> {
+    let rig = load_rig(rig_path)?;
+    if !(rate_hz.is_finite() && rate_hz > 0.0) {
+        bail!("--rate-hz must be positive, got {rate_hz}");
+    }
+    let file = std::fs::File::open(csv).with_context(|| format!("opening {}", csv.display()))?;
+    let names: Vec<String> = rig.cameras.iter().map(|c| c.name.clone()).collect();
+    let (info, frames) = centroids::parse_csv(
+        BufReader::new(file),
+        &csv.display().to_string(),
+        &names,
+        rate_hz,
+    )?;
+    write_atomic(out, |w| {
+        let mut writer = centroids::CentroidWriter::new(w, &info)?;
+        for f in &frames {
+            writer.write_frame(f)?;
+        }
+        writer.finish().map(|_| ())
+    })?;
+    println!("wrote {} frames to {}", frames.len(), out.display());
+    Ok(())
+}
+
+/// A spinner on stderr for a stage that may take more than a second (hidden when stderr is
+/// not a terminal).
+pub fn spinner(what: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new_spinner();
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} {msg} {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+    );
+    bar.set_message(what.to_owned());
+    bar.enable_steady_tick(std::time::Duration::from_millis(100));
+    bar
+}

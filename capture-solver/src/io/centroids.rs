@@ -1,0 +1,528 @@
+//! The centroid take file (`.cst`, schema `capture-solver/centroids/v1`) and CSV import.
+//!
+//! ## Layout
+//! ```text
+//! bytes 0..8     magic  b"CSTAKE01"
+//! bytes 8..12    u32 little-endian N, the header's length
+//! bytes 12..12+N UTF-8 JSON header: {"schema", "rate_hz", "cameras": [names],
+//!                "labels": [marker names], "frame_count": n | null}
+//! then           32-byte records until end of file, sorted by (frame, camera):
+//!                frame u32 · camera u16 · flags u16 · x_px f64 · y_px f64 ·
+//!                radius_px f32 · label u32          (all little-endian)
+//!                flags bit 0: radius present; bit 1: label present.
+//! ```
+//! Fixed-size records make the file streamable both ways (a take of hours is read a
+//! frame at a time) and readable with numpy alone:
+//! ```python
+//! import json, numpy as np
+//! raw = open("centroids.cst", "rb").read()
+//! n = int.from_bytes(raw[8:12], "little"); header = json.loads(raw[12:12 + n])
+//! rec = np.frombuffer(raw, offset=12 + n, dtype=[("frame", "<u4"), ("camera", "<u2"),
+//!     ("flags", "<u2"), ("x_px", "<f8"), ("y_px", "<f8"), ("radius_px", "<f4"), ("label", "<u4")])
+//! ```
+//! A frame with no centroids has no records; readers yield it as an empty frame.
+
+use std::io::{BufRead, Read, Write};
+
+use crate::take::{Centroid, CentroidFrame, TakeInfo};
+
+use super::IoError;
+
+/// File magic of a centroid take.
+pub const MAGIC: &[u8; 8] = b"CSTAKE01";
+/// Schema tag in the header.
+pub const SCHEMA: &str = "capture-solver/centroids/v1";
+/// Size of one record, bytes.
+pub const RECORD_BYTES: usize = 32;
+const HAS_RADIUS: u16 = 1;
+const HAS_LABEL: u16 = 2;
+/// Headers larger than this are refused as corrupt rather than allocated.
+const MAX_HEADER_BYTES: u32 = 64 << 20;
+
+/// Streams frames into a centroid file.
+pub struct CentroidWriter<W: Write> {
+    out: W,
+    cameras: usize,
+    next_frame: u32,
+}
+
+impl<W: Write> CentroidWriter<W> {
+    /// Writes the magic and header.
+    pub fn new(mut out: W, info: &TakeInfo) -> std::io::Result<Self> {
+        let header = serde_json::to_vec(info).map_err(std::io::Error::other)?;
+        out.write_all(MAGIC)?;
+        out.write_all(&(header.len() as u32).to_le_bytes())?;
+        out.write_all(&header)?;
+        Ok(Self {
+            out,
+            cameras: info.cameras.len(),
+            next_frame: 0,
+        })
+    }
+
+    /// Appends one frame; frames must come in increasing order.
+    pub fn write_frame(&mut self, frame: &CentroidFrame) -> std::io::Result<()> {
+        if frame.frame < self.next_frame {
+            return Err(std::io::Error::other(format!(
+                "frame {} written after frame {}",
+                frame.frame,
+                self.next_frame.saturating_sub(1)
+            )));
+        }
+        let mut rec = [0_u8; RECORD_BYTES];
+        for camera in 0..frame.camera_count().min(self.cameras) {
+            for c in frame.camera(camera) {
+                let mut flags = 0;
+                if c.radius_px.is_some() {
+                    flags |= HAS_RADIUS;
+                }
+                if c.label.is_some() {
+                    flags |= HAS_LABEL;
+                }
+                rec[0..4].copy_from_slice(&frame.frame.to_le_bytes());
+                rec[4..6].copy_from_slice(&(camera as u16).to_le_bytes());
+                rec[6..8].copy_from_slice(&flags.to_le_bytes());
+                rec[8..16].copy_from_slice(&c.x_px.to_le_bytes());
+                rec[16..24].copy_from_slice(&c.y_px.to_le_bytes());
+                rec[24..28].copy_from_slice(&c.radius_px.unwrap_or(0.0).to_le_bytes());
+                rec[28..32].copy_from_slice(&c.label.unwrap_or(0).to_le_bytes());
+                self.out.write_all(&rec)?;
+            }
+        }
+        self.next_frame = frame.frame + 1;
+        Ok(())
+    }
+
+    /// Flushes and returns the inner writer.
+    pub fn finish(mut self) -> std::io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
+/// Streams frames out of a centroid file, validating as it goes.
+pub struct CentroidReader<R: Read> {
+    input: R,
+    info: TakeInfo,
+    what: String,
+    offset: usize,
+    pending: Option<(u16, Centroid, u32)>,
+    next_frame: u32,
+    eof: bool,
+}
+
+impl<R: Read> CentroidReader<R> {
+    /// Reads and checks the header. `what` names the source (a path) in errors.
+    pub fn new(mut input: R, what: &str) -> Result<Self, IoError> {
+        let bad = |offset: usize, msg: String| IoError::Format {
+            what: what.to_owned(),
+            offset,
+            msg,
+        };
+        let mut pre = [0_u8; 12];
+        input
+            .read_exact(&mut pre)
+            .map_err(|_| bad(0, "too short for a centroid take (no header)".into()))?;
+        if &pre[..8] != MAGIC {
+            return Err(bad(0, "not a centroid take (magic is not CSTAKE01)".into()));
+        }
+        let n = u32::from_le_bytes([pre[8], pre[9], pre[10], pre[11]]);
+        if n > MAX_HEADER_BYTES {
+            return Err(bad(8, format!("header length {n} is implausible")));
+        }
+        let mut header = vec![0_u8; n as usize];
+        input
+            .read_exact(&mut header)
+            .map_err(|_| bad(12, format!("header truncated (needs {n} bytes)")))?;
+        let info: TakeInfo = serde_json::from_slice(&header).map_err(|e| {
+            bad(
+                12,
+                format!("header JSON line {}, column {}: {e}", e.line(), e.column()),
+            )
+        })?;
+        if info.schema != SCHEMA {
+            return Err(bad(
+                12,
+                format!("schema {:?}, expected {SCHEMA:?}", info.schema),
+            ));
+        }
+        if !(info.rate_hz.is_finite() && info.rate_hz > 0.0) {
+            return Err(bad(12, format!("header field rate_hz is {}", info.rate_hz)));
+        }
+        if info.cameras.is_empty() || info.cameras.len() > usize::from(u16::MAX) {
+            return Err(bad(
+                12,
+                format!("header field cameras lists {} cameras", info.cameras.len()),
+            ));
+        }
+        Ok(Self {
+            input,
+            info,
+            what: what.to_owned(),
+            offset: 12 + n as usize,
+            pending: None,
+            next_frame: 0,
+            eof: false,
+        })
+    }
+
+    /// The header.
+    pub fn info(&self) -> &TakeInfo {
+        &self.info
+    }
+
+    fn read_record(&mut self) -> Result<Option<(u32, u16, Centroid)>, IoError> {
+        let mut rec = [0_u8; RECORD_BYTES];
+        let mut got = 0;
+        while got < RECORD_BYTES {
+            match self.input.read(&mut rec[got..]) {
+                Ok(0) => break,
+                Ok(k) => got += k,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(self.err(format!("read failed: {e}"))),
+            }
+        }
+        if got == 0 {
+            return Ok(None);
+        }
+        if got < RECORD_BYTES {
+            return Err(self.err(format!("truncated record ({got} of {RECORD_BYTES} bytes)")));
+        }
+        let u32_at = |i: usize| u32::from_le_bytes([rec[i], rec[i + 1], rec[i + 2], rec[i + 3]]);
+        let f64_at = |i: usize| {
+            let mut b = [0_u8; 8];
+            b.copy_from_slice(&rec[i..i + 8]);
+            f64::from_le_bytes(b)
+        };
+        let frame = u32_at(0);
+        let camera = u16::from_le_bytes([rec[4], rec[5]]);
+        let flags = u16::from_le_bytes([rec[6], rec[7]]);
+        let (x_px, y_px) = (f64_at(8), f64_at(16));
+        let radius = f32::from_le_bytes([rec[24], rec[25], rec[26], rec[27]]);
+        let label = u32_at(28);
+        if usize::from(camera) >= self.info.cameras.len() {
+            return Err(self.err(format!(
+                "frame {frame}: camera id {camera} but the header lists {} cameras",
+                self.info.cameras.len()
+            )));
+        }
+        if !(x_px.is_finite() && y_px.is_finite()) {
+            return Err(self.err(format!(
+                "frame {frame}, camera {}: centroid ({x_px}, {y_px}) is not finite",
+                self.info.cameras[usize::from(camera)]
+            )));
+        }
+        if flags & !(HAS_RADIUS | HAS_LABEL) != 0 {
+            return Err(self.err(format!("frame {frame}: unknown flags {flags:#x}")));
+        }
+        let radius_px = (flags & HAS_RADIUS != 0).then_some(radius);
+        if radius_px.is_some_and(|r| !(r.is_finite() && r >= 0.0)) {
+            return Err(self.err(format!("frame {frame}: blob radius {radius} is invalid")));
+        }
+        let label = (flags & HAS_LABEL != 0).then_some(label);
+        if let Some(l) = label {
+            if !self.info.labels.is_empty() && l as usize >= self.info.labels.len() {
+                return Err(self.err(format!(
+                    "frame {frame}: label id {l} but the header lists {} labels",
+                    self.info.labels.len()
+                )));
+            }
+        }
+        if let Some(n) = self.info.frame_count {
+            if frame >= n {
+                return Err(self.err(format!("frame {frame} but the header says frame_count {n}")));
+            }
+        }
+        self.offset += RECORD_BYTES;
+        Ok(Some((
+            frame,
+            camera,
+            Centroid {
+                x_px,
+                y_px,
+                radius_px,
+                label,
+            },
+        )))
+    }
+
+    fn err(&self, msg: String) -> IoError {
+        IoError::Format {
+            what: self.what.clone(),
+            offset: self.offset,
+            msg,
+        }
+    }
+
+    /// The next frame, or `None` after the last. Frames without records are returned empty.
+    pub fn next_frame(&mut self) -> Result<Option<CentroidFrame>, IoError> {
+        let cameras = self.info.cameras.len();
+        if self.pending.is_none() && !self.eof {
+            match self.read_record()? {
+                Some((f, c, cen)) => self.pending = Some((c, cen, f)),
+                None => self.eof = true,
+            }
+        }
+        let frame = self.next_frame;
+        let more = match self.pending {
+            Some((_, _, f)) => f >= frame,
+            None => self.info.frame_count.is_some_and(|n| frame < n),
+        };
+        if !more {
+            return Ok(None);
+        }
+        let mut per_camera: Vec<Vec<Centroid>> = vec![Vec::new(); cameras];
+        let mut last_camera = 0_u16;
+        while let Some((c, cen, f)) = self.pending {
+            if f < frame || (f == frame && c < last_camera) {
+                return Err(self.err(format!(
+                    "records out of order at frame {f}, camera {c}: files are sorted by frame, then camera"
+                )));
+            }
+            if f != frame {
+                break;
+            }
+            last_camera = c;
+            per_camera[usize::from(c)].push(cen);
+            self.pending = match self.read_record()? {
+                Some((f, c, cen)) => Some((c, cen, f)),
+                None => {
+                    self.eof = true;
+                    None
+                }
+            };
+        }
+        self.next_frame += 1;
+        Ok(Some(CentroidFrame::from_cameras(frame, per_camera)))
+    }
+}
+
+/// Reads a whole take into memory (small takes, tests).
+pub fn read_all<R: Read>(input: R, what: &str) -> Result<(TakeInfo, Vec<CentroidFrame>), IoError> {
+    let mut reader = CentroidReader::new(input, what)?;
+    let mut frames = Vec::new();
+    while let Some(f) = reader.next_frame()? {
+        frames.push(f);
+    }
+    Ok((reader.info.clone(), frames))
+}
+
+/// Parses a hand-made CSV take: header `frame,camera,x_px,y_px` optionally followed by
+/// `radius_px` and `label` columns (empty cells allowed). `camera` is a camera name from
+/// `cameras`; `label` is a marker name, given ids in order of first appearance.
+pub fn parse_csv<R: BufRead>(
+    input: R,
+    what: &str,
+    cameras: &[String],
+    rate_hz: f64,
+) -> Result<(TakeInfo, Vec<CentroidFrame>), IoError> {
+    let line_err = |line: usize, msg: String| IoError::Line {
+        what: what.to_owned(),
+        line,
+        msg,
+    };
+    let mut lines = input.lines();
+    let header = match lines.next() {
+        Some(Ok(h)) => h,
+        Some(Err(e)) => return Err(line_err(1, format!("read failed: {e}"))),
+        None => return Err(line_err(1, "empty file (expected a header line)".into())),
+    };
+    let columns: Vec<&str> = header.trim().split(',').map(str::trim).collect();
+    let col = |name: &str| columns.iter().position(|c| *c == name);
+    let (Some(cf), Some(cc), Some(cx), Some(cy)) =
+        (col("frame"), col("camera"), col("x_px"), col("y_px"))
+    else {
+        return Err(line_err(
+            1,
+            format!("header {header:?} must name the columns frame,camera,x_px,y_px"),
+        ));
+    };
+    let (cr, cl) = (col("radius_px"), col("label"));
+    let mut labels: Vec<String> = Vec::new();
+    let mut rows: Vec<(u32, usize, Centroid)> = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let n = i + 2;
+        let line = line.map_err(|e| line_err(n, format!("read failed: {e}")))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        if cells.len() != columns.len() {
+            return Err(line_err(
+                n,
+                format!("{} cells, the header has {}", cells.len(), columns.len()),
+            ));
+        }
+        let frame: u32 = cells[cf]
+            .parse()
+            .map_err(|_| line_err(n, format!("frame {:?} is not a whole number", cells[cf])))?;
+        let camera = cameras
+            .iter()
+            .position(|c| c == cells[cc])
+            .ok_or_else(|| line_err(n, format!("camera {:?} is not in the rig", cells[cc])))?;
+        let num = |k: usize, name: &str| -> Result<f64, IoError> {
+            let v: f64 = cells[k]
+                .parse()
+                .map_err(|_| line_err(n, format!("{name} {:?} is not a number", cells[k])))?;
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(line_err(n, format!("{name} is {v}")))
+            }
+        };
+        let x_px = num(cx, "x_px")?;
+        let y_px = num(cy, "y_px")?;
+        let radius_px = match cr {
+            Some(k) if !cells[k].is_empty() => Some(num(k, "radius_px")? as f32),
+            _ => None,
+        };
+        let label = match cl {
+            Some(k) if !cells[k].is_empty() => {
+                let name = cells[k];
+                Some(match labels.iter().position(|l| l == name) {
+                    Some(id) => id as u32,
+                    None => {
+                        labels.push(name.to_owned());
+                        (labels.len() - 1) as u32
+                    }
+                })
+            }
+            _ => None,
+        };
+        rows.push((
+            frame,
+            camera,
+            Centroid {
+                x_px,
+                y_px,
+                radius_px,
+                label,
+            },
+        ));
+    }
+    // Stable sort keeps each camera's centroids in file order.
+    rows.sort_by_key(|(f, c, _)| (*f, *c));
+    let frame_count = rows.last().map_or(0, |(f, _, _)| f + 1);
+    let mut frames: Vec<Vec<Vec<Centroid>>> =
+        vec![vec![Vec::new(); cameras.len()]; frame_count as usize];
+    for (f, c, cen) in rows {
+        frames[f as usize][c].push(cen);
+    }
+    let info = TakeInfo {
+        schema: SCHEMA.to_owned(),
+        rate_hz,
+        cameras: cameras.to_vec(),
+        labels,
+        frame_count: Some(frame_count),
+    };
+    let frames = frames
+        .into_iter()
+        .enumerate()
+        .map(|(f, per)| CentroidFrame::from_cameras(f as u32, per))
+        .collect();
+    Ok((info, frames))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info() -> TakeInfo {
+        TakeInfo {
+            schema: SCHEMA.into(),
+            rate_hz: 120.0,
+            cameras: vec!["a".into(), "b".into()],
+            labels: vec!["M0".into(), "M1".into()],
+            frame_count: Some(4),
+        }
+    }
+
+    fn frames() -> Vec<CentroidFrame> {
+        let c = |x: f64, label: Option<u32>| Centroid {
+            x_px: x,
+            y_px: x * 2.0,
+            radius_px: label.map(|_| 2.5),
+            label,
+        };
+        vec![
+            CentroidFrame::from_cameras(0, vec![vec![c(1.0, Some(0)), c(2.0, None)], vec![]]),
+            CentroidFrame::from_cameras(1, vec![vec![], vec![]]),
+            CentroidFrame::from_cameras(2, vec![vec![c(3.0, Some(1))], vec![c(4.0, None)]]),
+            CentroidFrame::from_cameras(3, vec![vec![], vec![]]),
+        ]
+    }
+
+    fn encode() -> Vec<u8> {
+        let mut w = CentroidWriter::new(Vec::new(), &info()).expect("header");
+        for f in frames() {
+            w.write_frame(&f).expect("frame");
+        }
+        w.finish().expect("flush")
+    }
+
+    #[test]
+    fn round_trip_keeps_empty_frames_and_options() {
+        let (back_info, back) = read_all(encode().as_slice(), "t").expect("reads");
+        assert_eq!(back_info, info());
+        assert_eq!(back, frames());
+    }
+
+    #[test]
+    fn truncation_and_corruption_name_the_byte_offset() {
+        let bytes = encode();
+        for cut in 0..bytes.len() {
+            // Cuts on a record boundary are valid shorter takes; anything else must error.
+            if let Err(e) = read_all(&bytes[..cut], "t") {
+                assert!(e.to_string().contains("byte"), "{e}");
+            }
+        }
+        let header_end = bytes.len() - 4 * RECORD_BYTES;
+        let mut nan = bytes.clone();
+        nan[header_end + 8..header_end + 16].copy_from_slice(&f64::NAN.to_le_bytes());
+        let e = read_all(nan.as_slice(), "t").expect_err("nan").to_string();
+        assert!(e.contains("not finite") && e.contains("camera a"), "{e}");
+        let mut cam = bytes.clone();
+        cam[header_end + 4] = 9;
+        assert!(read_all(cam.as_slice(), "t").is_err());
+        let mut order = bytes;
+        order[header_end] = 3; // first record claims frame 3, the next frame 0
+        assert!(read_all(order.as_slice(), "t").is_err());
+    }
+
+    #[test]
+    fn csv_import_with_optional_columns() {
+        let text = "frame,camera,x_px,y_px,radius_px,label\n0,b,1.5,2.5,,LASI\n0,a,3,4,2,\n2,a,5,6,,RASI\n";
+        let cams = vec!["a".to_owned(), "b".to_owned()];
+        let (info, frames) = parse_csv(text.as_bytes(), "t.csv", &cams, 100.0).expect("parses");
+        assert_eq!(info.labels, vec!["LASI", "RASI"]);
+        assert_eq!(frames.len(), 3);
+        assert_eq!(frames[0].camera(1)[0].label, Some(0));
+        assert_eq!(frames[0].camera(0)[0].radius_px, Some(2.0));
+        assert!(frames[1].centroids.is_empty());
+        let e = parse_csv(
+            "frame,camera,x_px,y_px\n0,a,1\n".as_bytes(),
+            "t.csv",
+            &cams,
+            1.0,
+        )
+        .expect_err("ragged")
+        .to_string();
+        assert!(e.contains("line 2"), "{e}");
+        let e = parse_csv(
+            "frame,camera,x_px,y_px\n0,z,1,2\n".as_bytes(),
+            "t.csv",
+            &cams,
+            1.0,
+        )
+        .expect_err("camera")
+        .to_string();
+        assert!(e.contains("camera \"z\""), "{e}");
+        assert!(parse_csv(
+            "frame,camera,x_px,y_px\n0,a,nan,2\n".as_bytes(),
+            "t.csv",
+            &cams,
+            1.0
+        )
+        .is_err());
+    }
+}

@@ -1,0 +1,200 @@
+//! `report.json`, schema `capture-solver/report/v1`: every key is always present; a key whose
+//! stage did not run, or that needs absent ground truth, is `null`. Units are in key names
+//! (millimetres and degrees appear only here, converted by the caller from SI).
+
+use serde::Serialize;
+
+/// The schema tag.
+pub const REPORT_SCHEMA: &str = "capture-solver/report/v1";
+
+/// The whole report.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Report {
+    /// Always [`REPORT_SCHEMA`].
+    pub schema: &'static str,
+    /// What went in.
+    pub input: InputSection,
+    /// Rig calibration against the true rig.
+    pub calibration: CalibrationSection,
+    /// 3D reconstruction.
+    pub reconstruction: ReconstructionSection,
+    /// Trajectory labelling.
+    pub labelling: LabellingSection,
+    /// Gap filling.
+    pub gap_fill: GapFillSection,
+    /// Inverse kinematics.
+    pub ik: IkSection,
+    /// Timing.
+    pub timing: TimingSection,
+}
+
+impl Report {
+    /// An empty report (all nulls) with the schema tag set.
+    pub fn new() -> Self {
+        Self {
+            schema: REPORT_SCHEMA,
+            ..Self::default()
+        }
+    }
+
+    /// Pretty JSON text.
+    pub fn to_json(&self) -> String {
+        // Plain structs of numbers and strings always serialise.
+        serde_json::to_string_pretty(self).unwrap_or_default() + "\n"
+    }
+}
+
+/// `input`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct InputSection {
+    /// Frames in the take.
+    pub frames: Option<usize>,
+    /// Cameras in the rig.
+    pub cameras: Option<usize>,
+    /// Markers in the marker set.
+    pub markers: Option<usize>,
+    /// Frame rate, Hz.
+    pub rate_hz: Option<f64>,
+}
+
+/// One camera of `calibration.per_camera`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct CameraCalibration {
+    /// Camera name.
+    pub name: String,
+    /// RMS reprojection error, pixels.
+    pub image_error_px: Option<f64>,
+    /// Error of the camera centre, millimetres.
+    pub world_error_mm: Option<f64>,
+}
+
+/// `calibration`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct CalibrationSection {
+    /// RMS reprojection error over all cameras, pixels.
+    pub reprojection_rms_px: Option<f64>,
+    /// RMS camera rotation error, microradians.
+    pub rotation_error_urad: Option<f64>,
+    /// RMS camera centre error, millimetres.
+    pub center_error_mm: Option<f64>,
+    /// Wand length error, millimetres.
+    pub wand_length_error_mm: Option<f64>,
+    /// Per camera.
+    pub per_camera: Option<Vec<CameraCalibration>>,
+}
+
+/// `reconstruction`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct ReconstructionSection {
+    /// RMS 3D error against the truth, millimetres.
+    pub rmse_mm: Option<f64>,
+    /// Cramér–Rao bound of the RMS 3D error, millimetres.
+    pub crlb_mm: Option<f64>,
+    /// Fraction of true samples (seen by ≥ 2 cameras) reconstructed.
+    pub recall: Option<f64>,
+    /// Fraction of reconstructed points that are ghosts.
+    pub ghost_rate: Option<f64>,
+    /// Mean reprojection residual, pixels.
+    pub mean_residual_px: Option<f64>,
+    /// Throughput, frames per second (all threads).
+    pub frames_per_second: Option<f64>,
+}
+
+/// `labelling`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct LabellingSection {
+    /// Fraction of samples labelled correctly.
+    pub accuracy: Option<f64>,
+    /// Macro F1 (ghost class included).
+    pub f1: Option<f64>,
+    /// Unresolved swaps.
+    pub swaps: Option<usize>,
+    /// Throughput, frames per second.
+    pub frames_per_second: Option<f64>,
+}
+
+/// `gap_fill`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct GapFillSection {
+    /// Samples filled.
+    pub filled_samples: Option<usize>,
+    /// RMS error of filled samples against the truth, millimetres.
+    pub rmse_mm: Option<f64>,
+}
+
+/// `ik`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct IkSection {
+    /// RMS joint-angle error against the truth, degrees.
+    pub joint_angle_rmse_deg: Option<f64>,
+    /// RMS marker residual, millimetres.
+    pub marker_rms_mm: Option<f64>,
+    /// Largest marker residual, millimetres.
+    pub marker_max_mm: Option<f64>,
+    /// Throughput, frames per second.
+    pub frames_per_second: Option<f64>,
+}
+
+/// `timing`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct TimingSection {
+    /// Wall time of the whole run, seconds.
+    pub total_seconds: Option<f64>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_report_has_every_key_as_null() {
+        let v: serde_json::Value = serde_json::from_str(&Report::new().to_json()).expect("json");
+        assert_eq!(v["schema"], REPORT_SCHEMA);
+        for (section, keys) in [
+            ("input", &["frames", "cameras", "markers", "rate_hz"][..]),
+            (
+                "calibration",
+                &[
+                    "reprojection_rms_px",
+                    "rotation_error_urad",
+                    "center_error_mm",
+                    "wand_length_error_mm",
+                    "per_camera",
+                ],
+            ),
+            (
+                "reconstruction",
+                &[
+                    "rmse_mm",
+                    "crlb_mm",
+                    "recall",
+                    "ghost_rate",
+                    "mean_residual_px",
+                    "frames_per_second",
+                ],
+            ),
+            (
+                "labelling",
+                &["accuracy", "f1", "swaps", "frames_per_second"],
+            ),
+            ("gap_fill", &["filled_samples", "rmse_mm"]),
+            (
+                "ik",
+                &[
+                    "joint_angle_rmse_deg",
+                    "marker_rms_mm",
+                    "marker_max_mm",
+                    "frames_per_second",
+                ],
+            ),
+            ("timing", &["total_seconds"]),
+        ] {
+            for k in keys {
+                assert!(
+                    v[section].get(*k).is_some_and(serde_json::Value::is_null),
+                    "{section}.{k}"
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,33 @@
+//! Reconstruction: 3D marker positions from calibrated 2D centroids.
+//!
+//! Entry points: [`triangulate::triangulate_dlt`] for one point from its observations,
+//! [`labelled::reconstruct_labelled`] for a whole take whose centroids carry labels, and
+//! [`crlb`] for the Cramér–Rao bound that accuracy is measured against.
+//!
+//! ## Conventions
+//! Metres in the world frame (Z up); pixels for image residuals; every reconstructed point
+//! carries its provenance (cameras used, per-camera residuals).
+
+pub mod crlb;
+pub mod labelled;
+pub mod metrics;
+pub mod triangulate;
+
+/// Errors of the reconstruct module family (per-frame failures are data, not errors).
+#[derive(Debug, thiserror::Error)]
+pub enum ReconstructError {
+    /// The take names a camera that the rig does not have.
+    #[error("the take's camera {name:?} is not in the rig")]
+    UnknownCamera {
+        /// Camera name from the take.
+        name: String,
+    },
+    /// A config value is out of range.
+    #[error("reconstruction config field {field}: {what}")]
+    Config {
+        /// Field name.
+        field: &'static str,
+        /// What is wrong.
+        what: String,
+    },
+}

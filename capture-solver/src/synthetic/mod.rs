@@ -1,0 +1,580 @@
+//! Seeded synthetic captures with ground truth: a rig, a moving body wearing a marker set,
+//! and the 2D centroids each camera would report, with noise, occlusion, dropouts, ghosts,
+//! outliers and optional blob merging.
+//!
+//! Everything is a pure function of the [`SceneConfig`] (and the BVH motion, when the scene
+//! names one): the same config gives bitwise the same capture with any number of threads,
+//! because each frame draws from its own random stream (`seed`, stream = frame index).
+
+pub mod body;
+pub mod markers;
+pub mod rig;
+
+use calibration::{CameraRig, NotVisible};
+use glam::{DAffine3, DVec2, DVec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal, Poisson};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::io::bvh::Bvh;
+use crate::take::{Centroid, CentroidFrame, TakeInfo};
+
+pub use body::{Motion, MotionError};
+pub use markers::{Capsule, MarkerDef};
+pub use rig::{RigConfig, RigLayout};
+
+/// Where the body motion comes from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum MotionConfig {
+    /// The procedural walk of [`body::procedural_walk`].
+    Walk,
+    /// A BVH file (CMU naming), resolved relative to the scene file by the CLI.
+    Bvh {
+        /// Path to the BVH file.
+        path: String,
+        /// Metres per file unit (1 for the scaled CMU files, 0.056444 for the originals).
+        #[serde(default = "one")]
+        scale_m_per_unit: f64,
+        /// First frame of the file to use.
+        #[serde(default)]
+        start_frame: usize,
+    },
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// Sensor effects applied to the true projections.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NoiseConfig {
+    /// Standard deviation of the Gaussian centroid noise, pixels, per axis.
+    pub centroid_sigma_px: f64,
+    /// Probability that a visible marker is not reported by a camera.
+    pub dropout_rate: f64,
+    /// Expected fraction of each camera's centroids that are ghosts (reflections).
+    pub ghost_fraction: f64,
+    /// Fraction of labelled centroids displaced by 5–50 px (gross outliers).
+    pub outlier_fraction: f64,
+    /// Markers hidden by the body (capsules) are not reported.
+    pub occlusion: bool,
+    /// Two markers whose blobs overlap in a camera are reported as one unlabelled centroid.
+    pub merge_blobs: bool,
+}
+
+impl Default for NoiseConfig {
+    fn default() -> Self {
+        Self {
+            centroid_sigma_px: 0.2,
+            dropout_rate: 0.002,
+            ghost_fraction: 0.05,
+            outlier_fraction: 0.0,
+            occlusion: true,
+            merge_blobs: false,
+        }
+    }
+}
+
+/// A synthetic scene (`scene.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SceneConfig {
+    /// Seed of every random draw.
+    pub seed: u64,
+    /// Length of the capture, seconds.
+    pub duration_secs: f64,
+    /// Frame rate, Hz (a BVH motion is resampled by nearest frame when it differs).
+    pub rate_hz: f64,
+    /// Camera rig.
+    pub rig: RigConfig,
+    /// Body motion.
+    pub motion: MotionConfig,
+    /// Marker diameter, metres (sets the blob radius).
+    pub marker_diameter_m: f64,
+    /// Sensor effects.
+    pub noise: NoiseConfig,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            duration_secs: 10.0,
+            rate_hz: 120.0,
+            rig: RigConfig::default(),
+            motion: MotionConfig::Walk,
+            marker_diameter_m: 0.014,
+            noise: NoiseConfig::default(),
+        }
+    }
+}
+
+/// Errors of scene generation.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// A config field is out of range.
+    #[error("scene field {field}: {what}")]
+    Config {
+        /// The field, as named in scene.json.
+        field: &'static str,
+        /// What is wrong.
+        what: String,
+    },
+    /// The motion could not be used.
+    #[error(transparent)]
+    Motion(#[from] MotionError),
+    /// The marker set does not fit the body.
+    #[error(transparent)]
+    Markers(#[from] markers::MissingJoint),
+    /// The generated rig is degenerate.
+    #[error("generated rig: {0}")]
+    Rig(#[from] calibration::RigError),
+}
+
+impl SceneConfig {
+    /// Checks ranges, naming the field at fault.
+    pub fn validate(&self) -> Result<(), SynthError> {
+        let bad = |field, what: String| Err(SynthError::Config { field, what });
+        if !(self.duration_secs.is_finite() && self.duration_secs > 0.0) {
+            return bad(
+                "duration_secs",
+                format!("must be positive, got {}", self.duration_secs),
+            );
+        }
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
+            return bad("rate_hz", format!("must be positive, got {}", self.rate_hz));
+        }
+        if self.rig.cameras < 2 || self.rig.cameras > 256 {
+            return bad(
+                "rig.cameras",
+                format!("must be 2..=256, got {}", self.rig.cameras),
+            );
+        }
+        if !(self.rig.radius_m.is_finite() && self.rig.radius_m > 0.5) {
+            return bad(
+                "rig.radius_m",
+                format!("must exceed 0.5, got {}", self.rig.radius_m),
+            );
+        }
+        if self.rig.image_size_px.contains(&0) {
+            return bad("rig.image_size_px", "has a zero side".into());
+        }
+        if !(self.rig.focal_px.is_finite() && self.rig.focal_px > 0.0) {
+            return bad(
+                "rig.focal_px",
+                format!("must be positive, got {}", self.rig.focal_px),
+            );
+        }
+        let n = &self.noise;
+        if !(n.centroid_sigma_px.is_finite() && n.centroid_sigma_px >= 0.0) {
+            return bad(
+                "noise.centroid_sigma_px",
+                format!("must be ≥ 0, got {}", n.centroid_sigma_px),
+            );
+        }
+        for (field, v) in [
+            ("noise.dropout_rate", n.dropout_rate),
+            ("noise.ghost_fraction", n.ghost_fraction),
+            ("noise.outlier_fraction", n.outlier_fraction),
+        ] {
+            if !(0.0..0.9).contains(&v) {
+                return bad(field, format!("must be in [0, 0.9), got {v}"));
+            }
+        }
+        if !(self.marker_diameter_m.is_finite() && self.marker_diameter_m > 0.0) {
+            return bad(
+                "marker_diameter_m",
+                format!("must be positive, got {}", self.marker_diameter_m),
+            );
+        }
+        if let MotionConfig::Bvh {
+            scale_m_per_unit, ..
+        } = &self.motion
+        {
+            if !(scale_m_per_unit.is_finite() && *scale_m_per_unit > 0.0) {
+                return bad(
+                    "motion.scale_m_per_unit",
+                    format!("must be positive, got {scale_m_per_unit}"),
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of frames the scene has.
+    pub fn frame_count(&self) -> usize {
+        (self.duration_secs * self.rate_hz).round().max(1.0) as usize
+    }
+}
+
+/// A generated capture and its ground truth.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// The config it came from.
+    pub config: SceneConfig,
+    /// The true rig.
+    pub rig: CameraRig,
+    /// The body motion (resampled to the scene's rate).
+    pub motion: Motion,
+    /// The marker set; a centroid's label is an index into it.
+    pub markers: Vec<MarkerDef>,
+    /// Take header.
+    pub info: TakeInfo,
+    /// Centroids per frame.
+    pub frames: Vec<CentroidFrame>,
+    /// True marker positions, frames × markers, metres, world.
+    pub truth_markers_m: Vec<DVec3>,
+}
+
+impl Scene {
+    /// True marker positions at a frame.
+    pub fn truth_at(&self, frame: usize) -> &[DVec3] {
+        let n = self.markers.len();
+        self.truth_markers_m
+            .get(frame * n..(frame + 1) * n)
+            .unwrap_or(&[])
+    }
+}
+
+/// Resamples a motion to `frames` frames at `rate_hz` by nearest source frame, looping when
+/// the source is shorter (so a short clip can fill a long scene).
+fn resample(motion: &Motion, frames: usize, rate_hz: f64) -> Motion {
+    let src = motion.frame_count().max(1);
+    let n = motion.joints.len();
+    let mut out = Motion {
+        joints: motion.joints.clone(),
+        rate_hz,
+        root_translation_m: Vec::with_capacity(frames),
+        local_rotations: Vec::with_capacity(frames * n),
+    };
+    for f in 0..frames {
+        let s = ((f as f64 * motion.rate_hz / rate_hz).round() as usize) % src;
+        out.root_translation_m.push(
+            motion
+                .root_translation_m
+                .get(s)
+                .copied()
+                .unwrap_or_default(),
+        );
+        out.local_rotations
+            .extend_from_slice(motion.frame_rotations(s));
+    }
+    out
+}
+
+/// Generates a scene. `bvh` must be given when the config's motion is a BVH file.
+pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthError> {
+    config.validate()?;
+    let frames = config.frame_count();
+    let motion = match (&config.motion, bvh) {
+        (MotionConfig::Walk, _) => body::procedural_walk(config.duration_secs, config.rate_hz),
+        (
+            MotionConfig::Bvh {
+                scale_m_per_unit,
+                start_frame,
+                ..
+            },
+            Some(bvh),
+        ) => {
+            let m = Motion::from_bvh(bvh, *scale_m_per_unit, *start_frame, usize::MAX, true)?;
+            resample(&m, frames, config.rate_hz)
+        }
+        (MotionConfig::Bvh { .. }, None) => {
+            return Err(SynthError::Config {
+                field: "motion.path",
+                what: "a BVH motion was configured but no BVH was loaded".into(),
+            })
+        }
+    };
+    let markers = markers::plug_in_gait(&motion)?;
+    let capsules = markers::body_capsules(&motion);
+    let exclusions = markers::capsule_exclusions(&motion, &markers, &capsules);
+    let mut rig_rng = ChaCha8Rng::seed_from_u64(config.seed);
+    rig_rng.set_stream(u64::MAX);
+    let rig = rig::generate_rig(&config.rig, &mut rig_rng);
+    rig.validate()?;
+    let projectors: Vec<_> = rig
+        .cameras
+        .iter()
+        .map(calibration::Camera::projector)
+        .collect();
+    let centers: Vec<DVec3> = rig
+        .cameras
+        .iter()
+        .map(calibration::Camera::center_in_world)
+        .collect();
+
+    let per_frame: Vec<(CentroidFrame, Vec<DVec3>)> = (0..frames)
+        .into_par_iter()
+        .map(|f| {
+            let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+            rng.set_stream(f as u64);
+            let world = motion.world_from_joints(f);
+            let truth: Vec<DVec3> = markers
+                .iter()
+                .map(|m| world[m.joint].transform_point3(m.joint_from_marker_m))
+                .collect();
+            let ctx = FrameContext {
+                config,
+                capsules: &capsules,
+                exclusions: &exclusions,
+                world: &world,
+            };
+            let per_camera = projectors
+                .iter()
+                .zip(&centers)
+                .map(|(proj, center)| ctx.camera_centroids(proj, *center, &truth, &mut rng))
+                .collect();
+            (CentroidFrame::from_cameras(f as u32, per_camera), truth)
+        })
+        .collect();
+    let mut out_frames = Vec::with_capacity(frames);
+    let mut truth_markers_m = Vec::with_capacity(frames * markers.len());
+    for (frame, truth) in per_frame {
+        out_frames.push(frame);
+        truth_markers_m.extend(truth);
+    }
+    let info = TakeInfo {
+        schema: crate::io::centroids::SCHEMA.to_owned(),
+        rate_hz: config.rate_hz,
+        cameras: rig.cameras.iter().map(|c| c.name.clone()).collect(),
+        labels: markers.iter().map(|m| m.name.clone()).collect(),
+        frame_count: Some(frames as u32),
+    };
+    Ok(Scene {
+        config: config.clone(),
+        rig,
+        motion,
+        markers,
+        info,
+        frames: out_frames,
+        truth_markers_m,
+    })
+}
+
+struct FrameContext<'a> {
+    config: &'a SceneConfig,
+    capsules: &'a [Capsule],
+    exclusions: &'a [Vec<bool>],
+    world: &'a [DAffine3],
+}
+
+impl FrameContext<'_> {
+    fn occluded(&self, marker: usize, p: DVec3, center: DVec3) -> bool {
+        let to_camera = center - p;
+        let Some(dir) = to_camera.try_normalize() else {
+            return true;
+        };
+        // Start just off the marker so the surface it sits on does not hide it.
+        let start = p + dir * 0.005;
+        self.capsules.iter().enumerate().any(|(k, c)| {
+            if self
+                .exclusions
+                .get(marker)
+                .and_then(|e| e.get(k))
+                .copied()
+                .unwrap_or(false)
+            {
+                return false;
+            }
+            let (a, b) = markers::capsule_in_world(c, self.world);
+            markers::segment_segment_distance(start, center, a, b) < c.radius_m
+        })
+    }
+
+    fn camera_centroids(
+        &self,
+        proj: &calibration::Projector,
+        center: DVec3,
+        truth: &[DVec3],
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Centroid> {
+        let noise = &self.config.noise;
+        let normal = Normal::new(0.0, noise.centroid_sigma_px.max(0.0)).ok();
+        let marker_radius_m = self.config.marker_diameter_m / 2.0;
+        let mut out: Vec<Centroid> = Vec::new();
+        for (m, p) in truth.iter().enumerate() {
+            // Draw every random number unconditionally so that one marker's fate does not
+            // shift the stream of the others.
+            let n = (
+                normal.map_or(0.0, |d| d.sample(rng)),
+                normal.map_or(0.0, |d| d.sample(rng)),
+            );
+            let drop = rng.gen::<f64>() < noise.dropout_rate;
+            let outlier = rng.gen::<f64>() < noise.outlier_fraction;
+            let (out_dist, out_angle) = (
+                rng.gen_range(5.0..50.0),
+                rng.gen_range(0.0..std::f64::consts::TAU),
+            );
+            let px = match proj.project_visible(*p) {
+                Ok(px) => px,
+                Err(
+                    NotVisible::BehindCamera
+                    | NotVisible::BeyondDistortionDomain
+                    | NotVisible::OutsideImage,
+                ) => continue,
+            };
+            if drop || (noise.occlusion && self.occluded(m, *p, center)) {
+                continue;
+            }
+            let depth = proj.to_camera(*p).z;
+            let radius_px = (proj.intrinsics.fx * marker_radius_m / depth) as f32;
+            let mut at = px + DVec2::new(n.0, n.1);
+            if outlier {
+                at += DVec2::new(out_angle.cos(), out_angle.sin()) * out_dist;
+            }
+            out.push(Centroid {
+                x_px: at.x,
+                y_px: at.y,
+                radius_px: Some(radius_px),
+                label: Some(m as u32),
+            });
+        }
+        if noise.merge_blobs {
+            out = merge_overlapping(out);
+        }
+        if noise.ghost_fraction > 0.0 {
+            let mean = noise.ghost_fraction / (1.0 - noise.ghost_fraction) * out.len() as f64;
+            let count = Poisson::new(mean.max(1e-9)).map_or(0.0, |d| d.sample(rng)) as usize;
+            let [w, h] = proj.image_size_px;
+            for _ in 0..count {
+                out.push(Centroid {
+                    x_px: rng.gen_range(0.0..w - 1.0),
+                    y_px: rng.gen_range(0.0..h - 1.0),
+                    radius_px: Some(rng.gen_range(1.0..4.0)),
+                    label: None,
+                });
+            }
+        }
+        // Cameras report blobs in raster order, not by marker.
+        out.sort_by(|a, b| a.y_px.total_cmp(&b.y_px).then(a.x_px.total_cmp(&b.x_px)));
+        out
+    }
+}
+
+/// Merges centroids whose blobs overlap into one unlabelled centroid at their
+/// radius-weighted mean, repeatedly, as a blob detector would see them.
+fn merge_overlapping(mut cs: Vec<Centroid>) -> Vec<Centroid> {
+    loop {
+        let mut merged = false;
+        'outer: for i in 0..cs.len() {
+            for j in i + 1..cs.len() {
+                let (a, b) = (cs[i], cs[j]);
+                let (ra, rb) = (
+                    f64::from(a.radius_px.unwrap_or(1.0)),
+                    f64::from(b.radius_px.unwrap_or(1.0)),
+                );
+                let d = ((a.x_px - b.x_px).powi(2) + (a.y_px - b.y_px).powi(2)).sqrt();
+                if d < ra + rb {
+                    let (wa, wb) = (ra * ra, rb * rb);
+                    cs[i] = Centroid {
+                        x_px: (a.x_px * wa + b.x_px * wb) / (wa + wb),
+                        y_px: (a.y_px * wa + b.y_px * wb) / (wa + wb),
+                        radius_px: Some(((ra.max(rb)) + d / 2.0) as f32),
+                        label: None,
+                    };
+                    cs.swap_remove(j);
+                    merged = true;
+                    break 'outer;
+                }
+            }
+        }
+        if !merged {
+            return cs;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> SceneConfig {
+        SceneConfig {
+            duration_secs: 0.5,
+            ..SceneConfig::default()
+        }
+    }
+
+    #[test]
+    fn same_config_same_capture_any_thread_count() {
+        let a = generate(&small(), None).expect("generates");
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .expect("pool");
+        let b = pool
+            .install(|| generate(&small(), None))
+            .expect("generates");
+        assert_eq!(a.frames, b.frames);
+        assert_eq!(a.truth_markers_m, b.truth_markers_m);
+        assert_eq!(a.rig, b.rig);
+    }
+
+    #[test]
+    fn labelled_centroids_are_noisy_projections_of_the_truth() {
+        let mut cfg = small();
+        cfg.noise.ghost_fraction = 0.0;
+        let s = generate(&cfg, None).expect("generates");
+        let (mut sum2, mut n) = (0.0, 0usize);
+        let mut seen = 0usize;
+        for f in &s.frames {
+            let truth = s.truth_at(f.frame as usize);
+            for (c, cam) in s.rig.cameras.iter().enumerate() {
+                for cen in f.camera(c) {
+                    let m = cen.label.expect("labelled") as usize;
+                    let px = cam.project(truth[m]).expect("front");
+                    sum2 += (px.x - cen.x_px).powi(2) + (px.y - cen.y_px).powi(2);
+                    n += 2;
+                    seen += 1;
+                }
+            }
+        }
+        let sigma = (sum2 / n as f64).sqrt();
+        assert!((sigma - 0.2).abs() < 0.01, "sigma {sigma}");
+        // Most markers are seen by several cameras, but occlusion hides some.
+        let possible = s.frames.len() * s.markers.len() * s.rig.cameras.len();
+        let ratio = seen as f64 / possible as f64;
+        assert!(ratio > 0.5 && ratio < 0.97, "seen ratio {ratio}");
+    }
+
+    #[test]
+    fn ghosts_match_the_configured_fraction() {
+        let s = generate(&small(), None).expect("generates");
+        let total: usize = s.frames.iter().map(|f| f.centroids.len()).sum();
+        let ghosts: usize = s
+            .frames
+            .iter()
+            .map(|f| f.centroids.iter().filter(|c| c.label.is_none()).count())
+            .sum();
+        let frac = ghosts as f64 / total as f64;
+        assert!((frac - 0.05).abs() < 0.01, "ghost fraction {frac}");
+    }
+
+    #[test]
+    fn bad_config_names_the_field() {
+        let mut cfg = small();
+        cfg.noise.ghost_fraction = 2.0;
+        let e = generate(&cfg, None).expect_err("invalid").to_string();
+        assert!(e.contains("noise.ghost_fraction"), "{e}");
+    }
+
+    #[test]
+    fn merging_joins_overlapping_blobs() {
+        let c = |x: f64| Centroid {
+            x_px: x,
+            y_px: 0.0,
+            radius_px: Some(2.0),
+            label: Some(0),
+        };
+        let out = merge_overlapping(vec![c(0.0), c(3.0), c(10.0)]);
+        assert_eq!(out.len(), 2);
+        assert!(out
+            .iter()
+            .any(|c| c.label.is_none() && (c.x_px - 1.5).abs() < 1e-12));
+    }
+}
