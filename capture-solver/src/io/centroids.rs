@@ -284,13 +284,8 @@ impl<R: Read> CentroidReader<R> {
             }
             last_camera = c;
             per_camera[usize::from(c)].push(cen);
-            self.pending = match self.read_record()? {
-                Some((f, c, cen)) => Some((c, cen, f)),
-                None => {
-                    self.eof = true;
-                    None
-                }
-            };
+            self.pending = self.read_record()?.map(|(f, c, cen)| (c, cen, f));
+            self.eof = self.pending.is_none();
         }
         self.next_frame += 1;
         Ok(Some(CentroidFrame::from_cameras(frame, per_camera)))
@@ -379,13 +374,11 @@ pub fn parse_csv<R: BufRead>(
         let label = match cl {
             Some(k) if !cells[k].is_empty() => {
                 let name = cells[k];
-                Some(match labels.iter().position(|l| l == name) {
-                    Some(id) => id as u32,
-                    None => {
-                        labels.push(name.to_owned());
-                        (labels.len() - 1) as u32
-                    }
-                })
+                let id = labels.iter().position(|l| l == name).unwrap_or_else(|| {
+                    labels.push(name.to_owned());
+                    labels.len() - 1
+                });
+                Some(id as u32)
             }
             _ => None,
         };

@@ -46,7 +46,7 @@ pub fn write_truth(dir: &Path, scene: &Scene) -> Result<(), IoError> {
     let markers: Vec<f64> = scene
         .truth_markers_m
         .iter()
-        .flat_map(|p| p.to_array())
+        .flat_map(glam::DVec3::to_array)
         .collect();
     write_atomic(&dir.join("truth_markers.npy"), |w| {
         npy::write_f64(w, &[frames, scene.markers.len(), 3], &markers)
@@ -55,7 +55,7 @@ pub fn write_truth(dir: &Path, scene: &Scene) -> Result<(), IoError> {
         .motion
         .root_translation_m
         .iter()
-        .flat_map(|p| p.to_array())
+        .flat_map(glam::DVec3::to_array)
         .collect();
     write_atomic(&dir.join("truth_root_m.npy"), |w| {
         npy::write_f64(w, &[frames, 3], &root)
@@ -64,7 +64,7 @@ pub fn write_truth(dir: &Path, scene: &Scene) -> Result<(), IoError> {
         .motion
         .local_rotations
         .iter()
-        .flat_map(|q| q.to_array())
+        .flat_map(glam::DQuat::to_array)
         .collect();
     write_atomic(&dir.join("truth_joints.npy"), |w| {
         npy::write_f64(w, &[frames, scene.motion.joints.len(), 4], &joints)

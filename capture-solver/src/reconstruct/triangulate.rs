@@ -66,7 +66,7 @@ pub fn triangulate_dlt(projectors: &[Projector], obs: &[Observation]) -> Result<
     // Condition check: a near-singular system gives a point far along the rays.
     let eig = ata.symmetric_eigenvalues();
     let (lo, hi) = (eig.min(), eig.max());
-    if !(lo > hi * 1e-12) {
+    if lo.is_nan() || lo <= hi * 1e-12 {
         return Err(Rejection::Degenerate);
     }
     let x = chol.solve(&atb);

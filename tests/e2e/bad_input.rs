@@ -1,0 +1,208 @@
+//! Malformed inputs give a clear error naming the file and the place, a non-zero exit,
+//! no panic, and leave the inputs untouched.
+
+use std::path::Path;
+
+use capture_solver_e2e::{repo, run, scratch, shared_data};
+
+fn fails_with(args: &[&str], needles: &[&str]) {
+    let o = run(args);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{args:?} succeeded");
+    assert_eq!(o.status.code(), Some(1), "{args:?}: {stderr}");
+    assert!(!stderr.contains("panicked"), "{args:?} panicked: {stderr}");
+    for n in needles {
+        assert!(stderr.contains(n), "{args:?}: {n:?} not in {stderr}");
+    }
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn malformed_rig_json() {
+    let dir = scratch("bad-rig");
+    let good =
+        std::fs::read_to_string(repo().join("datasets-synthetic/small-walk/rig.json")).unwrap();
+    let points = dir.join("points.csv");
+    std::fs::write(&points, "x_m,y_m,z_m\n0,0,1\n").unwrap();
+    let out = dir.join("px.csv");
+    let truncated = dir.join("truncated.json");
+    std::fs::write(&truncated, &good[..good.len() / 2]).unwrap();
+    fails_with(
+        &[
+            "project",
+            "--rig",
+            s(&truncated),
+            "--points",
+            s(&points),
+            "--out",
+            s(&out),
+        ],
+        &["truncated.json", "line"],
+    );
+    let corrupt = dir.join("corrupt.json");
+    std::fs::write(&corrupt, good.replacen("\"fx\": ", "\"fx\": -", 1)).unwrap();
+    fails_with(
+        &[
+            "project",
+            "--rig",
+            s(&corrupt),
+            "--points",
+            s(&points),
+            "--out",
+            s(&out),
+        ],
+        &["corrupt.json", "cam00", "intrinsics.fx"],
+    );
+    assert!(!out.exists(), "no output on failure");
+    fails_with(
+        &[
+            "project",
+            "--rig",
+            s(&dir.join("missing.json")),
+            "--points",
+            s(&points),
+            "--out",
+            s(&out),
+        ],
+        &["missing.json"],
+    );
+}
+
+#[test]
+fn malformed_pose2sim_toml() {
+    let dir = scratch("bad-toml");
+    let Some(data) = shared_data() else {
+        panic!("shared data is absent: the Pose2Sim calibration is needed");
+    };
+    let src = data.join("pose2sim-demo/S00_Calibration/Calib_qualisys.toml");
+    let good = std::fs::read_to_string(&src).unwrap();
+    let before = std::fs::read(&src).unwrap();
+    let out = dir.join("rig.json");
+    let o = run(&["rig", "import", "--pose2sim", s(&src), "--out", s(&out)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read(&src).unwrap(), before, "input modified");
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, good.replacen("translation = [", "translation = ", 1)).unwrap();
+    fails_with(
+        &[
+            "rig",
+            "import",
+            "--pose2sim",
+            s(&bad),
+            "--out",
+            s(&dir.join("x.json")),
+        ],
+        &["bad.toml", "line"],
+    );
+    std::fs::write(&bad, &good[..good.len() / 3]).unwrap();
+    fails_with(
+        &[
+            "rig",
+            "import",
+            "--pose2sim",
+            s(&bad),
+            "--out",
+            s(&dir.join("x.json")),
+        ],
+        &["bad.toml"],
+    );
+}
+
+#[test]
+fn malformed_centroid_take() {
+    let dir = scratch("bad-take");
+    let data = repo().join("datasets-synthetic/small-walk");
+    let take = std::fs::read(data.join("centroids.cst")).unwrap();
+    let rig = data.join("rig.json");
+    let out = dir.join("out");
+    let truncated = dir.join("truncated.cst");
+    std::fs::write(&truncated, &take[..take.len() - 7]).unwrap();
+    fails_with(
+        &[
+            "reconstruct",
+            "--rig",
+            s(&rig),
+            "--centroids",
+            s(&truncated),
+            "--out",
+            s(&out),
+        ],
+        &["truncated.cst", "byte", "truncated record"],
+    );
+    let mut nan = take.clone();
+    let n = u32::from_le_bytes([take[8], take[9], take[10], take[11]]) as usize;
+    let first = 12 + n + 32 * 10;
+    nan[first + 8..first + 16].copy_from_slice(&f64::NAN.to_le_bytes());
+    let nan_path = dir.join("nan.cst");
+    std::fs::write(&nan_path, &nan).unwrap();
+    fails_with(
+        &[
+            "reconstruct",
+            "--rig",
+            s(&rig),
+            "--centroids",
+            s(&nan_path),
+            "--out",
+            s(&out),
+        ],
+        &["nan.cst", "not finite", "frame 0"],
+    );
+    let header = dir.join("header.cst");
+    let mut h = take.clone();
+    h[14] = b'#';
+    std::fs::write(&header, &h).unwrap();
+    fails_with(
+        &[
+            "reconstruct",
+            "--rig",
+            s(&rig),
+            "--centroids",
+            s(&header),
+            "--out",
+            s(&out),
+        ],
+        &["header.cst", "header JSON"],
+    );
+    let csv = dir.join("take.csv");
+    std::fs::write(&csv, "frame,camera,x_px,y_px\n0,cam00,1,2\n1,cam99,1,2\n").unwrap();
+    fails_with(
+        &[
+            "centroids",
+            "import-csv",
+            "--csv",
+            s(&csv),
+            "--rig",
+            s(&rig),
+            "--rate-hz",
+            "120",
+            "--out",
+            s(&dir.join("t.cst")),
+        ],
+        &["take.csv", "line 3", "cam99"],
+    );
+}
+
+#[test]
+fn malformed_bvh_and_scene() {
+    let dir = scratch("bad-bvh");
+    let scene = dir.join("scene.json");
+    std::fs::write(&scene, r#"{"motion": {"kind": "bvh", "path": "walk.bvh"}}"#).unwrap();
+    std::fs::write(dir.join("walk.bvh"), "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\n}\nMOTION\nFrames: 2\nFrame Time: 0.01\n0 0 0 0 0 0\n0 0 0\n").unwrap();
+    fails_with(
+        &["synth", "--config", s(&scene), "--out", s(&dir.join("o"))],
+        &["walk.bvh", "line"],
+    );
+    std::fs::write(&scene, r#"{"noise": {"centroid_sigma_px": -1}}"#).unwrap();
+    fails_with(
+        &["synth", "--config", s(&scene), "--out", s(&dir.join("o"))],
+        &["scene.json", "noise.centroid_sigma_px"],
+    );
+    std::fs::write(&scene, r#"{"rig": {"cameras": 12, "lenses": 3}}"#).unwrap();
+    fails_with(
+        &["synth", "--config", s(&scene), "--out", s(&dir.join("o"))],
+        &["scene.json", "lenses"],
+    );
+}

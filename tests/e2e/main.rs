@@ -1,0 +1,5 @@
+//! End-to-end tests: the CLI on committed datasets, bitwise regeneration, and bad input.
+
+mod bad_input;
+mod datasets;
+mod demo;

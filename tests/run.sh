@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Builds everything and runs every test: formatting, lints, Rust unit and end-to-end tests,
+# and the Python harness (in a git-ignored .venv with pinned requirements).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+echo "== cargo fmt --check"
+cargo fmt --all --check
+
+echo "== cargo clippy (warnings are errors)"
+cargo clippy --workspace --all-targets --release --locked -- -D warnings
+
+echo "== cargo build --release"
+cargo build --workspace --release --locked
+export CAPTURE_SOLVER_BIN="$PWD/target/release/capture-solver"
+
+echo "== cargo test"
+cargo test --workspace --release --locked
+
+echo "== python harness"
+PY="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -r python-harness/requirements.txt
+.venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e python-harness
+.venv/bin/python -m pytest python-harness/tests -q
