@@ -16,6 +16,8 @@ fn fails_with(args: &[&str], needles: &[&str]) {
     }
 }
 
+// Scratch paths are ASCII; a non-UTF-8 path would be a broken test setup.
+#[allow(clippy::unwrap_used)]
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }

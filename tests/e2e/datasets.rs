@@ -30,9 +30,10 @@ fn small_walk_regenerates_bitwise_identically() {
 
 #[test]
 fn cmu_driven_scene_reconstructs() {
-    if shared_data().is_none() {
-        panic!("shared data is absent: ../shared/data/cmu-bvh is needed for this test");
-    }
+    assert!(
+        shared_data().is_some(),
+        "shared data is absent: ../shared/data/cmu-bvh is needed for this test"
+    );
     let out = scratch("cmu-walk");
     let config = repo().join("datasets-synthetic/cmu-walk/scene.json");
     let o = run(&[

@@ -6,12 +6,13 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 
 use crate::io::{self, report::Report, write_atomic, write_text_atomic};
-use crate::reconstruct::labelled::{camera_map, reconstruct_labelled, LabelledConfig};
-use crate::reconstruct::metrics::labelled_accuracy;
+use crate::reconstruct::labelled::camera_map;
+use crate::reconstruct::metrics::AccuracyAccumulator;
+use crate::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
 use crate::synthetic::{self, SceneConfig};
 
 /// Runs the demo into `out`.
-pub fn run(out: &Path, config: Option<&Path>) -> Result<()> {
+pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     let start = Instant::now();
     let (cfg, bvh) = match config {
         Some(path) => super::load_scene(path)?,
@@ -24,20 +25,17 @@ pub fn run(out: &Path, config: Option<&Path>) -> Result<()> {
     bar.finish_and_clear();
     super::write_scene(out, &scene)?;
 
-    let bar = super::spinner("triangulating labelled centroids");
-    let t = Instant::now();
-    let (points, rec) = reconstruct_labelled(
-        &scene.rig,
-        &scene.info,
-        &scene.frames,
-        &LabelledConfig::default(),
-    )?;
-    let rec_secs = t.elapsed().as_secs_f64();
-    bar.finish_and_clear();
-    write_atomic(&out.join("points.csv"), |w| {
-        io::points::write_points_csv(w, &points, &scene.info.labels, &scene.info.cameras)
-    })?;
-
+    let mode = if labelled {
+        Mode::Labelled
+    } else {
+        Mode::Unlabelled
+    };
+    let bar = super::spinner("reconstructing");
+    let rconfig = ReconstructConfig {
+        mode,
+        ..ReconstructConfig::default()
+    }
+    .with_sigma(cfg.noise.centroid_sigma_px);
     let projectors: Vec<_> = scene
         .rig
         .cameras
@@ -45,14 +43,28 @@ pub fn run(out: &Path, config: Option<&Path>) -> Result<()> {
         .map(calibration::Camera::projector)
         .collect();
     let camera_of = camera_map(&scene.rig, &scene.info)?;
-    let acc = labelled_accuracy(
-        &projectors,
-        &camera_of,
-        &scene.frames,
-        &points,
-        |f| scene.truth_at(f),
-        cfg.noise.centroid_sigma_px,
-    );
+    let mut accuracy = AccuracyAccumulator::new(projectors, camera_of, cfg.noise.centroid_sigma_px);
+    let mut points = Vec::with_capacity(scene.frames.len());
+    let mut frames = scene.frames.iter();
+    let t = Instant::now();
+    let rec = reconstruct_stream(
+        &scene.rig,
+        &scene.info,
+        || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
+        &rconfig,
+        |f, p| {
+            accuracy.add(f, &p, scene.truth_at(f.frame as usize));
+            points.push(p);
+            Ok(())
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let rec_secs = t.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let acc = accuracy.finish();
+    write_atomic(&out.join("points.csv"), |w| {
+        io::points::write_points_csv(w, &points, &scene.info.labels, &scene.info.cameras)
+    })?;
 
     let mut report = Report::new();
     report.input.frames = Some(scene.frames.len());
@@ -62,6 +74,7 @@ pub fn run(out: &Path, config: Option<&Path>) -> Result<()> {
     report.reconstruction.rmse_mm = acc.rmse_mm;
     report.reconstruction.crlb_mm = acc.crlb_mm;
     report.reconstruction.recall = acc.recall;
+    report.reconstruction.ghost_rate = acc.ghost_rate;
     report.reconstruction.mean_residual_px = rec.mean_residual_px();
     report.reconstruction.frames_per_second = Some(scene.frames.len() as f64 / rec_secs.max(1e-9));
     report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
@@ -100,9 +113,11 @@ pub fn run(out: &Path, config: Option<&Path>) -> Result<()> {
         "  {:<16} {:<58} {:>7.2}s",
         "reconstruction",
         format!(
-            "labelled DLT: {} points, recall {} %, {:.0} frames/s",
-            rec.points,
+            "{}: {} points, recall {} %, ghosts {} %, {:.0} frames/s",
+            if labelled { "labelled" } else { "unlabelled" },
+            rec.points(),
             fmt(acc.recall.map(|r| r * 100.0), 2),
+            fmt(acc.ghost_rate.map(|r| r * 100.0), 2),
             scene.frames.len() as f64 / rec_secs.max(1e-9)
         ),
         rec_secs

@@ -11,7 +11,8 @@ use clap::{Parser, Subcommand};
 use glam::{DVec2, DVec3};
 
 use crate::io::{self, centroids, write_atomic, write_text_atomic};
-use crate::reconstruct::labelled::{camera_map, reconstruct_labelled, LabelledConfig};
+use crate::reconstruct::labelled::camera_map;
+use crate::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
 use crate::synthetic::{self, MotionConfig, SceneConfig};
 
 /// Optical marker motion capture: calibration, reconstruction, tracking, solving, export.
@@ -32,6 +33,9 @@ enum Command {
         /// Use this scene instead of the embedded default.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Triangulate by the centroids' true labels instead of unlabelled correspondence.
+        #[arg(long)]
+        labelled: bool,
     },
     /// Generates a synthetic capture (rig, centroids, ground truth) from a scene config.
     Synth {
@@ -56,6 +60,13 @@ enum Command {
         /// Fewest cameras per point.
         #[arg(long, default_value_t = 2)]
         min_cameras: usize,
+        /// `labelled` uses the centroids' labels; `unlabelled` finds correspondences;
+        /// `auto` picks labelled when most centroids carry a label.
+        #[arg(long, default_value = "auto")]
+        mode: String,
+        /// Expected centroid noise, pixels.
+        #[arg(long, default_value_t = 0.2)]
+        sigma_px: f64,
     },
     /// Projects world points (CSV `x_m,y_m,z_m`) into every camera of a rig.
     Project {
@@ -138,14 +149,20 @@ enum CentroidCommand {
 pub fn run() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Demo { out, config } => demo::run(&out, config.as_deref()),
+        Command::Demo {
+            out,
+            config,
+            labelled,
+        } => demo::run(&out, config.as_deref(), labelled),
         Command::Synth { config, out } => synth(&config, &out),
         Command::Reconstruct {
             rig,
             centroids,
             out,
             min_cameras,
-        } => reconstruct(&rig, &centroids, &out, min_cameras),
+            mode,
+            sigma_px,
+        } => reconstruct(&rig, &centroids, &out, min_cameras, &mode, sigma_px),
         Command::Project { rig, points, out } => project(&rig, &points, &out),
         Command::Unproject { rig, pixels, out } => unproject(&rig, &pixels, &out),
         Command::Rig { command } => match command {
@@ -237,28 +254,84 @@ fn synth(config: &Path, out: &Path) -> Result<()> {
     Ok(())
 }
 
-fn reconstruct(rig_path: &Path, take: &Path, out: &Path, min_cameras: usize) -> Result<()> {
+fn reconstruct(
+    rig_path: &Path,
+    take: &Path,
+    out: &Path,
+    min_cameras: usize,
+    mode: &str,
+    sigma_px: f64,
+) -> Result<()> {
     let rig = load_rig(rig_path)?;
-    let file = std::fs::File::open(take).with_context(|| format!("opening {}", take.display()))?;
     let what = take.display().to_string();
-    let (info, frames) = centroids::read_all(BufReader::new(file), &what)?;
+    let open = || -> Result<centroids::CentroidReader<BufReader<std::fs::File>>> {
+        let file = std::fs::File::open(take).with_context(|| format!("opening {what}"))?;
+        Ok(centroids::CentroidReader::new(BufReader::new(file), &what)?)
+    };
+    let mut reader = open()?;
+    let info = reader.info().clone();
     camera_map(&rig, &info).with_context(|| format!("{what} against {}", rig_path.display()))?;
-    let bar = spinner("triangulating");
-    let config = LabelledConfig { min_cameras };
-    let (points, report) = reconstruct_labelled(&rig, &info, &frames, &config)?;
-    bar.finish_and_clear();
+    let mode = match mode {
+        "labelled" => Mode::Labelled,
+        "unlabelled" => Mode::Unlabelled,
+        "auto" => {
+            // Decide from the first frames that have centroids.
+            let mut probe = open()?;
+            let (mut labelled, mut total) = (0usize, 0usize);
+            while total < 10_000 {
+                let Some(f) = probe.next_frame()? else { break };
+                total += f.centroids.len();
+                labelled += f.centroids.iter().filter(|c| c.label.is_some()).count();
+            }
+            if labelled * 2 > total {
+                Mode::Labelled
+            } else {
+                Mode::Unlabelled
+            }
+        }
+        other => bail!("--mode must be labelled, unlabelled or auto, got {other:?}"),
+    };
+    let mut config = ReconstructConfig {
+        mode,
+        ..ReconstructConfig::default()
+    }
+    .with_sigma(sigma_px);
+    config.triangulation.min_cameras = min_cameras;
+    config.unlabelled.triangulation.min_cameras = min_cameras;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let bar = spinner("reconstructing");
+    let mut report = None;
+    let mut failure: Option<anyhow::Error> = None;
     write_atomic(&out.join("points.csv"), |w| {
-        io::points::write_points_csv(w, &points, &info.labels, &info.cameras)
-    })?;
+        let mut csv = io::points::PointsCsvWriter::new(w, &info.labels, &info.cameras)?;
+        let r = reconstruct_stream(
+            &rig,
+            &info,
+            || reader.next_frame().map_err(anyhow::Error::from),
+            &config,
+            |_, p| csv.write_frame(&p).map_err(anyhow::Error::from),
+        );
+        match r {
+            Ok(r) => report = Some(r),
+            Err(e) => {
+                let msg = e.to_string();
+                failure = Some(anyhow::anyhow!(msg.clone()));
+                return Err(std::io::Error::other(msg));
+            }
+        }
+        Ok(())
+    })
+    .map_err(|e| failure.take().unwrap_or_else(|| e.into()))?;
+    bar.finish_and_clear();
+    let report = report.unwrap_or_default();
     println!(
-        "{} frames, {} points, mean residual {} px; rejected {:?}",
+        "{} frames, {} points ({:?}), mean residual {} px",
         report.frames,
-        report.points,
+        report.points(),
+        mode,
         report
             .mean_residual_px()
             .map_or("-".into(), |r| format!("{r:.3}")),
-        report.rejected
     );
     Ok(())
 }

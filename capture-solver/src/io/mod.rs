@@ -10,8 +10,10 @@ pub mod axes;
 pub mod bvh;
 pub mod centroids;
 pub mod npy;
+pub mod openpose;
 pub mod points;
 pub mod report;
+pub mod trc;
 pub mod truth;
 
 use std::io::Write;

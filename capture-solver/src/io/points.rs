@@ -1,46 +1,79 @@
 //! Reconstructed 3D points as CSV (`points.csv`): one row per point per frame.
 //!
-//! Columns: `frame,label,x_m,y_m,z_m,cameras,mean_residual_px` where `label` is the marker
-//! name (empty for an unlabelled point) and `cameras` the `;`-separated names of the cameras
-//! used. Values are printed with Rust's shortest round-trip formatting.
+//! Columns: `frame,label,x_m,y_m,z_m,sigma_mm,cameras,residuals_px` where `label` is the
+//! marker name (empty for an unlabelled point), `sigma_mm` the RMS 1-σ uncertainty
+//! `sqrt(trace Σ)` from the triangulation's covariance, `cameras` the `;`-separated names of
+//! the cameras used and `residuals_px` their reprojection residuals in the same order.
+//! Values are printed with Rust's shortest round-trip formatting.
 
 use std::io::Write;
 
 use crate::reconstruct::labelled::PointFrame;
 
-/// Writes the header and every point of `frames`.
-pub fn write_points_csv<W: Write>(
-    mut w: W,
-    frames: &[PointFrame],
-    labels: &[String],
-    cameras: &[String],
-) -> std::io::Result<()> {
-    writeln!(w, "frame,label,x_m,y_m,z_m,cameras,mean_residual_px")?;
-    for f in frames {
+/// Streams point frames into CSV.
+pub struct PointsCsvWriter<'a, W: Write> {
+    out: W,
+    labels: &'a [String],
+    cameras: &'a [String],
+}
+
+impl<'a, W: Write> PointsCsvWriter<'a, W> {
+    /// Writes the header.
+    pub fn new(mut out: W, labels: &'a [String], cameras: &'a [String]) -> std::io::Result<Self> {
+        writeln!(out, "frame,label,x_m,y_m,z_m,sigma_mm,cameras,residuals_px")?;
+        Ok(Self {
+            out,
+            labels,
+            cameras,
+        })
+    }
+
+    /// Writes every point of a frame.
+    pub fn write_frame(&mut self, f: &PointFrame) -> std::io::Result<()> {
         for i in 0..f.len() {
             let label = f.labels[i]
-                .and_then(|l| labels.get(l as usize))
+                .and_then(|l| self.labels.get(l as usize))
                 .map_or("", String::as_str);
             let p = f.positions_m[i];
-            let (cams, _) = f.observations(i);
+            let (cams, res) = f.observations(i);
             let names: Vec<&str> = cams
                 .iter()
-                .map(|c| cameras.get(usize::from(*c)).map_or("?", String::as_str))
+                .map(|c| {
+                    self.cameras
+                        .get(usize::from(*c))
+                        .map_or("?", String::as_str)
+                })
                 .collect();
-            let res = f
-                .mean_residual_px(i)
-                .map(|r| r.to_string())
+            let res: Vec<String> = res.iter().map(ToString::to_string).collect();
+            let sigma = f
+                .sigma_m(i)
+                .map(|s| (s * 1e3).to_string())
                 .unwrap_or_default();
             writeln!(
-                w,
-                "{},{label},{},{},{},{},{res}",
+                self.out,
+                "{},{label},{},{},{},{sigma},{},{}",
                 f.frame,
                 p.x,
                 p.y,
                 p.z,
-                names.join(";")
+                names.join(";"),
+                res.join(";")
             )?;
         }
+        Ok(())
+    }
+}
+
+/// Writes the header and every point of `frames`.
+pub fn write_points_csv<W: Write>(
+    w: W,
+    frames: &[PointFrame],
+    labels: &[String],
+    cameras: &[String],
+) -> std::io::Result<()> {
+    let mut csv = PointsCsvWriter::new(w, labels, cameras)?;
+    for f in frames {
+        csv.write_frame(f)?;
     }
     Ok(())
 }

@@ -8,36 +8,11 @@ use glam::DVec3;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use super::triangulate::{residuals_px, triangulate_dlt, Observation, Rejection};
+use super::triangulate::{
+    triangulate_robust, Observation, Rejection, Triangulated, TriangulationConfig,
+};
 use super::ReconstructError;
 use crate::take::{CentroidFrame, TakeInfo};
-
-/// Options of labelled reconstruction.
-#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct LabelledConfig {
-    /// Fewest cameras a point needs.
-    pub min_cameras: usize,
-}
-
-impl Default for LabelledConfig {
-    fn default() -> Self {
-        Self { min_cameras: 2 }
-    }
-}
-
-impl LabelledConfig {
-    /// Checks ranges.
-    pub fn validate(&self) -> Result<(), ReconstructError> {
-        if self.min_cameras < 2 {
-            return Err(ReconstructError::Config {
-                field: "min_cameras",
-                what: format!("must be at least 2, got {}", self.min_cameras),
-            });
-        }
-        Ok(())
-    }
-}
 
 /// The 3D points of one frame, structure-of-arrays; point `i`'s observations are
 /// `obs_start[i]..obs_start[i + 1]` of the `obs_*` arrays.
@@ -51,10 +26,14 @@ pub struct PointFrame {
     pub positions_m: Vec<DVec3>,
     /// Offsets into the observation arrays; length points + 1.
     pub obs_start: Vec<u32>,
-    /// Camera of each observation used.
+    /// Take camera id of each observation used.
     pub obs_camera: Vec<u16>,
+    /// Index of each observation's centroid within its camera's list in the frame.
+    pub obs_centroid: Vec<u32>,
     /// Reprojection residual of each observation, pixels.
     pub obs_residual_px: Vec<f32>,
+    /// Covariance of each point, upper triangle `xx, xy, xz, yy, yz, zz`, m².
+    pub covariance_m2: Vec<[f64; 6]>,
 }
 
 impl PointFrame {
@@ -86,22 +65,49 @@ impl PointFrame {
         (!r.is_empty()).then(|| r.iter().map(|x| f64::from(*x)).sum::<f64>() / r.len() as f64)
     }
 
-    fn push(
-        &mut self,
-        label: Option<u32>,
-        position_m: DVec3,
-        cameras: &[usize],
-        residuals: &[f64],
-    ) {
+    /// An empty frame.
+    pub fn new(frame: u32) -> Self {
+        Self {
+            frame,
+            obs_start: vec![0],
+            ..Self::default()
+        }
+    }
+
+    /// RMS 1-σ position uncertainty of point `i`, `sqrt(trace Σ)`, metres.
+    pub fn sigma_m(&self, i: usize) -> Option<f64> {
+        self.covariance_m2
+            .get(i)
+            .map(|c| (c[0] + c[3] + c[5]).max(0.0).sqrt())
+    }
+
+    /// Appends a triangulated point; `provenance[k]` is the (take camera id, index in that
+    /// camera's centroid list) of the `k`-th observation given to the triangulation.
+    pub fn push(&mut self, label: Option<u32>, t: &Triangulated, provenance: &[(usize, usize)]) {
         if self.obs_start.is_empty() {
             self.obs_start.push(0);
         }
         self.labels.push(label);
-        self.positions_m.push(position_m);
-        self.obs_camera.extend(cameras.iter().map(|c| *c as u16));
-        self.obs_residual_px
-            .extend(residuals.iter().map(|r| *r as f32));
+        self.positions_m.push(t.point);
+        for (&i, r) in t.inliers.iter().zip(&t.residuals_px) {
+            let (camera, centroid) = provenance
+                .get(i)
+                .copied()
+                .unwrap_or((usize::MAX, usize::MAX));
+            self.obs_camera.push(camera as u16);
+            self.obs_centroid.push(centroid as u32);
+            self.obs_residual_px.push(*r as f32);
+        }
         self.obs_start.push(self.obs_camera.len() as u32);
+        let c = &t.covariance_m2;
+        self.covariance_m2.push([
+            c[(0, 0)],
+            c[(0, 1)],
+            c[(0, 2)],
+            c[(1, 1)],
+            c[(1, 2)],
+            c[(2, 2)],
+        ]);
     }
 }
 
@@ -116,13 +122,17 @@ pub struct LabelledReport {
     pub rejected: BTreeMap<Rejection, usize>,
     /// Sum of per-point mean residuals (for the mean), pixels.
     pub residual_sum_px: f64,
+    /// Views dropped as outliers.
+    pub outlier_views: usize,
 }
 
 impl LabelledReport {
-    fn merge(mut self, other: Self) -> Self {
+    /// Adds another report's counts.
+    pub fn merge(mut self, other: Self) -> Self {
         self.frames += other.frames;
         self.points += other.points;
         self.residual_sum_px += other.residual_sum_px;
+        self.outlier_views += other.outlier_views;
         for (k, v) in other.rejected {
             *self.rejected.entry(k).or_default() += v;
         }
@@ -146,49 +156,50 @@ pub fn camera_map(rig: &CameraRig, info: &TakeInfo) -> Result<Vec<usize>, Recons
         .collect()
 }
 
-/// Reconstructs one frame.
+/// Reconstructs one frame: every label seen by enough cameras becomes one point, robustly
+/// triangulated (see [`triangulate_robust`]).
 pub fn reconstruct_frame(
     projectors: &[Projector],
     camera_of: &[usize],
     frame: &CentroidFrame,
-    config: &LabelledConfig,
+    config: &TriangulationConfig,
 ) -> (PointFrame, LabelledReport) {
-    let mut by_label: BTreeMap<u32, Vec<Observation>> = BTreeMap::new();
+    // (label, observation, (take camera, index in its list)), sorted by label then camera.
+    let mut all: Vec<(u32, Observation, (usize, usize))> = Vec::new();
     for (take_cam, &rig_cam) in camera_of.iter().enumerate() {
-        for c in frame.camera(take_cam) {
+        for (k, c) in frame.camera(take_cam).iter().enumerate() {
             if let Some(label) = c.label {
-                by_label.entry(label).or_default().push(Observation {
-                    camera: rig_cam,
-                    px: glam::DVec2::new(c.x_px, c.y_px),
-                });
+                all.push((
+                    label,
+                    Observation {
+                        camera: rig_cam,
+                        px: glam::DVec2::new(c.x_px, c.y_px),
+                    },
+                    (take_cam, k),
+                ));
             }
         }
     }
-    let mut out = PointFrame {
-        frame: frame.frame,
-        obs_start: vec![0],
-        ..PointFrame::default()
-    };
+    all.sort_by_key(|(l, o, _)| (*l, o.camera));
+    let mut out = PointFrame::new(frame.frame);
     let mut report = LabelledReport {
         frames: 1,
         ..LabelledReport::default()
     };
-    for (label, obs) in by_label {
-        let result = if obs.len() < config.min_cameras {
-            Err(Rejection::TooFewViews)
-        } else {
-            triangulate_dlt(projectors, &obs)
-        };
-        match result {
-            Ok(point) => {
-                let res: Vec<f64> = residuals_px(projectors, &obs, point)
-                    .into_iter()
-                    .map(|r| r.unwrap_or(f64::NAN))
-                    .collect();
-                let cams: Vec<usize> = obs.iter().map(|o| o.camera).collect();
-                out.push(Some(label), point, &cams, &res);
+    let mut obs: Vec<Observation> = Vec::new();
+    let mut idx: Vec<(usize, usize)> = Vec::new();
+    for group in all.chunk_by(|a, b| a.0 == b.0) {
+        obs.clear();
+        idx.clear();
+        obs.extend(group.iter().map(|g| g.1));
+        idx.extend(group.iter().map(|g| g.2));
+        match triangulate_robust(projectors, &obs, config) {
+            Ok(t) => {
                 report.points += 1;
-                report.residual_sum_px += res.iter().sum::<f64>() / res.len() as f64;
+                report.residual_sum_px +=
+                    t.residuals_px.iter().sum::<f64>() / t.residuals_px.len() as f64;
+                report.outlier_views += obs.len() - t.inliers.len();
+                out.push(Some(group[0].0), &t, &idx);
             }
             Err(why) => *report.rejected.entry(why).or_default() += 1,
         }
@@ -202,7 +213,7 @@ pub fn reconstruct_labelled(
     rig: &CameraRig,
     info: &TakeInfo,
     frames: &[CentroidFrame],
-    config: &LabelledConfig,
+    config: &TriangulationConfig,
 ) -> Result<(Vec<PointFrame>, LabelledReport), ReconstructError> {
     config.validate()?;
     let camera_of = camera_map(rig, info)?;

@@ -11,7 +11,9 @@
 pub mod crlb;
 pub mod labelled;
 pub mod metrics;
+pub mod pipeline;
 pub mod triangulate;
+pub mod unlabelled;
 
 /// Errors of the reconstruct module family (per-frame failures are data, not errors).
 #[derive(Debug, thiserror::Error)]

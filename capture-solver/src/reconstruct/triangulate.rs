@@ -25,6 +25,10 @@ pub enum Rejection {
     Degenerate,
     /// The solution lies behind one of the cameras that saw it.
     BehindCamera,
+    /// The rays meet at too small an angle for a stable depth.
+    SmallRayAngle,
+    /// No subset of at least `min_cameras` views agrees within the residual gate.
+    NoConsensus,
 }
 
 /// Linear triangulation (DLT) in undistorted normalized coordinates.
@@ -84,6 +88,328 @@ pub fn triangulate_dlt(projectors: &[Projector], obs: &[Observation]) -> Result<
     Ok(point)
 }
 
+/// Options of robust triangulation.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TriangulationConfig {
+    /// Fewest cameras a point needs.
+    pub min_cameras: usize,
+    /// Expected centroid noise per axis, pixels (scales the covariance).
+    pub centroid_sigma_px: f64,
+    /// A view whose reprojection residual exceeds this is an outlier, pixels.
+    pub gate_px: f64,
+    /// Smallest angle between the most divergent pair of rays, degrees.
+    pub min_ray_angle_deg: f64,
+    /// Gauss–Newton iterations at most.
+    pub max_iterations: usize,
+}
+
+impl Default for TriangulationConfig {
+    fn default() -> Self {
+        Self {
+            min_cameras: 2,
+            centroid_sigma_px: 0.2,
+            gate_px: 1.0,
+            min_ray_angle_deg: 2.0,
+            max_iterations: 10,
+        }
+    }
+}
+
+impl TriangulationConfig {
+    /// Checks ranges, naming the field at fault.
+    pub fn validate(&self) -> Result<(), super::ReconstructError> {
+        let bad = |field, what: String| Err(super::ReconstructError::Config { field, what });
+        if self.min_cameras < 2 {
+            return bad(
+                "min_cameras",
+                format!("must be at least 2, got {}", self.min_cameras),
+            );
+        }
+        if !(self.centroid_sigma_px.is_finite() && self.centroid_sigma_px > 0.0) {
+            return bad(
+                "centroid_sigma_px",
+                format!("must be positive, got {}", self.centroid_sigma_px),
+            );
+        }
+        if !(self.gate_px.is_finite() && self.gate_px > 0.0) {
+            return bad("gate_px", format!("must be positive, got {}", self.gate_px));
+        }
+        if !(self.min_ray_angle_deg.is_finite() && (0.0..90.0).contains(&self.min_ray_angle_deg)) {
+            return bad(
+                "min_ray_angle_deg",
+                format!("must be in [0, 90), got {}", self.min_ray_angle_deg),
+            );
+        }
+        if self.max_iterations == 0 {
+            return bad("max_iterations", "must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// A robustly triangulated point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Triangulated {
+    /// Position, metres, world.
+    pub point: DVec3,
+    /// Indices (into the observations given) of the views used.
+    pub inliers: Vec<usize>,
+    /// Reprojection residual of each inlier, pixels.
+    pub residuals_px: Vec<f64>,
+    /// `σ² (JᵀJ)⁻¹` at the solution, m².
+    pub covariance_m2: Matrix3<f64>,
+    /// Gauss–Newton iterations of the last refinement.
+    pub iterations: usize,
+}
+
+/// Gauss–Newton refinement of `x0` on the reprojection error through the full camera model:
+/// minimises `Σ_c ‖π_c(X) − u_c‖²` over the observations `obs[i]` for `i` in `use_obs`.
+/// A step that raises the cost is halved (up to 8 times). Stops when a step is below
+/// 1e-9 m. Returns the point, `JᵀJ` at it and the iterations, or `None` when the normal
+/// matrix is singular or the point falls behind a camera.
+pub fn refine_gauss_newton(
+    projectors: &[Projector],
+    obs: &[Observation],
+    use_obs: &[usize],
+    x0: DVec3,
+    max_iterations: usize,
+) -> Option<(DVec3, Matrix3<f64>, usize)> {
+    let cost_at = |x: DVec3| -> Option<f64> {
+        let mut c = 0.0;
+        for &i in use_obs {
+            let o = obs.get(i)?;
+            let px = projectors.get(o.camera)?.project(x)?;
+            c += (px - o.px).length_squared();
+        }
+        Some(c)
+    };
+    let mut x = x0;
+    let mut cost = cost_at(x)?;
+    let mut jtj = Matrix3::<f64>::zeros();
+    for iteration in 1..=max_iterations {
+        jtj = Matrix3::zeros();
+        let mut jtr = Vector3::<f64>::zeros();
+        for &i in use_obs {
+            let o = obs.get(i)?;
+            let (px, j) = projectors.get(o.camera)?.project_with_point_jacobian(x)?;
+            let r = px - o.px;
+            jtj += j.transpose() * j;
+            jtr += j.transpose() * nalgebra::Vector2::new(r.x, r.y);
+        }
+        let delta = jtj.cholesky()?.solve(&(-jtr));
+        let mut step = DVec3::new(delta.x, delta.y, delta.z);
+        let mut accepted = false;
+        for _ in 0..8 {
+            if let Some(c) = cost_at(x + step) {
+                if c <= cost {
+                    x += step;
+                    cost = c;
+                    accepted = true;
+                    break;
+                }
+            }
+            step *= 0.5;
+        }
+        if !accepted || step.length() < 1e-9 {
+            return Some((x, jtj, iteration));
+        }
+    }
+    Some((x, jtj, max_iterations))
+}
+
+fn residual(projectors: &[Projector], o: &Observation, x: DVec3) -> f64 {
+    projectors
+        .get(o.camera)
+        .and_then(|p| p.project(x))
+        .map_or(f64::INFINITY, |px| (px - o.px).length())
+}
+
+/// Largest angle between the rays from the cameras of `use_obs` to `x`, radians.
+fn max_ray_angle(
+    projectors: &[Projector],
+    obs: &[Observation],
+    use_obs: &[usize],
+    x: DVec3,
+) -> f64 {
+    let dirs: Vec<DVec3> = use_obs
+        .iter()
+        .filter_map(|&i| obs.get(i))
+        .filter_map(|o| projectors.get(o.camera))
+        .filter_map(|p| (x - p.center_in_world()).try_normalize())
+        .collect();
+    let mut best = 0.0_f64;
+    for (k, a) in dirs.iter().enumerate() {
+        for b in &dirs[k + 1..] {
+            best = best.max(a.dot(*b).clamp(-1.0, 1.0).acos());
+        }
+    }
+    best
+}
+
+fn fit(
+    projectors: &[Projector],
+    obs: &[Observation],
+    use_obs: &[usize],
+    x0: Option<DVec3>,
+    config: &TriangulationConfig,
+) -> Result<(DVec3, Matrix3<f64>, usize), Rejection> {
+    let x0 = if let Some(x) = x0 {
+        x
+    } else {
+        let sub: Vec<Observation> = use_obs
+            .iter()
+            .filter_map(|&i| obs.get(i).copied())
+            .collect();
+        triangulate_dlt(projectors, &sub)?
+    };
+    refine_gauss_newton(projectors, obs, use_obs, x0, config.max_iterations)
+        .ok_or(Rejection::Degenerate)
+}
+
+/// Robust triangulation: DLT, then Gauss–Newton on the reprojection error (the maximum
+/// likelihood estimate under Gaussian centroid noise), with outlier views removed.
+///
+/// Outliers: while the worst view's residual exceeds `gate_px`, it is dropped and the point
+/// refitted. If no consistent set remains, a RANSAC-style search over camera pairs — at most
+/// `4n` pairs for `n` views, so the work grows linearly, not combinatorially — picks the pair
+/// whose two-view point has the most views within the gate. Dropped views that agree with the
+/// final point are taken back. Returns the point with its inliers, residuals and covariance
+/// `σ² (JᵀJ)⁻¹`, or the reason it was rejected.
+pub fn triangulate_robust(
+    projectors: &[Projector],
+    obs: &[Observation],
+    config: &TriangulationConfig,
+) -> Result<Triangulated, Rejection> {
+    if obs.len() < config.min_cameras.max(2) {
+        return Err(Rejection::TooFewViews);
+    }
+    let mut inliers: Vec<usize> = (0..obs.len()).collect();
+    let (mut x, mut jtj, mut iterations) = fit(projectors, obs, &inliers, None, config)?;
+    loop {
+        let (worst, worst_res) = inliers
+            .iter()
+            .enumerate()
+            .map(|(k, &i)| (k, residual(projectors, &obs[i], x)))
+            .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
+        if worst_res <= config.gate_px {
+            break;
+        }
+        if inliers.len() <= config.min_cameras.max(2) {
+            let (px, pj, pi, pin) = ransac_pairs(projectors, obs, config)?;
+            x = px;
+            jtj = pj;
+            iterations = pi;
+            inliers = pin;
+            break;
+        }
+        inliers.remove(worst);
+        (x, jtj, iterations) = fit(projectors, obs, &inliers, Some(x), config)
+            .or_else(|_| fit(projectors, obs, &inliers, None, config))?;
+    }
+    // Take back views that agree with the final point.
+    if inliers.len() < obs.len() {
+        let back: Vec<usize> = (0..obs.len())
+            .filter(|i| !inliers.contains(i) && residual(projectors, &obs[*i], x) <= config.gate_px)
+            .collect();
+        if !back.is_empty() {
+            inliers.extend(back);
+            inliers.sort_unstable();
+            let refit = fit(projectors, obs, &inliers, Some(x), config)?;
+            (x, jtj, iterations) = refit;
+            inliers.retain(|&i| residual(projectors, &obs[i], x) <= config.gate_px);
+            if inliers.len() < config.min_cameras.max(2) {
+                return Err(Rejection::NoConsensus);
+            }
+        }
+    }
+    for &i in &inliers {
+        if projectors
+            .get(obs[i].camera)
+            .is_none_or(|p| p.to_camera(x).z <= 0.0)
+        {
+            return Err(Rejection::BehindCamera);
+        }
+    }
+    if max_ray_angle(projectors, obs, &inliers, x) < config.min_ray_angle_deg.to_radians() {
+        return Err(Rejection::SmallRayAngle);
+    }
+    let covariance_m2 =
+        jtj.try_inverse().ok_or(Rejection::Degenerate)? * config.centroid_sigma_px.powi(2);
+    let residuals_px = inliers
+        .iter()
+        .map(|&i| residual(projectors, &obs[i], x))
+        .collect();
+    Ok(Triangulated {
+        point: x,
+        inliers,
+        residuals_px,
+        covariance_m2,
+        iterations,
+    })
+}
+
+type Fit = (DVec3, Matrix3<f64>, usize, Vec<usize>);
+
+fn ransac_pairs(
+    projectors: &[Projector],
+    obs: &[Observation],
+    config: &TriangulationConfig,
+) -> Result<Fit, Rejection> {
+    let n = obs.len();
+    let mut pairs: Vec<(usize, usize)> = Vec::new();
+    if n * (n - 1) / 2 <= 4 * n {
+        for a in 0..n {
+            for b in a + 1..n {
+                pairs.push((a, b));
+            }
+        }
+    } else {
+        for k in 1..=4 {
+            for a in 0..n {
+                pairs.push((a, (a + k) % n));
+            }
+        }
+    }
+    let mut best: Option<(usize, f64, Vec<usize>)> = None;
+    for (a, b) in pairs {
+        let Ok(x) = triangulate_dlt(projectors, &[obs[a], obs[b]]) else {
+            continue;
+        };
+        let mut set = Vec::new();
+        let mut sum = 0.0;
+        for (i, o) in obs.iter().enumerate() {
+            let r = residual(projectors, o, x);
+            if r <= config.gate_px * 2.0 {
+                set.push(i);
+                sum += r;
+            }
+        }
+        let better = match &best {
+            None => true,
+            Some((count, s, _)) => set.len() > *count || (set.len() == *count && sum < *s),
+        };
+        if better {
+            best = Some((set.len(), sum, set));
+        }
+    }
+    let Some((count, _, set)) = best else {
+        return Err(Rejection::NoConsensus);
+    };
+    if count < config.min_cameras.max(2) {
+        return Err(Rejection::NoConsensus);
+    }
+    let (x, jtj, it) = fit(projectors, obs, &set, None, config)?;
+    let inliers: Vec<usize> = (0..n)
+        .filter(|&i| residual(projectors, &obs[i], x) <= config.gate_px)
+        .collect();
+    if inliers.len() < config.min_cameras.max(2) {
+        return Err(Rejection::NoConsensus);
+    }
+    let (x, jtj2, it2) = fit(projectors, obs, &inliers, Some(x), config).unwrap_or((x, jtj, it));
+    Ok((x, jtj2, it2, inliers))
+}
+
 /// Reprojection residual of a point in each observing camera, pixels (`None` when the point
 /// is behind that camera).
 pub fn residuals_px(
@@ -137,6 +463,40 @@ mod tests {
             let x = triangulate_dlt(&cams, &obs).expect("triangulates");
             assert!((x - p).length() < 1e-9, "{x} vs {p}");
         }
+    }
+
+    #[test]
+    fn gauss_newton_reaches_the_exact_point_and_rejects_outliers() {
+        let cams = rig();
+        let p = DVec3::new(0.2, 0.1, 1.1);
+        let mut obs: Vec<_> = cams
+            .iter()
+            .enumerate()
+            .filter_map(|(c, cam)| {
+                cam.project_visible(p)
+                    .ok()
+                    .map(|px| Observation { camera: c, px })
+            })
+            .collect();
+        let n = obs.len();
+        let cfg = TriangulationConfig::default();
+        let t = triangulate_robust(&cams, &obs, &cfg).expect("clean");
+        assert!((t.point - p).length() < 1e-10);
+        assert_eq!(t.inliers.len(), n);
+        // Two gross outliers.
+        obs[1].px.x += 30.0;
+        obs[4].px.y -= 7.0;
+        let t = triangulate_robust(&cams, &obs, &cfg).expect("robust");
+        assert!((t.point - p).length() < 1e-9, "{}", t.point - p);
+        assert_eq!(t.inliers.len(), n - 2);
+        assert!(!t.inliers.contains(&1) && !t.inliers.contains(&4));
+        // Half the views wrong in the same way: pairs RANSAC still finds the majority.
+        let mut bad = obs.clone();
+        for o in bad.iter_mut().take(n / 2 - 1) {
+            o.px.x += 12.0;
+        }
+        let t = triangulate_robust(&cams, &bad, &cfg).expect("ransac");
+        assert!((t.point - p).length() < 1e-6, "{}", t.point - p);
     }
 
     #[test]
