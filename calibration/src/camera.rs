@@ -54,6 +54,7 @@ impl Distortion {
 
     /// Distorts normalized coordinates `(x, y)` and returns `(x_d, y_d)` with the 2×2
     /// Jacobian `∂(x_d, y_d)/∂(x, y)`.
+    #[inline]
     pub fn apply(self, xy: DVec2) -> (DVec2, Matrix2<f64>) {
         let Distortion { k1, k2, p1, p2, k3 } = self;
         let (x, y) = (xy.x, xy.y);
@@ -69,6 +70,19 @@ impl Distortion {
         (
             DVec2::new(xd, yd),
             Matrix2::new(dxd_dx, dxd_dy, dyd_dx, dyd_dy),
+        )
+    }
+
+    /// Distorts normalized coordinates `(x, y)` (without the Jacobian).
+    #[inline]
+    pub fn distort(self, xy: DVec2) -> DVec2 {
+        let Distortion { k1, k2, p1, p2, k3 } = self;
+        let (x, y) = (xy.x, xy.y);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        DVec2::new(
+            x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
         )
     }
 
@@ -269,7 +283,7 @@ impl Projector {
     /// Pixel of normalized undistorted coordinates (applies distortion and intrinsics).
     #[inline]
     pub fn pixel_from_normalized(&self, xy: DVec2) -> DVec2 {
-        let (d, _) = self.distortion.apply(xy);
+        let d = self.distortion.distort(xy);
         DVec2::new(
             self.intrinsics.fx * d.x + self.intrinsics.cx,
             self.intrinsics.fy * d.y + self.intrinsics.cy,
@@ -330,13 +344,48 @@ impl Projector {
         }
         let inv_z = 1.0 / p.z;
         let xy = DVec2::new(p.x * inv_z, p.y * inv_z);
-        let (d, dd_dxy) = self.distortion.apply(xy);
+        let (d, dd) = self.distortion.apply(xy);
         let Intrinsics { fx, fy, cx, cy } = self.intrinsics;
         let px = DVec2::new(fx * d.x + cx, fy * d.y + cy);
-        let dxy_dp = Matrix2x3::new(inv_z, 0.0, -xy.x * inv_z, 0.0, inv_z, -xy.y * inv_z);
-        let f = Matrix2::new(fx, 0.0, 0.0, fy);
-        let r = crate::convert::matrix3(self.rotation);
-        Some((px, f * dd_dxy * dxy_dp * r))
+        // ∂(u,v)/∂p_cam = F · ∂d/∂xy · ∂xy/∂p_cam, written out row by row; then · R.
+        let rows = [
+            (fx * dd[(0, 0)], fx * dd[(0, 1)]),
+            (fy * dd[(1, 0)], fy * dd[(1, 1)]),
+        ];
+        let rt = self.rotation.transpose();
+        let mut j = Matrix2x3::zeros();
+        for (r, (a, b)) in rows.into_iter().enumerate() {
+            let in_camera = DVec3::new(a * inv_z, b * inv_z, -(a * xy.x + b * xy.y) * inv_z);
+            // A row of (∂/∂p_cam) · R is Rᵀ applied to that row as a column.
+            let in_world = rt * in_camera;
+            j[(r, 0)] = in_world.x;
+            j[(r, 1)] = in_world.y;
+            j[(r, 2)] = in_world.z;
+        }
+        Some((px, j))
+    }
+
+    /// Projection and the gradients `∇u`, `∇v` of its two pixel coordinates with respect to
+    /// the world point (the rows of [`Projector::project_with_point_jacobian`] as glam
+    /// vectors). `None` when the point is on or behind the image plane.
+    #[inline]
+    pub fn project_with_point_gradients(&self, p_in_world: DVec3) -> Option<(DVec2, DVec3, DVec3)> {
+        let p = self.to_camera(p_in_world);
+        if p.z <= 0.0 || !p.z.is_finite() {
+            return None;
+        }
+        let inv_z = 1.0 / p.z;
+        let xy = DVec2::new(p.x * inv_z, p.y * inv_z);
+        let (d, dd) = self.distortion.apply(xy);
+        let Intrinsics { fx, fy, cx, cy } = self.intrinsics;
+        let px = DVec2::new(fx * d.x + cx, fy * d.y + cy);
+        let rt = self.rotation.transpose();
+        let row = |a: f64, b: f64| rt * DVec3::new(a * inv_z, b * inv_z, -(a * xy.x + b * xy.y) * inv_z);
+        Some((
+            px,
+            row(fx * dd[(0, 0)], fx * dd[(0, 1)]),
+            row(fy * dd[(1, 0)], fy * dd[(1, 1)]),
+        ))
     }
 
     /// Projection and all its Jacobians (point, pose, intrinsics, distortion).
@@ -433,6 +482,26 @@ impl Projector {
         let (d, _) = self.distortion.apply(xy);
         let r = d - target;
         (r.length() < 1e-12 * (1.0 + target.length())).then_some(xy)
+    }
+
+    /// Undistorted normalized coordinates by `iterations` fixed-point steps
+    /// `x ← (x_d − tangential(x)) / radial(x)` from the distorted point: cheap and accurate to
+    /// about `(k1 r²)^(iterations+1)` relative, enough to start an iterative refinement.
+    #[inline]
+    pub fn undistort_approx(&self, px: DVec2, iterations: usize) -> DVec2 {
+        let Intrinsics { fx, fy, cx, cy } = self.intrinsics;
+        let target = DVec2::new((px.x - cx) / fx, (px.y - cy) / fy);
+        let Distortion { k1, k2, p1, p2, k3 } = self.distortion;
+        let mut xy = target;
+        for _ in 0..iterations {
+            let (x, y) = (xy.x, xy.y);
+            let r2 = x * x + y * y;
+            let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+            let tx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+            let ty = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+            xy = DVec2::new((target.x - tx) / radial, (target.y - ty) / radial);
+        }
+        xy
     }
 
     /// Unit ray direction in the world frame through a pixel (see [`Projector::undistort`]).

@@ -1,5 +1,6 @@
 //! The `capture-solver` command line: the only place with paths, `anyhow` and progress bars.
 
+mod bench;
 mod demo;
 
 use std::io::{BufRead, BufReader, Write};
@@ -36,6 +37,21 @@ enum Command {
         /// Triangulate by the centroids' true labels instead of unlabelled correspondence.
         #[arg(long)]
         labelled: bool,
+    },
+    /// Measures the throughput of each stage on seeded synthetic scenes.
+    Bench {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Repeats per figure (the best is kept).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Only this stage (e.g. `reconstruct_labelled`).
+        #[arg(long)]
+        stage: Option<String>,
+        /// Only this camera count.
+        #[arg(long)]
+        cameras: Option<usize>,
     },
     /// Generates a synthetic capture (rig, centroids, ground truth) from a scene config.
     Synth {
@@ -155,6 +171,12 @@ pub fn run() -> Result<()> {
             labelled,
         } => demo::run(&out, config.as_deref(), labelled),
         Command::Synth { config, out } => synth(&config, &out),
+        Command::Bench {
+            json,
+            repeats,
+            stage,
+            cameras,
+        } => bench::run(json, repeats, stage.as_deref(), cameras),
         Command::Reconstruct {
             rig,
             centroids,

@@ -2,17 +2,17 @@
 //!
 //! # The format
 //!
-//! TRC is tab-separated text. Five header lines, then one row per frame:
+//! TRC is tab-separated text. Five header lines, then one row per frame (`⇥` is a tab):
 //!
 //! ```text
-//! PathFileType	4	(X/Y/Z)	walk.trc
-//! DataRate	CameraRate	NumFrames	NumMarkers	Units	OrigDataRate	OrigDataStartFrame	OrigNumFrames
-//! 60	60	2	2	mm	60	1	2
-//! Frame#	Time	RHip			LHip
-//! 		X1	Y1	Z1	X2	Y2	Z2
+//! PathFileType⇥4⇥(X/Y/Z)⇥walk.trc
+//! DataRate⇥CameraRate⇥NumFrames⇥NumMarkers⇥Units⇥OrigDataRate⇥OrigDataStartFrame⇥OrigNumFrames
+//! 60⇥60⇥2⇥2⇥mm⇥60⇥1⇥2
+//! Frame#⇥Time⇥RHip⇥⇥⇥LHip
+//! ⇥⇥X1⇥Y1⇥Z1⇥X2⇥Y2⇥Z2
 //!
-//! 1	0	617.2	1055.3	170.8	639.6	1044.3	-88.9
-//! 2	0.0166667	618.0	1053.2	168.5			
+//! 1⇥0⇥617.2⇥1055.3⇥170.8⇥639.6⇥1044.3⇥-88.9
+//! 2⇥0.0166667⇥618.0⇥1053.2⇥168.5⇥⇥⇥
 //! ```
 //!
 //! * Line 1 starts with `PathFileType`; the rest (version, `(X/Y/Z)`, a file name) is not
@@ -167,16 +167,21 @@ pub fn parse_trc(text: &str, what: &str) -> Result<Trc, IoError> {
         .enumerate()
         .map(|(i, l)| (i + 1, l));
     let mut header = |n: usize, expect: &str| {
-        lines
-            .next()
-            .map(|(_, l)| l)
-            .ok_or_else(|| err(n, format!("the file ends before header line {n} ({expect})")))
+        lines.next().map(|(_, l)| l).ok_or_else(|| {
+            err(
+                n,
+                format!("the file ends before header line {n} ({expect})"),
+            )
+        })
     };
 
     // Line 1.
     let l1 = header(1, "PathFileType")?;
     if l1.split_whitespace().next() != Some("PathFileType") {
-        return Err(err(1, "expected a TRC file starting with 'PathFileType'".into()));
+        return Err(err(
+            1,
+            "expected a TRC file starting with 'PathFileType'".into(),
+        ));
     }
 
     // Lines 2 and 3.
@@ -193,7 +198,12 @@ pub fn parse_trc(text: &str, what: &str) -> Result<Trc, IoError> {
         .parse::<f64>()
         .ok()
         .filter(|r| r.is_finite() && *r > 0.0)
-        .ok_or_else(|| err(3, format!("DataRate '{rate_text}' is not a positive number")))?;
+        .ok_or_else(|| {
+            err(
+                3,
+                format!("DataRate '{rate_text}' is not a positive number"),
+            )
+        })?;
     let num_frames = count_of("NumFrames")?;
     let num_markers = count_of("NumMarkers")?;
     let units_text = value_of("Units")?;
@@ -203,7 +213,10 @@ pub fn parse_trc(text: &str, what: &str) -> Result<Trc, IoError> {
     // Line 4: marker names in every third column from column 3.
     let l4 = cells(header(4, "Frame# Time and marker names")?);
     if l4.first() != Some(&"Frame#") || l4.get(1) != Some(&"Time") {
-        return Err(err(4, "expected 'Frame#' and 'Time' in columns 1 and 2".into()));
+        return Err(err(
+            4,
+            "expected 'Frame#' and 'Time' in columns 1 and 2".into(),
+        ));
     }
     let mut marker_names: Vec<String> = Vec::new();
     for (j, cell) in l4.iter().enumerate().skip(2) {
@@ -225,7 +238,10 @@ pub fn parse_trc(text: &str, what: &str) -> Result<Trc, IoError> {
         } else if !cell.is_empty() {
             return Err(err(
                 4,
-                format!("unexpected '{cell}' in column {} (names sit every third column)", j + 1),
+                format!(
+                    "unexpected '{cell}' in column {} (names sit every third column)",
+                    j + 1
+                ),
             ));
         }
     }
@@ -287,8 +303,12 @@ pub fn parse_trc(text: &str, what: &str) -> Result<Trc, IoError> {
             ));
         }
         let frame_text = row[0];
-        let frame = parse_frame_number(frame_text)
-            .ok_or_else(|| err(n, format!("column 1: frame number '{frame_text}' is invalid")))?;
+        let frame = parse_frame_number(frame_text).ok_or_else(|| {
+            err(
+                n,
+                format!("column 1: frame number '{frame_text}' is invalid"),
+            )
+        })?;
         let time_text = row[1];
         let time = time_text
             .parse::<f64>()
@@ -514,7 +534,9 @@ mod tests {
         }
     }
 
+    /// A small file's content as read from a millimetre file.
     fn small() -> Trc {
+        let mm = |x: f64, y: f64, z: f64| Some(DVec3::new(x, y, z) / 1000.0);
         Trc {
             rate_hz: 100.0,
             units_m_per_unit: 0.001,
@@ -522,11 +544,11 @@ mod tests {
             frame_numbers: vec![1, 2, 3],
             times_secs: vec![0.0, 0.01, 0.02],
             positions: vec![
-                Some(DVec3::new(0.1, 1.2, -0.3)),
-                Some(DVec3::new(0.61724762, 1.05527502, 0.17078198)),
+                mm(100.0, 1200.0, -300.0),
+                mm(617.24762, 1055.27502, 170.78198),
                 None,
-                Some(DVec3::new(-0.0, 1e-9, 123.456)),
-                Some(DVec3::new(0.3, 0.7, 0.9)),
+                mm(-0.0, 1e-6, 123456.0),
+                mm(300.0, 700.0, 900.0),
                 None,
             ],
         }
@@ -549,7 +571,10 @@ mod tests {
         // Row 1: 617.247620 1055.275020 170.781980 (mm, Y up).
         let p = t.at(0, 0).unwrap();
         assert_eq!(p, DVec3::new(617.24762, 1055.27502, 170.78198) / 1000.0);
-        assert!(t.positions.iter().all(Option::is_some), "the walk has no gaps");
+        assert!(
+            t.positions.iter().all(Option::is_some),
+            "the walk has no gaps"
+        );
         // Y up in the file: the pelvis is about a metre up; in our world that is Z.
         assert!((t.at_zup(0, 0).unwrap().z - 1.055).abs() < 1e-3);
         assert_eq!(t.at_zup(0, 0).unwrap(), DVec3::new(p.z, p.x, p.y));
@@ -574,11 +599,23 @@ mod tests {
     fn pose2sim_files_parse() {
         for (file, markers, frames) in [
             ("S00_P00_T01_BalancingTrial_0-100.trc", 21, 100),
-            ("S00_P00_T01_BalancingTrial_0-100_filt_butterworth.trc", 21, 100),
-            ("S00_P00_T01_BalancingTrial_0-100_filt_butterworth_LSTM.trc", 64, 100),
+            (
+                "S00_P00_T01_BalancingTrial_0-100_filt_butterworth.trc",
+                21,
+                100,
+            ),
+            (
+                "S00_P00_T01_BalancingTrial_0-100_filt_butterworth_LSTM.trc",
+                64,
+                100,
+            ),
         ] {
             let (_, t) = read(&format!("{BALANCING}/{file}"));
-            assert_eq!((t.num_markers(), t.num_frames()), (markers, frames), "{file}");
+            assert_eq!(
+                (t.num_markers(), t.num_frames()),
+                (markers, frames),
+                "{file}"
+            );
             assert_eq!((t.rate_hz, t.units_m_per_unit), (60.0, 1.0), "{file}");
             assert_eq!(t.marker_names[0], "RHip");
             assert_eq!(t.marker_names[20], "LWrist");
@@ -589,7 +626,11 @@ mod tests {
         assert_eq!(t.times_secs[0], 0.016666666666666666);
         assert_eq!(
             t.at(0, 0).unwrap(),
-            DVec3::new(-0.06497214796810755, 0.9015045550714222, -1.4005886926185436)
+            DVec3::new(
+                -0.06497214796810755,
+                0.9015045550714222,
+                -1.4005886926185436
+            )
         );
         for (file, frames) in [
             ("S00_P00_T00_StaticTrial_0-12.trc", 12),
@@ -603,16 +644,39 @@ mod tests {
 
     #[test]
     fn round_trip_is_exact() {
-        for units in [TrcUnits::Mm, TrcUnits::M] {
-            let t = small();
+        let mut any_metres = small();
+        any_metres.positions[1] = Some(DVec3::new(1e-9, 0.1 + 0.2, -1.0 / 3.0));
+        for (t, units) in [
+            (small(), TrcUnits::Mm),
+            (small(), TrcUnits::M),
+            (any_metres.clone(), TrcUnits::M),
+        ] {
             let text = write_trc(&t, units);
             let back = parse_trc(&text, "small").unwrap_or_else(|e| panic!("{e}\n{text}"));
             assert_eq!(back.positions, t.positions, "{units:?}");
-            assert_eq!(back.units_m_per_unit, if units == TrcUnits::M { 1.0 } else { 0.001 });
             assert_eq!(
-                (&back.marker_names, &back.frame_numbers, &back.times_secs, back.rate_hz),
+                back.units_m_per_unit,
+                if units == TrcUnits::M { 1.0 } else { 0.001 }
+            );
+            assert_eq!(
+                (
+                    &back.marker_names,
+                    &back.frame_numbers,
+                    &back.times_secs,
+                    back.rate_hz
+                ),
                 (&t.marker_names, &t.frame_numbers, &t.times_secs, t.rate_hz)
             );
+        }
+        // Arbitrary metre values through millimetres: not every double in metres is some
+        // double in mm divided by 1000, so the guarantee there is one ulp.
+        let back = parse_trc(&write_trc(&any_metres, TrcUnits::Mm), "mm").unwrap();
+        for (a, b) in back.positions.iter().zip(&any_metres.positions) {
+            if let (Some(a), Some(b)) = (a, b) {
+                for (x, y) in a.to_array().into_iter().zip(b.to_array()) {
+                    assert!(x == y || x == next_up(y) || x == next_down(y), "{x} vs {y}");
+                }
+            }
         }
         // Real files, written back in their own unit and in the other one.
         for rel in [
@@ -620,7 +684,11 @@ mod tests {
             format!("{BALANCING}/S00_P00_T01_BalancingTrial_0-100.trc"),
         ] {
             let (_, t) = read(&rel);
-            let own = if t.units_m_per_unit == 1.0 { TrcUnits::M } else { TrcUnits::Mm };
+            let own = if t.units_m_per_unit == 1.0 {
+                TrcUnits::M
+            } else {
+                TrcUnits::Mm
+            };
             for units in [own, TrcUnits::M] {
                 let back = parse_trc(&write_trc(&t, units), &rel).unwrap();
                 assert_eq!(back.positions, t.positions, "{rel} {units:?}");
@@ -683,11 +751,23 @@ mod tests {
         check(with(9, &lines[8].replacen('3', "x", 1)), 9, "frame number");
         check(with(9, &lines[8].replacen("0.02", "0.0z", 1)), 9, "time");
         // Header NumMarkers disagrees with the names on line 4.
-        check(with(3, &lines[2].replacen("\t2\tmm", "\t3\tmm", 1)), 4, "NumMarkers = 3");
-        check(with(3, &lines[2].replacen("\t2\tmm", "\tx\tmm", 1)), 3, "NumMarkers");
+        check(
+            with(3, &lines[2].replacen("\t2\tmm", "\t3\tmm", 1)),
+            4,
+            "NumMarkers = 3",
+        );
+        check(
+            with(3, &lines[2].replacen("\t2\tmm", "\tx\tmm", 1)),
+            3,
+            "NumMarkers",
+        );
         check(with(3, &lines[2].replacen("mm", "in", 1)), 3, "Units");
         check(with(3, &lines[2].replacen("100", "-1", 1)), 3, "DataRate");
-        check(with(2, &lines[1].replacen("Units", "Unit", 1)), 2, "'Units'");
+        check(
+            with(2, &lines[1].replacen("Units", "Unit", 1)),
+            2,
+            "'Units'",
+        );
         check(with(1, "PathFile 4"), 1, "PathFileType");
         check(with(4, "Frame#\tTime\tA\t\t\tA\t\t"), 4, "twice");
         check(with(4, "Frame#\tTime\tA\tB"), 4, "column 4");
@@ -705,15 +785,30 @@ mod tests {
     fn tolerates_crlf_trailing_tabs_and_blank_lines() {
         let good = small_text();
         let crlf = good.replace('\n', "\r\n");
-        assert_eq!(parse_trc(&crlf, "x").unwrap(), parse_trc(&good, "x").unwrap());
+        assert_eq!(
+            parse_trc(&crlf, "x").unwrap(),
+            parse_trc(&good, "x").unwrap()
+        );
         let tabs: String = good
             .lines()
             .enumerate()
-            .map(|(i, l)| if i >= 6 { format!("{l}\t\n") } else { format!("{l}\n") })
+            .map(|(i, l)| {
+                if i >= 6 {
+                    format!("{l}\t\n")
+                } else {
+                    format!("{l}\n")
+                }
+            })
             .collect();
-        assert_eq!(parse_trc(&tabs, "x").unwrap(), parse_trc(&good, "x").unwrap());
+        assert_eq!(
+            parse_trc(&tabs, "x").unwrap(),
+            parse_trc(&good, "x").unwrap()
+        );
         let spaced = format!("{}\n\n\n", good.replacen("\n\n", "\n", 1));
-        assert_eq!(parse_trc(&spaced, "x").unwrap(), parse_trc(&good, "x").unwrap());
+        assert_eq!(
+            parse_trc(&spaced, "x").unwrap(),
+            parse_trc(&good, "x").unwrap()
+        );
     }
 
     #[test]

@@ -180,7 +180,22 @@ pub fn reconstruct_frame(
             }
         }
     }
-    all.sort_by_key(|(l, o, _)| (*l, o.camera));
+    // Cameras are visited in order, so a stable sort by label keeps each group in camera
+    // order; labels are small integers, so sort by counting.
+    let max_label = all.iter().map(|a| a.0 as usize).max().map_or(0, |m| m + 1);
+    let mut start = vec![0_usize; max_label + 1];
+    for a in &all {
+        start[a.0 as usize + 1] += 1;
+    }
+    for i in 1..start.len() {
+        start[i] += start[i - 1];
+    }
+    let mut sorted = all.clone();
+    for a in &all {
+        sorted[start[a.0 as usize]] = *a;
+        start[a.0 as usize] += 1;
+    }
+    let all = sorted;
     let mut out = PointFrame::new(frame.frame);
     let mut report = LabelledReport {
         frames: 1,

@@ -2,7 +2,7 @@
 
 use calibration::Projector;
 use glam::{DVec2, DVec3};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Matrix3;
 
 /// One observation: a camera and the pixel it saw the point at.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -35,20 +35,40 @@ pub enum Rejection {
 ///
 /// Each view gives two equations `x (r₃·X + t₃) − (r₁·X + t₁) = 0` and
 /// `y (r₃·X + t₃) − (r₂·X + t₂) = 0` with `(x, y)` the undistorted normalized centroid and
-/// `[R | t]` the camera's `camera_from_world`. Each equation pair is divided by the point's
-/// depth estimate-free norm `‖(x, y, 1)‖` so that views are weighted alike; the 3×3 normal
-/// equations are solved by Cholesky. Returns the point, or why it failed.
+/// `[R | t]` the camera's `camera_from_world`. Each equation pair is weighted by
+/// `1 / ‖(x, y, 1)‖²` so that views count alike whatever the field angle; the 3×3 normal
+/// equations are solved by Cholesky. Centroids are undistorted exactly (Newton). Returns the
+/// point, or why it failed.
 pub fn triangulate_dlt(projectors: &[Projector], obs: &[Observation]) -> Result<DVec3, Rejection> {
-    if obs.len() < 2 {
+    dlt(projectors, obs, true)
+}
+
+/// DLT with centroids undistorted exactly, or (`exact = false`) by three fixed-point steps,
+/// which is enough for a start that Gauss–Newton refines.
+fn dlt(projectors: &[Projector], obs: &[Observation], exact: bool) -> Result<DVec3, Rejection> {
+    dlt_of(projectors, obs.iter(), exact)
+}
+
+fn dlt_of<'a>(
+    projectors: &[Projector],
+    obs: impl Iterator<Item = &'a Observation> + Clone,
+    exact: bool,
+) -> Result<DVec3, Rejection> {
+    if obs.clone().take(2).count() < 2 {
         return Err(Rejection::TooFewViews);
     }
-    let mut ata = Matrix3::<f64>::zeros();
-    let mut atb = Vector3::<f64>::zeros();
-    for o in obs {
+    let mut ata = Sym3::default();
+    let mut atb = DVec3::ZERO;
+    for o in obs.clone() {
         let Some(p) = projectors.get(o.camera) else {
             return Err(Rejection::TooFewViews);
         };
-        let Some(xy) = p.undistort(o.px) else {
+        let xy = if exact {
+            p.undistort(o.px)
+        } else {
+            Some(p.undistort_approx(o.px, 3)).filter(|v| v.is_finite())
+        };
+        let Some(xy) = xy else {
             return Err(Rejection::Undistortable);
         };
         let r = p.rotation.transpose(); // rows of R are columns of Rᵀ
@@ -59,25 +79,15 @@ pub fn triangulate_dlt(projectors: &[Projector], obs: &[Observation]) -> Result<
             (xy.x * r3 - r1, t.x - xy.x * t.z),
             (xy.y * r3 - r2, t.y - xy.y * t.z),
         ] {
-            let a = Vector3::new(a.x, a.y, a.z);
-            ata += a * a.transpose() * w;
-            atb += a * b * w;
+            ata.add_outer(a, w);
+            atb += a * (b * w);
         }
     }
-    let Some(chol) = ata.cholesky() else {
+    // A near-singular system (parallel rays) gives a point far along the rays: the pivots of
+    // the Cholesky factor bracket the eigenvalues well enough for a 3×3 conditioning gate.
+    let Some(point) = ata.solve(atb, 1e-12) else {
         return Err(Rejection::Degenerate);
     };
-    // Condition check: a near-singular system gives a point far along the rays.
-    let eig = ata.symmetric_eigenvalues();
-    let (lo, hi) = (eig.min(), eig.max());
-    if lo.is_nan() || lo <= hi * 1e-12 {
-        return Err(Rejection::Degenerate);
-    }
-    let x = chol.solve(&atb);
-    let point = DVec3::new(x.x, x.y, x.z);
-    if !point.is_finite() {
-        return Err(Rejection::Degenerate);
-    }
     for o in obs {
         if let Some(p) = projectors.get(o.camera) {
             if p.to_camera(point).z <= 0.0 {
@@ -86,6 +96,68 @@ pub fn triangulate_dlt(projectors: &[Projector], obs: &[Observation]) -> Result<
         }
     }
     Ok(point)
+}
+
+/// A symmetric 3×3 matrix, upper triangle `xx, xy, xz, yy, yz, zz`, for the normal
+/// equations of one point (kept as six scalars: the hot loop of triangulation).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Sym3([f64; 6]);
+
+impl Sym3 {
+    /// `self += w · a aᵀ`.
+    #[inline]
+    fn add_outer(&mut self, a: DVec3, w: f64) {
+        let m = &mut self.0;
+        let (wx, wy, wz) = (a.x * w, a.y * w, a.z * w);
+        m[0] += wx * a.x;
+        m[1] += wx * a.y;
+        m[2] += wx * a.z;
+        m[3] += wy * a.y;
+        m[4] += wy * a.z;
+        m[5] += wz * a.z;
+    }
+
+    /// Solves `self · x = b` by Cholesky; `None` when not positive definite or when the
+    /// smallest squared pivot is below `rel_tol` times the largest.
+    #[inline]
+    fn solve(&self, b: DVec3, rel_tol: f64) -> Option<DVec3> {
+        let [a00, a01, a02, a11, a12, a22] = self.0;
+        if !(a00 > 0.0) {
+            return None;
+        }
+        let l00 = a00.sqrt();
+        let l10 = a01 / l00;
+        let l20 = a02 / l00;
+        let d1 = a11 - l10 * l10;
+        if !(d1 > 0.0) {
+            return None;
+        }
+        let l11 = d1.sqrt();
+        let l21 = (a12 - l20 * l10) / l11;
+        let d2 = a22 - l20 * l20 - l21 * l21;
+        if !(d2 > 0.0) {
+            return None;
+        }
+        let l22 = d2.sqrt();
+        let (lo, hi) = (a00.min(d1).min(d2), a00.max(d1).max(d2));
+        if lo <= hi * rel_tol {
+            return None;
+        }
+        // L y = b, then Lᵀ x = y.
+        let y0 = b.x / l00;
+        let y1 = (b.y - l10 * y0) / l11;
+        let y2 = (b.z - l20 * y0 - l21 * y1) / l22;
+        let x2 = y2 / l22;
+        let x1 = (y1 - l21 * x2) / l11;
+        let x0 = (y0 - l10 * x1 - l20 * x2) / l00;
+        let x = DVec3::new(x0, x1, x2);
+        x.is_finite().then_some(x)
+    }
+
+    fn to_matrix(self) -> Matrix3<f64> {
+        let [a, b, c, d, e, f] = self.0;
+        Matrix3::new(a, b, c, b, d, e, c, e, f)
+    }
 }
 
 /// Options of robust triangulation.
@@ -185,38 +257,53 @@ pub fn refine_gauss_newton(
         Some(c)
     };
     let mut x = x0;
-    let mut cost = cost_at(x)?;
-    let mut jtj = Matrix3::<f64>::zeros();
+    let mut jtj = Sym3::default();
     for iteration in 1..=max_iterations {
-        jtj = Matrix3::zeros();
-        let mut jtr = Vector3::<f64>::zeros();
+        jtj = Sym3::default();
+        let mut jtr = DVec3::ZERO;
+        let mut cost = 0.0;
         for &i in use_obs {
             let o = obs.get(i)?;
-            let (px, j) = projectors.get(o.camera)?.project_with_point_jacobian(x)?;
+            let (px, ju, jv) = projectors.get(o.camera)?.project_with_point_gradients(x)?;
             let r = px - o.px;
-            jtj += j.transpose() * j;
-            jtr += j.transpose() * nalgebra::Vector2::new(r.x, r.y);
+            cost += r.length_squared();
+            jtj.add_outer(ju, 1.0);
+            jtj.add_outer(jv, 1.0);
+            jtr += ju * r.x + jv * r.y;
         }
-        let delta = jtj.cholesky()?.solve(&(-jtr));
-        let mut step = DVec3::new(delta.x, delta.y, delta.z);
-        let mut accepted = false;
-        for _ in 0..8 {
-            if let Some(c) = cost_at(x + step) {
-                if c <= cost {
-                    x += step;
-                    cost = c;
+        let delta = jtj.solve(-jtr, 1e-15)?;
+        let mut step = delta;
+        // Near the solution the Gauss–Newton step is trusted as it is; a large step (a poor
+        // start) is halved until the cost does not rise.
+        if step.length() > STEP_CHECK_M {
+            let mut accepted = false;
+            for _ in 0..8 {
+                if cost_at(x + step).is_some_and(|c| c <= cost) {
                     accepted = true;
                     break;
                 }
+                step *= 0.5;
             }
-            step *= 0.5;
+            if !accepted {
+                return Some((x, jtj.to_matrix(), iteration));
+            }
         }
-        if !accepted || step.length() < 1e-9 {
-            return Some((x, jtj, iteration));
+        x += step;
+        // Gauss–Newton on a small-residual problem contracts the error by about
+        // ‖r‖·‖∂²π‖/‖J‖² ≈ σ/f (≈1e-4 here) per step, plus the Newton term of order |step|²/depth:
+        // after a step under 1e-4 m the error left is of order 1e-8 m.
+        if step.length() < STEP_TOLERANCE_M {
+            return Some((x, jtj.to_matrix(), iteration));
         }
     }
-    Some((x, jtj, max_iterations))
+    Some((x, jtj.to_matrix(), max_iterations))
 }
+
+/// Gauss–Newton stops after a step shorter than this: the error left is then of order
+/// 1e-8 m, far below any marker error.
+const STEP_TOLERANCE_M: f64 = 1e-4;
+/// Steps longer than this are checked against the cost before being taken.
+const STEP_CHECK_M: f64 = 1e-3;
 
 fn residual(projectors: &[Projector], o: &Observation, x: DVec3) -> f64 {
     projectors
@@ -225,26 +312,38 @@ fn residual(projectors: &[Projector], o: &Observation, x: DVec3) -> f64 {
         .map_or(f64::INFINITY, |px| (px - o.px).length())
 }
 
-/// Largest angle between the rays from the cameras of `use_obs` to `x`, radians.
-fn max_ray_angle(
+/// Whether some pair of rays from the cameras of `use_obs` to `x` meets at an angle of at
+/// least `min_angle_rad` (compared through cosines: no trigonometry per pair).
+fn rays_diverge(
     projectors: &[Projector],
     obs: &[Observation],
     use_obs: &[usize],
     x: DVec3,
-) -> f64 {
-    let dirs: Vec<DVec3> = use_obs
-        .iter()
-        .filter_map(|&i| obs.get(i))
-        .filter_map(|o| projectors.get(o.camera))
-        .filter_map(|p| (x - p.center_in_world()).try_normalize())
-        .collect();
-    let mut best = 0.0_f64;
-    for (k, a) in dirs.iter().enumerate() {
-        for b in &dirs[k + 1..] {
-            best = best.max(a.dot(*b).clamp(-1.0, 1.0).acos());
+    min_angle_rad: f64,
+) -> bool {
+    let max_cos = min_angle_rad.cos();
+    let mut dirs: [DVec3; 64] = [DVec3::ZERO; 64];
+    let mut n = 0;
+    for &i in use_obs {
+        if let Some(d) = obs
+            .get(i)
+            .and_then(|o| projectors.get(o.camera))
+            .and_then(|p| (x - p.center_in_world()).try_normalize())
+        {
+            if n < dirs.len() {
+                dirs[n] = d;
+                n += 1;
+            }
         }
     }
-    best
+    for a in 0..n {
+        for b in a + 1..n {
+            if dirs[a].dot(dirs[b]) <= max_cos {
+                return true;
+            }
+        }
+    }
+    false
 }
 
 fn fit(
@@ -257,11 +356,11 @@ fn fit(
     let x0 = if let Some(x) = x0 {
         x
     } else {
-        let sub: Vec<Observation> = use_obs
-            .iter()
-            .filter_map(|&i| obs.get(i).copied())
-            .collect();
-        triangulate_dlt(projectors, &sub)?
+        dlt_of(
+            projectors,
+            use_obs.iter().filter_map(|&i| obs.get(i)),
+            false,
+        )?
     };
     refine_gauss_newton(projectors, obs, use_obs, x0, config.max_iterations)
         .ok_or(Rejection::Degenerate)
@@ -286,13 +385,19 @@ pub fn triangulate_robust(
     }
     let mut inliers: Vec<usize> = (0..obs.len()).collect();
     let (mut x, mut jtj, mut iterations) = fit(projectors, obs, &inliers, None, config)?;
+    let mut res: Vec<f64> = Vec::with_capacity(obs.len());
+    // Whether `res` holds the residuals of `inliers` at `x`.
+    let mut residuals_fresh = false;
     loop {
-        let (worst, worst_res) = inliers
+        res.clear();
+        res.extend(inliers.iter().map(|&i| residual(projectors, &obs[i], x)));
+        let (worst, worst_res) = res
             .iter()
+            .copied()
             .enumerate()
-            .map(|(k, &i)| (k, residual(projectors, &obs[i], x)))
             .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
         if worst_res <= config.gate_px {
+            residuals_fresh = true;
             break;
         }
         if inliers.len() <= config.min_cameras.max(2) {
@@ -313,6 +418,7 @@ pub fn triangulate_robust(
             .filter(|i| !inliers.contains(i) && residual(projectors, &obs[*i], x) <= config.gate_px)
             .collect();
         if !back.is_empty() {
+            residuals_fresh = false;
             inliers.extend(back);
             inliers.sort_unstable();
             let refit = fit(projectors, obs, &inliers, Some(x), config)?;
@@ -331,15 +437,25 @@ pub fn triangulate_robust(
             return Err(Rejection::BehindCamera);
         }
     }
-    if max_ray_angle(projectors, obs, &inliers, x) < config.min_ray_angle_deg.to_radians() {
+    if !rays_diverge(
+        projectors,
+        obs,
+        &inliers,
+        x,
+        config.min_ray_angle_deg.to_radians(),
+    ) {
         return Err(Rejection::SmallRayAngle);
     }
     let covariance_m2 =
         jtj.try_inverse().ok_or(Rejection::Degenerate)? * config.centroid_sigma_px.powi(2);
-    let residuals_px = inliers
-        .iter()
-        .map(|&i| residual(projectors, &obs[i], x))
-        .collect();
+    let residuals_px = if residuals_fresh {
+        res
+    } else {
+        inliers
+            .iter()
+            .map(|&i| residual(projectors, &obs[i], x))
+            .collect()
+    };
     Ok(Triangulated {
         point: x,
         inliers,

@@ -1,0 +1,142 @@
+//! `capture-solver bench --json`: throughput of each pipeline stage on seeded synthetic
+//! scenes, printed as JSON. Times are per frame per core (one-thread pool) plus the speed-up
+//! of a two-thread pool; the machine is shared, so each figure is the best of `repeats`.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use crate::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
+use crate::synthetic::{self, SceneConfig};
+
+/// Camera counts measured.
+pub const CAMERA_COUNTS: [usize; 4] = [8, 12, 16, 32];
+/// Frames per measured scene.
+pub const FRAMES: usize = 480;
+
+#[derive(Debug, Serialize)]
+struct StageFigure {
+    stage: &'static str,
+    cameras: usize,
+    markers: usize,
+    frames: usize,
+    us_per_frame_1_thread: f64,
+    us_per_frame_2_threads: f64,
+    speedup_1_to_2_threads: f64,
+    points_per_frame: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct BenchReport {
+    schema: &'static str,
+    repeats: usize,
+    figures: Vec<StageFigure>,
+}
+
+fn time_reconstruct(
+    scene: &synthetic::Scene,
+    mode: Mode,
+    threads: usize,
+    repeats: usize,
+) -> Result<(f64, usize)> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("building the thread pool")?;
+    let config = ReconstructConfig {
+        mode,
+        ..ReconstructConfig::default()
+    }
+    .with_sigma(scene.config.noise.centroid_sigma_px);
+    let mut best = f64::INFINITY;
+    let mut points = 0;
+    for _ in 0..repeats {
+        let mut frames = scene.frames.iter();
+        let t = Instant::now();
+        let mut count = 0usize;
+        pool.install(|| {
+            reconstruct_stream(
+                &scene.rig,
+                &scene.info,
+                || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
+                &config,
+                |_, p| {
+                    count += p.len();
+                    Ok(())
+                },
+            )
+        })
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        best = best.min(t.elapsed().as_secs_f64());
+        points = count;
+    }
+    Ok((best, points))
+}
+
+/// Runs the benchmark and prints JSON (or a table).
+pub fn run(
+    json: bool,
+    repeats: usize,
+    only: Option<&str>,
+    cameras_only: Option<usize>,
+) -> Result<()> {
+    let repeats = repeats.max(1);
+    let mut figures = Vec::new();
+    for cameras in CAMERA_COUNTS
+        .into_iter()
+        .filter(|c| cameras_only.is_none_or(|o| o == *c))
+    {
+        let mut cfg = SceneConfig {
+            duration_secs: FRAMES as f64 / 120.0,
+            ..SceneConfig::default()
+        };
+        cfg.rig.cameras = cameras;
+        let scene = synthetic::generate(&cfg, None).context("generating the benchmark scene")?;
+        for (stage, mode) in [
+            ("reconstruct_labelled", Mode::Labelled),
+            ("reconstruct_unlabelled", Mode::Unlabelled),
+        ] {
+            if only.is_some_and(|o| o != stage) {
+                continue;
+            }
+            let (t1, points) = time_reconstruct(&scene, mode, 1, repeats)?;
+            let (t2, _) = time_reconstruct(&scene, mode, 2, repeats)?;
+            let n = scene.frames.len() as f64;
+            figures.push(StageFigure {
+                stage,
+                cameras,
+                markers: scene.markers.len(),
+                frames: scene.frames.len(),
+                us_per_frame_1_thread: t1 / n * 1e6,
+                us_per_frame_2_threads: t2 / n * 1e6,
+                speedup_1_to_2_threads: t1 / t2,
+                points_per_frame: points as f64 / n,
+            });
+        }
+    }
+    let report = BenchReport {
+        schema: "capture-solver/bench/v1",
+        repeats,
+        figures,
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "{:<24} {:>7} {:>12} {:>12} {:>8}",
+            "stage", "cameras", "µs/frame 1t", "µs/frame 2t", "speed-up"
+        );
+        for f in &report.figures {
+            println!(
+                "{:<24} {:>7} {:>12.1} {:>12.1} {:>8.2}",
+                f.stage,
+                f.cameras,
+                f.us_per_frame_1_thread,
+                f.us_per_frame_2_threads,
+                f.speedup_1_to_2_threads
+            );
+        }
+    }
+    Ok(())
+}
