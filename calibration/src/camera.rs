@@ -380,7 +380,8 @@ impl Projector {
         let Intrinsics { fx, fy, cx, cy } = self.intrinsics;
         let px = DVec2::new(fx * d.x + cx, fy * d.y + cy);
         let rt = self.rotation.transpose();
-        let row = |a: f64, b: f64| rt * DVec3::new(a * inv_z, b * inv_z, -(a * xy.x + b * xy.y) * inv_z);
+        let row =
+            |a: f64, b: f64| rt * DVec3::new(a * inv_z, b * inv_z, -(a * xy.x + b * xy.y) * inv_z);
         Some((
             px,
             row(fx * dd[(0, 0)], fx * dd[(0, 1)]),

@@ -55,3 +55,64 @@ impl CrlbAccumulator {
         (self.samples > 0).then(|| (self.sum_m2 / self.samples as f64).sqrt() * 1e3)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reconstruct::triangulate::{triangulate_robust, Observation, TriangulationConfig};
+    use crate::synthetic::rig::{generate_rig, RigConfig};
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn bound_matches_a_monte_carlo_estimate() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let rig = generate_rig(
+            &RigConfig {
+                cameras: 4,
+                ..RigConfig::default()
+            },
+            &mut rng,
+        );
+        let cams: Vec<Projector> = rig
+            .cameras
+            .iter()
+            .map(calibration::Camera::projector)
+            .collect();
+        let sigma = 0.5;
+        let noise = Normal::new(0.0, sigma).expect("normal");
+        for point in [DVec3::new(0.3, -0.2, 1.2), DVec3::new(-1.0, 0.8, 0.3)] {
+            let seen: Vec<usize> = (0..cams.len())
+                .filter(|&c| cams[c].project_visible(point).is_ok())
+                .collect();
+            assert!(seen.len() >= 3);
+            let bound = point_bound_m2(&cams, &seen, point, sigma).expect("bound");
+            let trials = 4000;
+            let mut sum2 = 0.0;
+            for _ in 0..trials {
+                let obs: Vec<Observation> = seen
+                    .iter()
+                    .map(|&c| {
+                        let px = cams[c].project(point).expect("front");
+                        Observation {
+                            camera: c,
+                            px: px
+                                + glam::DVec2::new(noise.sample(&mut rng), noise.sample(&mut rng)),
+                        }
+                    })
+                    .collect();
+                let cfg = TriangulationConfig {
+                    centroid_sigma_px: sigma,
+                    gate_px: 100.0,
+                    ..TriangulationConfig::default()
+                };
+                let t = triangulate_robust(&cams, &obs, &cfg).expect("triangulates");
+                sum2 += (t.point - point).length_squared();
+            }
+            let mse = sum2 / f64::from(trials);
+            // 4000 trials of a 3-dof χ²-like error: relative standard error ≈ 1.3 %.
+            let r = mse / bound;
+            assert!((0.94..1.06).contains(&r), "Monte-Carlo MSE / bound = {r}");
+        }
+    }
+}
