@@ -1,6 +1,9 @@
 //! Accuracy targets of reconstruction on seeded synthetic captures (issue 3), and the frame
 //! loop's laws: streaming, and the same output serial or parallel.
 
+// Helpers here panic on a broken setup, which is a test failure, as in the tests themselves.
+#![allow(clippy::expect_used)]
+
 use calibration::Camera;
 use capture_solver::reconstruct::labelled::{camera_map, PointFrame};
 use capture_solver::reconstruct::metrics::{Accuracy, AccuracyAccumulator};

@@ -122,20 +122,20 @@ impl Sym3 {
     #[inline]
     fn solve(&self, b: DVec3, rel_tol: f64) -> Option<DVec3> {
         let [a00, a01, a02, a11, a12, a22] = self.0;
-        if !(a00 > 0.0) {
+        if a00.is_nan() || a00 <= 0.0 {
             return None;
         }
         let l00 = a00.sqrt();
         let l10 = a01 / l00;
         let l20 = a02 / l00;
         let d1 = a11 - l10 * l10;
-        if !(d1 > 0.0) {
+        if d1.is_nan() || d1 <= 0.0 {
             return None;
         }
         let l11 = d1.sqrt();
         let l21 = (a12 - l20 * l10) / l11;
         let d2 = a22 - l20 * l20 - l21 * l21;
-        if !(d2 > 0.0) {
+        if d2.is_nan() || d2 <= 0.0 {
             return None;
         }
         let l22 = d2.sqrt();
