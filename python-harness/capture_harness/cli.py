@@ -92,6 +92,27 @@ class CaptureSolver:
         """``capture-solver synth --config SCENE --out DIR``."""
         self.run("synth", "--config", scene_config, "--out", out_dir)
 
+    def reconstruct_files(
+        self,
+        rig: Path,
+        centroids: Path,
+        out_dir: Path,
+        mode: str = "labelled",
+        min_cameras: int | None = None,
+        sigma_px: float | None = None,
+    ) -> str:
+        """``capture-solver reconstruct --rig RIG --centroids TAKE --out DIR --mode MODE``.
+
+        Returns the binary's stdout. The points are in ``DIR/points.csv``.
+        """
+        args: list[str | Path] = ["reconstruct", "--rig", rig, "--centroids", centroids, "--out", out_dir]
+        args += ["--mode", mode]
+        if min_cameras is not None:
+            args += ["--min-cameras", str(min_cameras)]
+        if sigma_px is not None:
+            args += ["--sigma-px", repr(float(sigma_px))]
+        return self.run(*args)
+
     def project(self, rig: Rig | Path, points_world: np.ndarray, workdir: Path) -> Projection:
         """Project (N, 3) world points through every camera of ``rig`` (a :class:`Rig` or a path)."""
         workdir = Path(workdir)
@@ -134,6 +155,58 @@ def write_pixels_csv(path: Path, cameras: list[str], pixels: np.ndarray) -> None
         writer.writerows(
             [cam, repr(float(x)), repr(float(y))] for cam, (x, y) in zip(cameras, pixels, strict=True)
         )
+
+
+POINTS_CSV_HEADER = ["frame", "label", "x_m", "y_m", "z_m", "sigma_mm", "cameras", "residuals_px"]
+
+
+@dataclass(frozen=True)
+class ReconstructedPoints:
+    """``points.csv`` of ``capture-solver reconstruct``, one entry per row, in file order."""
+
+    frame: np.ndarray
+    """(P,) frame index."""
+    label: np.ndarray
+    """(P,) label id (index into the take's ``labels``), -1 for an unlabelled point."""
+    xyz_m: np.ndarray
+    """(P, 3) world position, metres."""
+    sigma_mm: np.ndarray
+    """(P,) RMS 1-σ position uncertainty, mm (NaN when empty)."""
+    cameras: tuple[tuple[str, ...], ...]
+    """Names of the cameras used by each point."""
+    residuals_px: tuple[tuple[float, ...], ...]
+    """Reprojection residual of each of those cameras, pixels."""
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+
+def read_points_csv(path: Path, labels: Sequence[str]) -> ReconstructedPoints:
+    """Parse ``points.csv`` (``frame,label,x_m,y_m,z_m,sigma_mm,cameras,residuals_px``).
+
+    Labels are marker names. They are mapped to their index in ``labels`` (the take header's
+    ``labels``), and an empty label maps to -1.
+    """
+    rows = _read_csv(path, POINTS_CSV_HEADER)
+    index = {name: i for i, name in enumerate(labels)}
+    label = []
+    for row in rows:
+        if row["label"] == "":
+            label.append(-1)
+        elif row["label"] in index:
+            label.append(index[row["label"]])
+        else:
+            raise ValueError(f"{path}: unknown label {row['label']!r}")
+    return ReconstructedPoints(
+        frame=np.array([int(r["frame"]) for r in rows], dtype=np.int64),
+        label=np.array(label, dtype=np.int64),
+        xyz_m=np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in rows]).reshape(-1, 3),
+        sigma_mm=np.array([float(r["sigma_mm"]) if r["sigma_mm"] else np.nan for r in rows]),
+        cameras=tuple(tuple(r["cameras"].split(";")) if r["cameras"] else () for r in rows),
+        residuals_px=tuple(
+            tuple(float(v) for v in r["residuals_px"].split(";")) if r["residuals_px"] else () for r in rows
+        ),
+    )
 
 
 def read_projection_csv(path: Path, cameras: Sequence[str], point_count: int) -> Projection:

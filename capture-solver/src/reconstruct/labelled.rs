@@ -59,6 +59,15 @@ impl PointFrame {
         )
     }
 
+    /// C3D camera mask of point `i`: bit `c` set when take camera `c` contributed (cameras
+    /// beyond 31 are not representable and are left out).
+    pub fn camera_mask(&self, i: usize) -> u32 {
+        let (cams, _) = self.observations(i);
+        cams.iter()
+            .filter(|c| **c < 32)
+            .fold(0, |m, c| m | (1 << c))
+    }
+
     /// Mean reprojection residual of point `i`, pixels.
     pub fn mean_residual_px(&self, i: usize) -> Option<f64> {
         let (_, r) = self.observations(i);
@@ -111,6 +120,31 @@ impl PointFrame {
     }
 }
 
+/// Why a centroid was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CentroidRejection {
+    /// x or y is NaN or infinite.
+    NotFinite,
+    /// The centroid lies outside its camera's image rectangle.
+    OutsideImage,
+}
+
+/// Checks a centroid before use: finite, and inside the image (with a half-pixel border).
+pub fn check_centroid(
+    p: &Projector,
+    c: &crate::take::Centroid,
+) -> Result<glam::DVec2, CentroidRejection> {
+    let px = glam::DVec2::new(c.x_px, c.y_px);
+    if !px.is_finite() {
+        return Err(CentroidRejection::NotFinite);
+    }
+    if !p.contains_pixel(px) {
+        return Err(CentroidRejection::OutsideImage);
+    }
+    Ok(px)
+}
+
 /// Counts of one run.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct LabelledReport {
@@ -120,6 +154,8 @@ pub struct LabelledReport {
     pub points: usize,
     /// Labels seen in a frame but not reconstructed, by reason.
     pub rejected: BTreeMap<Rejection, usize>,
+    /// Centroids not used at all because they are unusable, by reason.
+    pub rejected_centroids: BTreeMap<CentroidRejection, usize>,
     /// Sum of per-point mean residuals (for the mean), pixels.
     pub residual_sum_px: f64,
     /// Views dropped as outliers.
@@ -133,6 +169,9 @@ impl LabelledReport {
         self.points += other.points;
         self.residual_sum_px += other.residual_sum_px;
         self.outlier_views += other.outlier_views;
+        for (k, v) in other.rejected_centroids {
+            *self.rejected_centroids.entry(k).or_default() += v;
+        }
         for (k, v) in other.rejected {
             *self.rejected.entry(k).or_default() += v;
         }
@@ -166,17 +205,28 @@ pub fn reconstruct_frame(
 ) -> (PointFrame, LabelledReport) {
     // (label, observation, (take camera, index in its list)), sorted by label then camera.
     let mut all: Vec<(u32, Observation, (usize, usize))> = Vec::new();
+    let mut report = LabelledReport {
+        frames: 1,
+        ..LabelledReport::default()
+    };
     for (take_cam, &rig_cam) in camera_of.iter().enumerate() {
+        let Some(p) = projectors.get(rig_cam) else {
+            continue;
+        };
         for (k, c) in frame.camera(take_cam).iter().enumerate() {
-            if let Some(label) = c.label {
-                all.push((
+            let Some(label) = c.label else {
+                continue;
+            };
+            match check_centroid(p, c) {
+                Ok(px) => all.push((
                     label,
                     Observation {
                         camera: rig_cam,
-                        px: glam::DVec2::new(c.x_px, c.y_px),
+                        px,
                     },
                     (take_cam, k),
-                ));
+                )),
+                Err(why) => *report.rejected_centroids.entry(why).or_default() += 1,
             }
         }
     }
@@ -197,10 +247,6 @@ pub fn reconstruct_frame(
     }
     let all = sorted;
     let mut out = PointFrame::new(frame.frame);
-    let mut report = LabelledReport {
-        frames: 1,
-        ..LabelledReport::default()
-    };
     let mut obs: Vec<Observation> = Vec::new();
     let mut idx: Vec<(usize, usize)> = Vec::new();
     for group in all.chunk_by(|a, b| a.0 == b.0) {
@@ -248,4 +294,71 @@ pub fn reconstruct_labelled(
         report = report.merge(r);
     }
     Ok((points, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::take::Centroid;
+
+    #[test]
+    fn nan_and_out_of_image_centroids_are_counted_not_used() {
+        let cfg = crate::synthetic::SceneConfig {
+            duration_secs: 0.05,
+            ..crate::synthetic::SceneConfig::default()
+        };
+        let s = crate::synthetic::generate(&cfg, None).expect("scene");
+        let projectors: Vec<Projector> = s
+            .rig
+            .cameras
+            .iter()
+            .map(calibration::Camera::projector)
+            .collect();
+        let camera_of = camera_map(&s.rig, &s.info).expect("cameras");
+        let mut frame = s.frames[0].clone();
+        let clean = reconstruct_frame(
+            &projectors,
+            &camera_of,
+            &frame,
+            &TriangulationConfig::default(),
+        );
+        let labelled: Vec<usize> = (0..frame.centroids.len())
+            .filter(|&i| frame.centroids[i].label.is_some())
+            .collect();
+        frame.centroids[labelled[0]].x_px = f64::NAN;
+        frame.centroids[labelled[1]].y_px = f64::INFINITY;
+        frame.centroids[labelled[2]] = Centroid {
+            x_px: -50.0,
+            ..frame.centroids[labelled[2]]
+        };
+        let (points, report) = reconstruct_frame(
+            &projectors,
+            &camera_of,
+            &frame,
+            &TriangulationConfig::default(),
+        );
+        assert_eq!(
+            report.rejected_centroids.get(&CentroidRejection::NotFinite),
+            Some(&2)
+        );
+        assert_eq!(
+            report
+                .rejected_centroids
+                .get(&CentroidRejection::OutsideImage),
+            Some(&1)
+        );
+        assert!(points.positions_m.iter().all(|p| p.is_finite()));
+        assert!(points.len() + 1 >= clean.0.len());
+        // The unlabelled path ignores them too.
+        let geo = super::super::unlabelled::RigGeometry::new(projectors.clone());
+        let (u, _, r) = super::super::unlabelled::reconstruct_frame(
+            &geo,
+            &camera_of,
+            &frame,
+            None,
+            &super::super::unlabelled::UnlabelledConfig::default(),
+        );
+        assert!(u.positions_m.iter().all(|p| p.is_finite()));
+        assert!(r.unused_centroids >= 3);
+    }
 }

@@ -453,10 +453,26 @@ pub fn reconstruct_frame(
                 .iter()
                 .map(|c| DVec2::new(c.x_px, c.y_px))
                 .collect();
-            let normalized = px.iter().map(|q| p.undistort(*q)).collect();
+            // Unusable centroids (not finite, outside the image) are marked used so that no
+            // point takes them; they are counted among the unused centroids.
+            let usable: Vec<bool> = frame
+                .camera(tc)
+                .iter()
+                .map(|c| super::labelled::check_centroid(p, c).is_ok())
+                .collect();
+            let px: Vec<DVec2> = px
+                .iter()
+                .zip(&usable)
+                .map(|(q, ok)| if *ok { *q } else { DVec2::new(-1e9, -1e9) })
+                .collect();
+            let normalized = px
+                .iter()
+                .zip(&usable)
+                .map(|(q, ok)| if *ok { p.undistort(*q) } else { None })
+                .collect();
             let grid = ImageGrid::new(&px, p.image_size_px, 32.0);
             CameraCentroids {
-                used: vec![false; px.len()],
+                used: usable.iter().map(|ok| !ok).collect(),
                 px,
                 normalized,
                 grid,
