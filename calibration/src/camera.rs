@@ -497,10 +497,10 @@ impl Projector {
         for _ in 0..iterations {
             let (x, y) = (xy.x, xy.y);
             let r2 = x * x + y * y;
-            let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+            let inv_radial = 1.0 / (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)));
             let tx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
             let ty = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-            xy = DVec2::new((target.x - tx) / radial, (target.y - ty) / radial);
+            xy = DVec2::new((target.x - tx) * inv_radial, (target.y - ty) * inv_radial);
         }
         xy
     }

@@ -4,3 +4,4 @@ pub mod io;
 pub mod reconstruct;
 pub mod synthetic;
 pub mod take;
+pub mod track;

@@ -40,7 +40,8 @@ if __name__ == "__main__" and any(os.environ.get(v) != "1" for v in THREAD_ENV_V
     # numpy is already loaded by the package's __init__, and BLAS reads these variables only
     # when it loads, so start again with them set
     _env = {**os.environ, **{v: "1" for v in THREAD_ENV_VARS}}
-    os.execve(sys.executable, [sys.executable, "-m", "capture_harness.bench_triangulation", *sys.argv[1:]], _env)
+    _argv = [sys.executable, "-m", "capture_harness.bench_triangulation", *sys.argv[1:]]
+    os.execve(sys.executable, _argv, _env)
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -93,7 +94,14 @@ def best_time(fn, repeats: int) -> tuple[float, object]:
 def rust_bench(solver: CaptureSolver, cameras: int, repeats: int) -> dict | None:
     """The ``reconstruct_labelled`` figure of ``capture-solver bench`` for ``cameras``, or None."""
     out = solver.run(
-        "bench", "--json", "--stage", "reconstruct_labelled", "--cameras", str(cameras), "--repeats", str(repeats)
+        "bench",
+        "--json",
+        "--stage",
+        "reconstruct_labelled",
+        "--cameras",
+        str(cameras),
+        "--repeats",
+        str(repeats),
     )
     figures = [
         f
@@ -136,7 +144,10 @@ def _keys(frame: np.ndarray, label: np.ndarray, n_labels: int) -> np.ndarray:
 def common_samples(a_frame, a_label, b_frame, b_label, n_labels: int) -> tuple[np.ndarray, np.ndarray]:
     """Indices into a and b of the ``(frame, label)`` samples both have."""
     _, ia, ib = np.intersect1d(
-        _keys(a_frame, a_label, n_labels), _keys(b_frame, b_label, n_labels), assume_unique=True, return_indices=True
+        _keys(a_frame, a_label, n_labels),
+        _keys(b_frame, b_label, n_labels),
+        assume_unique=True,
+        return_indices=True,
     )
     return ia, ib
 
@@ -272,7 +283,9 @@ def machine_info() -> dict:
     }
 
 
-def run(cameras: list[int], frames: int, repeats: int, binary: Path | None = None, keep: Path | None = None) -> dict:
+def run(
+    cameras: list[int], frames: int, repeats: int, binary: Path | None = None, keep: Path | None = None
+) -> dict:
     """Run the whole bench and return the report."""
     cv2.setNumThreads(1)
     solver = CaptureSolver(binary or default_binary_path())
@@ -307,7 +320,8 @@ def run(cameras: list[int], frames: int, repeats: int, binary: Path | None = Non
 def print_table(report: dict) -> None:
     """A human-readable summary of ``report``."""
     print(report["note"])
-    print(f"single thread: {report['single_thread']['numpy']}; {report['single_thread']['ours_cli']} for the CLI")
+    threads = report["single_thread"]
+    print(f"single thread: {threads['numpy']}; {threads['ours_cli']} for the CLI")
     head = (
         f"{'cams':>4} {'numpy f/s':>10} {'ours f/s':>10} {'ratio':>6} {'CLI f/s':>9} {'ratio':>6} "
         f"{'numpy mm':>9} {'ours mm':>8} {'samples':>8}"
@@ -320,7 +334,8 @@ def print_table(report: dict) -> None:
         print(
             f"{r['cameras']:>4} {r['numpy_dlt']['frames_per_s']:>10.0f} "
             f"{(ob or float('nan')):>10.0f} {(rb or float('nan')):>6.2f} "
-            f"{r['ours_cli_end_to_end_1_thread']['frames_per_s']:>9.0f} {r['ratio_ours_cli_over_numpy']:>6.2f} "
+            f"{r['ours_cli_end_to_end_1_thread']['frames_per_s']:>9.0f} "
+            f"{r['ratio_ours_cli_over_numpy']:>6.2f} "
             f"{a['numpy_dlt_rms_mm']:>9.4f} {a['ours_rms_mm']:>8.4f} {a['samples']:>8}"
         )
         for note in r["notes"]:
@@ -338,7 +353,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--repeats", type=int, default=3, help="runs per figure, the best is kept")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    parser.add_argument("--binary", type=Path, default=None, help="capture-solver binary (default: as the tests)")
+    parser.add_argument(
+        "--binary", type=Path, default=None, help="capture-solver binary (default: as the tests)"
+    )
     parser.add_argument("--keep", type=Path, default=None, help="write the takes here and keep them")
     args = parser.parse_args(argv)
     report = run(args.cameras, args.frames, max(1, args.repeats), args.binary, args.keep)

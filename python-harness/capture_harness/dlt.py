@@ -213,13 +213,16 @@ def triangulate_labelled_per_frame(
         cam_of = f["camera"].astype(np.intp)
         xy = np.empty((f.size, 2))
         cuts = np.flatnonzero(np.diff(cam_of)) + 1
-        for a, b in zip(np.concatenate([[0], cuts]).tolist(), np.concatenate([cuts, [f.size]]).tolist(), strict=True):
+        firsts = np.concatenate([[0], cuts]).tolist()
+        lasts = np.concatenate([cuts, [f.size]]).tolist()
+        for a, b in zip(firsts, lasts, strict=True):
             xy[a:b] = undistort(
                 cameras[cam_of[a]], np.column_stack([f["x_px"][a:b], f["y_px"][a:b]]), space
             )
         parts.append(_solve(f["frame"], f["label"], cam_of, xy, proj, n_labels, min_views, pad))
     if not parts:
-        return LabelledPoints(np.zeros(0, np.uint32), np.zeros(0, np.uint32), np.zeros((0, 3)), np.zeros(0, int))
+        empty = np.zeros(0, np.uint32)
+        return LabelledPoints(empty, empty.copy(), np.zeros((0, 3)), np.zeros(0, int))
     return LabelledPoints(
         np.concatenate([p.frame for p in parts]),
         np.concatenate([p.label for p in parts]),

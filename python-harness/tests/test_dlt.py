@@ -58,7 +58,12 @@ def _synth(solver: CaptureSolver, out: Path, config: dict) -> Take:
 @pytest.fixture(scope="module")
 def noisy_take(solver: CaptureSolver, tmp_path_factory: pytest.TempPathFactory) -> Take:
     """8 cameras, 1 s at 120 Hz, σ = 0.2 px, default dropouts, occlusion and ghosts."""
-    config = {"seed": 3, "duration_secs": 1.0, "rig": {"cameras": 8}, "noise": {"centroid_sigma_px": SIGMA_PX}}
+    config = {
+        "seed": 3,
+        "duration_secs": 1.0,
+        "rig": {"cameras": 8},
+        "noise": {"centroid_sigma_px": SIGMA_PX},
+    }
     return _synth(solver, tmp_path_factory.mktemp("dlt_noisy"), config)
 
 
@@ -72,7 +77,8 @@ def exact_take(solver: CaptureSolver, tmp_path_factory: pytest.TempPathFactory) 
 def _expected_keys(take: Take) -> set[tuple[int, int]]:
     """``(frame, label)`` pairs with at least two labelled views."""
     lab = take.records[(take.records["flags"] & FLAG_LABEL) != 0]
-    pairs, counts = np.unique(np.column_stack([lab["frame"], lab["label"]]).astype(np.int64), axis=0, return_counts=True)
+    frame_label = np.column_stack([lab["frame"], lab["label"]]).astype(np.int64)
+    pairs, counts = np.unique(frame_label, axis=0, return_counts=True)
     return {(int(f), int(m)) for (f, m), c in zip(pairs, counts, strict=True) if c >= 2}
 
 
@@ -120,7 +126,8 @@ def test_batched_dlt_equals_per_point_loop(noisy_take: Take) -> None:
         np.testing.assert_array_equal(other.frame, grouped.frame)
         np.testing.assert_array_equal(other.label, grouped.label)
     worst_variant = max(
-        float(np.abs(padded.xyz_m - grouped.xyz_m).max()), float(np.abs(per_frame.xyz_m - grouped.xyz_m).max())
+        float(np.abs(padded.xyz_m - grouped.xyz_m).max()),
+        float(np.abs(per_frame.xyz_m - grouped.xyz_m).max()),
     )
 
     lab = take.records[(take.records["flags"] & FLAG_LABEL) != 0]
@@ -131,12 +138,18 @@ def test_batched_dlt_equals_per_point_loop(noisy_take: Take) -> None:
     for i in rng.choice(len(grouped), size=min(300, len(grouped)), replace=False):
         sel = lab[(lab["frame"] == grouped.frame[i]) & (lab["label"] == grouped.label[i])]
         xy = np.array(
-            [undistort(cams[c], np.array([[x, y]]))[0] for c, x, y in zip(sel["camera"], sel["x_px"], sel["y_px"])]
+            [
+                undistort(cams[c], np.array([[x, y]]))[0]
+                for c, x, y in zip(sel["camera"], sel["x_px"], sel["y_px"], strict=True)
+            ]
         )
         ref = triangulate_simple(xy, mats[sel["camera"].astype(int)])
         assert grouped.views[i] == len(sel)
         worst_loop = max(worst_loop, float(np.abs(grouped.xyz_m[i] - ref).max()))
-    print(f"\nbatched vs padded/per-frame: {worst_variant:.2e} m; batched vs per-point loop: {worst_loop:.2e} m")
+    print(
+        f"\nbatched vs padded/per-frame: {worst_variant:.2e} m; "
+        f"batched vs per-point loop: {worst_loop:.2e} m"
+    )
     assert worst_variant < 1e-12, f"batch variants differ by {worst_variant:.2e} m"
     assert worst_loop < 1e-12, f"batched DLT differs from the per-point loop by {worst_loop:.2e} m"
 

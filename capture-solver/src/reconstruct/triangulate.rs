@@ -43,7 +43,7 @@ pub fn triangulate_dlt(projectors: &[Projector], obs: &[Observation]) -> Result<
     dlt(projectors, obs, true)
 }
 
-/// DLT with centroids undistorted exactly, or (`exact = false`) by three fixed-point steps,
+/// DLT with centroids undistorted exactly, or (`exact = false`) by two fixed-point steps,
 /// which is enough for a start that Gauss–Newton refines.
 fn dlt(projectors: &[Projector], obs: &[Observation], exact: bool) -> Result<DVec3, Rejection> {
     dlt_of(projectors, obs.iter(), exact)
@@ -66,7 +66,7 @@ fn dlt_of<'a>(
         let xy = if exact {
             p.undistort(o.px)
         } else {
-            Some(p.undistort_approx(o.px, 3)).filter(|v| v.is_finite())
+            Some(p.undistort_approx(o.px, 2)).filter(|v| v.is_finite())
         };
         let Some(xy) = xy else {
             return Err(Rejection::Undistortable);
@@ -290,8 +290,9 @@ pub fn refine_gauss_newton(
         }
         x += step;
         // Gauss–Newton on a small-residual problem contracts the error by about
-        // ‖r‖·‖∂²π‖/‖J‖² ≈ σ/f (≈1e-4 here) per step, plus the Newton term of order |step|²/depth:
-        // after a step under 1e-4 m the error left is of order 1e-8 m.
+        // ‖r‖·‖∂²π‖/‖J‖² ≈ σ/f (≈1e-4) per step, plus a term of order |step|²/depth from the
+        // projection's curvature: after a step under 1 mm at a depth of 1 m or more the error
+        // left is below 1e-6 m, two orders below the centroid-noise error of a marker.
         if step.length() < STEP_TOLERANCE_M {
             return Some((x, jtj.to_matrix(), iteration));
         }
@@ -299,11 +300,11 @@ pub fn refine_gauss_newton(
     Some((x, jtj.to_matrix(), max_iterations))
 }
 
-/// Gauss–Newton stops after a step shorter than this: the error left is then of order
-/// 1e-8 m, far below any marker error.
-const STEP_TOLERANCE_M: f64 = 1e-4;
+/// Gauss–Newton stops after a step shorter than this: the error left is then below 1e-6 m,
+/// far below any marker error (see the comment at its use).
+const STEP_TOLERANCE_M: f64 = 1e-3;
 /// Steps longer than this are checked against the cost before being taken.
-const STEP_CHECK_M: f64 = 1e-3;
+const STEP_CHECK_M: f64 = 1e-2;
 
 fn residual(projectors: &[Projector], o: &Observation, x: DVec3) -> f64 {
     projectors

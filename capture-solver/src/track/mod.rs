@@ -1,0 +1,64 @@
+//! Tracking, labelling, gap filling and filtering: from frames of anonymous 3D points to
+//! named, gap-free, flagged marker trajectories.
+//!
+//! Entry points, in pipeline order:
+//! 1. [`cloud::PointCloudTake`]: the unlabelled points of a take (from reconstruction, or a
+//!    labelled take with its labels stripped), each with its provenance.
+//! 2. [`link::link`]: trajectories, linking points frame to frame with a constant-velocity
+//!    prediction and an optimal (Hungarian) assignment inside a gate; a trajectory ends
+//!    where the assignment is ambiguous instead of jumping between markers.
+//! 3. [`label::LabelModel`]: marker-to-marker distance statistics learned from labelled
+//!    takes; [`label::label`] names trajectories from seed labels and the model, and
+//!    leaves points that fit nothing unlabelled (ghosts). The result is a
+//!    [`take::MarkerTake`].
+//! 4. [`fill::fill_gaps`]: rigid-body, pattern and spline fills, each with its own maximum
+//!    gap; every filled sample is flagged with its method.
+//! 5. [`filter::butterworth`]: zero-lag low-pass filtering over runs of present samples,
+//!    never across a gap; [`filter::detect_spikes`] flags acceleration spikes.
+//!
+//! [`metrics`] scores labelling against ground truth (accuracy, macro F1 with the ghost
+//! class, unresolved swaps).
+//!
+//! ## Conventions
+//! Metres and seconds inside, world Z up. Gates and limits carry their unit in their name
+//! (`gate_m`, `max_gap_secs`). A missing sample is `None`, never NaN; every present sample
+//! says whether it was measured (cameras, residual) or filled (method).
+
+pub mod cloud;
+pub mod fill;
+pub mod filter;
+pub mod label;
+pub mod link;
+pub mod metrics;
+pub mod take;
+
+/// Errors of the track module family (per-frame outcomes are data, not errors).
+#[derive(Debug, thiserror::Error)]
+pub enum TrackError {
+    /// A config value is out of range.
+    #[error("track config field {field}: {what}")]
+    Config {
+        /// Field name.
+        field: &'static str,
+        /// What is wrong.
+        what: String,
+    },
+    /// Two inputs disagree (marker names, frame counts, rates).
+    #[error("{what}")]
+    Mismatch {
+        /// What disagrees.
+        what: String,
+    },
+}
+
+/// Checks that a config value is finite and positive.
+pub(crate) fn positive(field: &'static str, v: f64) -> Result<(), TrackError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(TrackError::Config {
+            field,
+            what: format!("must be positive, got {v}"),
+        })
+    }
+}

@@ -1,0 +1,334 @@
+//! A labelled marker take: per marker, per frame, a sample with its provenance.
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+use super::TrackError;
+
+/// How a filled sample was made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FillMethod {
+    /// Cubic spline through the measured samples around the gap.
+    Spline,
+    /// A donor marker's motion plus an offset interpolated across the gap.
+    Pattern,
+    /// The rigid motion of three or more markers on the same segment.
+    RigidBody,
+    /// Forward kinematics of a fitted skeleton.
+    Skeleton,
+}
+
+impl FillMethod {
+    /// Every method, in the order fills are tried by default.
+    pub const ALL: [Self; 4] = [Self::RigidBody, Self::Pattern, Self::Spline, Self::Skeleton];
+
+    /// Short name (`spline`, `pattern`, `rigid_body`, `skeleton`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Spline => "spline",
+            Self::Pattern => "pattern",
+            Self::RigidBody => "rigid_body",
+            Self::Skeleton => "skeleton",
+        }
+    }
+}
+
+/// Where a sample came from.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Provenance {
+    /// No sample.
+    #[default]
+    Missing,
+    /// Reconstructed from cameras.
+    Measured {
+        /// Cameras that saw it (0 when the source does not say).
+        cameras: u16,
+        /// Bit `c` set when take camera `c` (< 64) saw it.
+        camera_mask: u64,
+        /// Mean reprojection residual, pixels, when known.
+        residual_px: Option<f32>,
+    },
+    /// Made by a gap fill.
+    Filled(FillMethod),
+}
+
+impl Provenance {
+    /// A measured sample whose cameras are unknown (e.g. read from TRC).
+    pub const MEASURED_UNKNOWN: Self = Self::Measured {
+        cameras: 0,
+        camera_mask: 0,
+        residual_px: None,
+    };
+
+    /// Whether the sample is measured.
+    pub fn is_measured(self) -> bool {
+        matches!(self, Self::Measured { .. })
+    }
+
+    /// The fill method, for a filled sample.
+    pub fn fill_method(self) -> Option<FillMethod> {
+        match self {
+            Self::Filled(m) => Some(m),
+            _ => None,
+        }
+    }
+}
+
+/// Named marker trajectories over a run of frames, structure-of-arrays, marker-major:
+/// sample `(marker m, frame f)` is at index `m * frames + f` of both arrays.
+///
+/// Invariant: `positions_m[i].is_some()` exactly when `provenance[i]` is not
+/// [`Provenance::Missing`]; the setters keep it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MarkerTake {
+    /// Frame rate, Hz.
+    pub rate_hz: f64,
+    /// Frame number of the first frame (as the source numbers frames).
+    pub first_frame: u32,
+    /// Frames.
+    pub frames: usize,
+    /// Marker names.
+    pub names: Vec<String>,
+    /// Positions, metres, world.
+    positions_m: Vec<Option<DVec3>>,
+    /// Provenance of each sample.
+    provenance: Vec<Provenance>,
+}
+
+impl MarkerTake {
+    /// A take with every sample missing.
+    pub fn new(names: Vec<String>, frames: usize, rate_hz: f64) -> Self {
+        let n = names.len() * frames;
+        Self {
+            rate_hz,
+            first_frame: 0,
+            frames,
+            names,
+            positions_m: vec![None; n],
+            provenance: vec![Provenance::Missing; n],
+        }
+    }
+
+    /// From frame-major positions (`frames × markers`, as TRC and C3D store them), every
+    /// present sample measured with unknown cameras.
+    pub fn from_frame_major(
+        names: Vec<String>,
+        rate_hz: f64,
+        positions_m: &[Option<DVec3>],
+    ) -> Result<Self, TrackError> {
+        let markers = names.len();
+        if markers == 0 || positions_m.len() % markers != 0 {
+            return Err(TrackError::Mismatch {
+                what: format!(
+                    "{} samples are not a whole number of frames of {markers} markers",
+                    positions_m.len()
+                ),
+            });
+        }
+        let frames = positions_m.len() / markers;
+        let mut t = Self::new(names, frames, rate_hz);
+        for (i, p) in positions_m.iter().enumerate() {
+            if let Some(p) = p {
+                t.set(i % markers, i / markers, *p, Provenance::MEASURED_UNKNOWN);
+            }
+        }
+        Ok(t)
+    }
+
+    /// Frame-major positions (`frames × markers`), for writers.
+    pub fn to_frame_major(&self) -> Vec<Option<DVec3>> {
+        let m = self.markers();
+        let mut out = vec![None; self.frames * m];
+        for marker in 0..m {
+            for f in 0..self.frames {
+                out[f * m + marker] = self.position(marker, f);
+            }
+        }
+        out
+    }
+
+    /// Number of markers.
+    pub fn markers(&self) -> usize {
+        self.names.len()
+    }
+
+    /// Index of the marker called `name`.
+    pub fn marker(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+
+    fn index(&self, marker: usize, frame: usize) -> Option<usize> {
+        (marker < self.names.len() && frame < self.frames).then(|| marker * self.frames + frame)
+    }
+
+    /// Position of a sample; `None` when missing or out of range.
+    pub fn position(&self, marker: usize, frame: usize) -> Option<DVec3> {
+        self.index(marker, frame)
+            .and_then(|i| self.positions_m.get(i).copied().flatten())
+    }
+
+    /// Provenance of a sample ([`Provenance::Missing`] out of range).
+    pub fn provenance(&self, marker: usize, frame: usize) -> Provenance {
+        self.index(marker, frame)
+            .and_then(|i| self.provenance.get(i).copied())
+            .unwrap_or_default()
+    }
+
+    /// Positions of one marker over all frames.
+    pub fn trajectory(&self, marker: usize) -> &[Option<DVec3>] {
+        let a = (marker * self.frames).min(self.positions_m.len());
+        let b = ((marker + 1) * self.frames).min(self.positions_m.len());
+        &self.positions_m[a..b]
+    }
+
+    /// Provenance of one marker over all frames.
+    pub fn trajectory_provenance(&self, marker: usize) -> &[Provenance] {
+        let a = (marker * self.frames).min(self.provenance.len());
+        let b = ((marker + 1) * self.frames).min(self.provenance.len());
+        &self.provenance[a..b]
+    }
+
+    /// Sets a sample (ignored out of range). `Provenance::Missing` clears it.
+    pub fn set(&mut self, marker: usize, frame: usize, p: DVec3, provenance: Provenance) {
+        if let Some(i) = self.index(marker, frame) {
+            if provenance == Provenance::Missing {
+                self.positions_m[i] = None;
+            } else {
+                self.positions_m[i] = Some(p);
+            }
+            self.provenance[i] = provenance;
+        }
+    }
+
+    /// Clears a sample.
+    pub fn clear(&mut self, marker: usize, frame: usize) {
+        if let Some(i) = self.index(marker, frame) {
+            self.positions_m[i] = None;
+            self.provenance[i] = Provenance::Missing;
+        }
+    }
+
+    /// Counts of measured, filled (per method) and missing samples.
+    pub fn counts(&self) -> SampleCounts {
+        let mut c = SampleCounts::default();
+        for p in &self.provenance {
+            match p {
+                Provenance::Missing => c.missing += 1,
+                Provenance::Measured { .. } => c.measured += 1,
+                Provenance::Filled(m) => match m {
+                    FillMethod::Spline => c.spline += 1,
+                    FillMethod::Pattern => c.pattern += 1,
+                    FillMethod::RigidBody => c.rigid_body += 1,
+                    FillMethod::Skeleton => c.skeleton += 1,
+                },
+            }
+        }
+        c
+    }
+
+    /// Gaps of one marker: maximal runs of missing frames `(first, len)`, with whether a
+    /// present sample bounds them before and after.
+    pub fn gaps(&self, marker: usize) -> Vec<Gap> {
+        let t = self.trajectory(marker);
+        let mut out = Vec::new();
+        let mut f = 0;
+        while f < t.len() {
+            if t[f].is_some() {
+                f += 1;
+                continue;
+            }
+            let start = f;
+            while f < t.len() && t[f].is_none() {
+                f += 1;
+            }
+            out.push(Gap {
+                marker,
+                first: start,
+                len: f - start,
+                bounded_before: start > 0,
+                bounded_after: f < t.len(),
+            });
+        }
+        out
+    }
+}
+
+/// A run of missing frames of one marker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Gap {
+    /// Marker index.
+    pub marker: usize,
+    /// First missing frame.
+    pub first: usize,
+    /// Missing frames.
+    pub len: usize,
+    /// A present sample precedes it.
+    pub bounded_before: bool,
+    /// A present sample follows it.
+    pub bounded_after: bool,
+}
+
+/// Sample counts of a take.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct SampleCounts {
+    /// Measured samples.
+    pub measured: usize,
+    /// Spline-filled samples.
+    pub spline: usize,
+    /// Pattern-filled samples.
+    pub pattern: usize,
+    /// Rigid-body-filled samples.
+    pub rigid_body: usize,
+    /// Skeleton-filled samples.
+    pub skeleton: usize,
+    /// Missing samples.
+    pub missing: usize,
+}
+
+impl SampleCounts {
+    /// Filled samples of every method.
+    pub fn filled(&self) -> usize {
+        self.spline + self.pattern + self.rigid_body + self.skeleton
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn setters_keep_position_and_provenance_in_step() {
+        let mut t = MarkerTake::new(vec!["A".into(), "B".into()], 4, 100.0);
+        t.set(1, 2, DVec3::X, Provenance::MEASURED_UNKNOWN);
+        assert_eq!(t.position(1, 2), Some(DVec3::X));
+        t.set(1, 2, DVec3::Y, Provenance::Missing);
+        assert_eq!(t.position(1, 2), None);
+        t.set(0, 9, DVec3::X, Provenance::MEASURED_UNKNOWN);
+        assert_eq!(t.counts().missing, 8);
+    }
+
+    #[test]
+    fn frame_major_round_trips_and_gaps_are_found() {
+        let names = vec!["A".into(), "B".into()];
+        let p = |x: f64| Some(DVec3::splat(x));
+        let fm = vec![p(0.0), None, None, p(1.0), None, p(2.0), p(3.0), None];
+        let t = MarkerTake::from_frame_major(names, 50.0, &fm).expect("whole frames");
+        assert_eq!(t.frames, 4);
+        assert_eq!(t.to_frame_major(), fm);
+        let g = t.gaps(0);
+        assert_eq!(g.len(), 1);
+        assert_eq!((g[0].first, g[0].len), (1, 2));
+        assert!(g[0].bounded_before && g[0].bounded_after);
+        let g = t.gaps(1);
+        assert_eq!(g.len(), 2);
+        assert!(!g[0].bounded_before && g[1].first == 3 && !g[1].bounded_after);
+    }
+
+    #[test]
+    fn ragged_frame_major_input_is_an_error() {
+        let r = MarkerTake::from_frame_major(vec!["A".into(), "B".into()], 50.0, &[None; 3]);
+        assert!(r.is_err());
+    }
+}
