@@ -2,6 +2,7 @@
 pub mod cli;
 pub mod io;
 pub mod reconstruct;
+pub mod skeleton;
 pub mod synthetic;
 pub mod take;
 pub mod track;

@@ -65,14 +65,15 @@ RATE_HZ = 120.0
 RUST_BENCH_FRAMES = 480
 
 NOTE = (
-    "The machine is shared and noisy: every figure is the best of `repeats` runs, and differences "
-    "under about 20 % between runs are not significant. numpy DLT times cover undistortion and the "
+    "The machine is shared and noisy: every figure is the best of `repeats` runs, yet the same figure "
+    "has varied by up to 1.8x between runs minutes apart, so read ratios as rough factors. numpy DLT times cover undistortion and the "
     "DLT solve on centroids already in memory, with no refinement and no outlier rejection. 'ours "
     "(bench)' is capture-solver's full labelled reconstruction on the same scene in memory, with one "
     "thread. 'ours (CLI end to end)' is `capture-solver reconstruct --mode labelled` with "
     "RAYON_NUM_THREADS=1, including process start, file reading and writing points.csv. Ratios are "
     "ours/numpy in frames per second, so more than 1 means ours is faster. They use the fastest "
-    "numpy variant."
+    "numpy variant; 'ratio_ours_bench_over_numpy_per_frame' compares with numpy streamed one frame at a "
+    "time, as ours is."
 )
 
 

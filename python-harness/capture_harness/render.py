@@ -116,8 +116,23 @@ def render_discs(
     Each disc's pixel coverage is computed on a ``supersample²`` grid in a patch around it,
     blurred there with the PSF and added to the image; overlapping discs add up.
     """
+    return _render_discs(image_size_px, centers_px, radii_px, sensor)[0]
+
+
+Box = tuple[int, int, int, int]
+"""Pixel box ``(x0, y0, x1, y1)``, end-exclusive."""
+
+
+def _render_discs(
+    image_size_px: tuple[int, int],
+    centers_px: np.ndarray,
+    radii_px: np.ndarray,
+    sensor: SensorModel,
+) -> tuple[np.ndarray, list[Box]]:
+    """:func:`render_discs` and the boxes outside which the light is zero."""
     width, height = image_size_px
     image = np.zeros((height, width), dtype=np.float32)
+    boxes: list[Box] = []
     s = int(sensor.supersample)
     offsets = (np.arange(s) + 0.5) / s - 0.5
     pad = int(np.ceil(4.0 * sensor.psf_sigma_px)) + 2
@@ -142,20 +157,64 @@ def render_discs(
         cx0, cy0 = max(x0, 0), max(y0, 0)
         cx1, cy1 = min(x1, width), min(y1, height)
         image[cy0:cy1, cx0:cx1] += sensor.marker_dn * coverage[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0]
-    return image
+        boxes.append((cx0, cy0, cx1, cy1))
+    return image, boxes
+
+
+class Exposure:
+    """Background, vignetting and sensor noise of one camera, turning light into a uint8 image.
+
+    ``signal = (light + background) · vignetting``; ``image = signal + σ(signal) · n`` with
+    ``σ² = read_noise² + shot_gain · signal`` and ``n`` unit normal deviates, rounded to
+    nearest and clipped to ``[0, 255]``. The deviates come from OpenCV's generator
+    (``cv2.randn``, several times faster than numpy's on a full frame), seeded from the given
+    numpy generator, so an image depends only on that generator's state. The background's
+    signal and σ are cached; only the boxes where the light is non-zero are recomputed.
+    """
+
+    def __init__(self, sensor: SensorModel, image_size_px: tuple[int, int], vignetting: np.ndarray | None) -> None:
+        width, height = image_size_px
+        self.sensor = sensor
+        self.vignetting = vignetting
+        shape = (height, width)
+        v = np.ones(shape, dtype=np.float32) if vignetting is None else vignetting.astype(np.float32)
+        self.base = (np.float32(sensor.background_dn) * v).astype(np.float32)
+        self.sigma_base = self._sigma(self.base)
+        self.noisy = sensor.read_noise_dn > 0.0 or sensor.shot_gain_dn > 0.0
+
+    def _sigma(self, signal: np.ndarray) -> np.ndarray:
+        s = self.sensor
+        return np.sqrt(np.float32(s.read_noise_dn**2) + np.float32(s.shot_gain_dn) * signal, dtype=np.float32)
+
+    def __call__(self, light_dn: np.ndarray, rng: np.random.Generator, boxes: list[Box] | None = None) -> np.ndarray:
+        """The uint8 image of ``light_dn`` (boxes: where it may be non-zero; None = anywhere)."""
+        height, width = self.base.shape
+        if light_dn.shape != (height, width):
+            raise ValueError(f"light of shape {light_dn.shape} for an image of {(height, width)}")
+        if boxes is None:
+            boxes = [(0, 0, width, height)]
+        if self.noisy:
+            cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
+            deviates = cv2.randn(np.empty((height, width), dtype=np.float32), 0.0, 1.0)
+            image = np.multiply(self.sigma_base, deviates)
+            image += self.base
+        else:
+            deviates, image = None, self.base.copy()
+        for x0, y0, x1, y1 in boxes:
+            light = light_dn[y0:y1, x0:x1].astype(np.float32) + np.float32(self.sensor.background_dn)
+            if self.vignetting is not None:
+                light *= self.vignetting[y0:y1, x0:x1]
+            if deviates is not None:
+                light += self._sigma(light) * deviates[y0:y1, x0:x1]
+            image[y0:y1, x0:x1] = light
+        # Negative values to 0 first: convertScaleAbs then rounds to nearest and saturates at 255.
+        return cv2.convertScaleAbs(cv2.max(image, 0.0))
 
 
 def expose(light_dn: np.ndarray, sensor: SensorModel, rng: np.random.Generator, vignetting: np.ndarray | None) -> np.ndarray:
-    """Add background, vignetting and sensor noise to noiseless light; return the uint8 image."""
-    signal = light_dn + np.float32(sensor.background_dn)
-    if vignetting is not None:
-        signal = signal * vignetting
-    variance = np.full(signal.shape, np.float32(sensor.read_noise_dn**2))
-    if sensor.shot_gain_dn > 0.0:
-        variance = variance + np.float32(sensor.shot_gain_dn) * signal
-    if sensor.read_noise_dn > 0.0 or sensor.shot_gain_dn > 0.0:
-        signal = signal + np.sqrt(variance) * rng.standard_normal(signal.shape, dtype=np.float32)
-    return np.clip(np.rint(signal), 0, FULL_SCALE_DN).astype(np.uint8)
+    """Add background, vignetting and sensor noise to noiseless light (see :class:`Exposure`)."""
+    height, width = light_dn.shape
+    return Exposure(sensor, (width, height), vignetting)(light_dn, rng)
 
 
 def frame_rng(seed: int, frame: int, camera: int) -> np.random.Generator:
@@ -164,13 +223,14 @@ def frame_rng(seed: int, frame: int, camera: int) -> np.random.Generator:
 
 
 class Renderer:
-    """Renders the images of one rig, caching each camera's vignetting map."""
+    """Renders the images of one rig, caching each camera's vignetting map and exposure."""
 
     def __init__(self, rig: Rig, sensor: SensorModel, seed: int) -> None:
         self.rig = rig
         self.sensor = sensor
         self.seed = seed
         self._vignetting: dict[int, np.ndarray] = {}
+        self._exposure: dict[int, Exposure] = {}
 
     def vignetting(self, camera: int) -> np.ndarray | None:
         """Falloff map of camera ``camera`` (None without vignetting)."""
@@ -183,8 +243,10 @@ class Renderer:
     def render(self, frame: int, camera: int, centers_px: np.ndarray, radii_px: np.ndarray) -> np.ndarray:
         """The uint8 image of camera ``camera`` in frame ``frame`` showing the given discs."""
         cam = self.rig.cameras[camera]
-        light = render_discs(cam.image_size_px, centers_px, radii_px, self.sensor)
-        return expose(light, self.sensor, frame_rng(self.seed, frame, camera), self.vignetting(camera))
+        if camera not in self._exposure:
+            self._exposure[camera] = Exposure(self.sensor, cam.image_size_px, self.vignetting(camera))
+        light, boxes = _render_discs(cam.image_size_px, centers_px, radii_px, self.sensor)
+        return self._exposure[camera](light, frame_rng(self.seed, frame, camera), boxes)
 
 
 @dataclass(frozen=True)

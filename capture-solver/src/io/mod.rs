@@ -8,6 +8,7 @@
 
 pub mod axes;
 pub mod bvh;
+pub mod c3d;
 pub mod centroids;
 pub mod npy;
 pub mod openpose;

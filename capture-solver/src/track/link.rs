@@ -174,12 +174,10 @@ pub fn link(
         for (t, l) in live.iter().enumerate() {
             let Some(p) = assignment[t] else { continue };
             let d = pred[t].distance(pts[p]);
+            // Another point nearly as close to this prediction, or another trajectory
+            // that predicted this point nearly as well.
             let rival = edges.iter().any(|&(et, ep, d2)| {
-                ((et as usize == t) != (ep as usize == p)) && {
-                    let d_other = d2.sqrt();
-                    d_other < d + config.ambiguity_m
-                        && (et as usize == t || pred[et as usize].distance(pts[p]) == d_other)
-                }
+                ((et as usize == t) != (ep as usize == p)) && d2.sqrt() < d + config.ambiguity_m
             });
             if rival {
                 report.ambiguous_ends += 1;
@@ -278,7 +276,7 @@ fn assign(
             for c in 0..n {
                 // A point left to a dummy row starts a trajectory (free); dummy rows also
                 // absorb the unused "unmatched" columns.
-                m[(r, c)] = if c < np || c >= np { 0 } else { big };
+                m[(r, c)] = 0;
             }
         }
         for &(_, t, p, d2) in comp {
@@ -366,11 +364,9 @@ mod tests {
 
     #[test]
     fn optimal_assignment_beats_greedy() {
-        // Trajectory 0 predicts at 0, trajectory 1 at 9 mm; points at 4 and 12 mm. Greedy
-        // (nearest first) would give 1→12? no: it pairs 1 with 12 only if 0 takes 4; check
-        // the solver on a case where greedy fails: points at 5 and -3 mm, predictions at 0
-        // and 7 mm, gate 8 mm.
-        let edges = vec![(0, 0, 25e-6), (0, 1, 9e-6), (1, 0, 4e-6)];
+        // Predictions at 0 and 7 mm, points at 3 and −4 mm, gate 8 mm: nearest-first
+        // would pair trajectory 0 with the point at 3 mm and leave trajectory 1 unmatched.
+        let edges = vec![(0, 0, 9e-6), (0, 1, 16e-6), (1, 0, 16e-6)];
         let gate = vec![0.008, 0.008];
         let mut r = LinkReport::default();
         let a = assign(2, 2, &edges, &gate, &mut r);
