@@ -4,7 +4,8 @@
 //!
 //! Entry points: [`Camera`] (intrinsics, distortion, pose) and its [`Projector`] for fast
 //! projection with analytic Jacobians and iterative unprojection; [`CameraRig`] and its
-//! versioned file `rig.json`; [`pose2sim`] for Pose2Sim's calibration TOML.
+//! versioned file `rig.json`; [`pose2sim`] for Pose2Sim's calibration TOML; [`wand`] for
+//! calibration from a wand wave and an L-frame, with [`bundle`] adjustment.
 //!
 //! ## Conventions
 //! - Units: metres and radians inside; pixels for image quantities.
@@ -17,11 +18,13 @@
 //!   projection equals `cv2.projectPoints`.
 //! - Precision: f64 throughout; glam for geometry, nalgebra for Jacobians ([`convert`]).
 
+pub mod bundle;
 pub mod camera;
 pub mod convert;
 pub mod error;
 pub mod pose2sim;
 pub mod rig;
+pub mod wand;
 
 pub use camera::{Camera, Distortion, Intrinsics, NotVisible, Projector, RigidTransform};
 pub use error::RigError;

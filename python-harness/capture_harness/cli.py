@@ -157,7 +157,9 @@ def write_pixels_csv(path: Path, cameras: list[str], pixels: np.ndarray) -> None
         )
 
 
-POINTS_CSV_HEADER = ["frame", "label", "x_m", "y_m", "z_m", "sigma_mm", "cameras", "residuals_px"]
+POINTS_CSV_HEADER = [
+    "frame", "label", "x_m", "y_m", "z_m", "sigma_mm", "residual_3d_mm", "cameras", "residuals_px",
+]
 
 
 @dataclass(frozen=True)
@@ -182,7 +184,7 @@ class ReconstructedPoints:
 
 
 def read_points_csv(path: Path, labels: Sequence[str]) -> ReconstructedPoints:
-    """Parse ``points.csv`` (``frame,label,x_m,y_m,z_m,sigma_mm,cameras,residuals_px``).
+    """Parse ``points.csv`` (``frame,label,x_m,y_m,z_m,sigma_mm,residual_3d_mm,cameras,residuals_px``).
 
     Labels are marker names. They are mapped to their index in ``labels`` (the take header's
     ``labels``), and an empty label maps to -1.

@@ -203,7 +203,7 @@ def test_walk_images_reproduce_the_rust_take(walk_dir: Path, solver: CaptureSolv
     assert rms <= 0.1, f"centroid RMS vs truth {rms:.4f} px"
 
     cst = tmp_path / "detected.cst"
-    count = write_detected_take(cst, [c.name for c in take.rig.cameras], take.rate_hz, len(frames), records, list(take.labels))
+    count = write_detected_take(cst, [c.name for c in take.rig.cameras], take.rate_hz, frames[-1] + 1, records, list(take.labels))
     header, back = read_centroids(cst)
     assert len(back) == count and header["labels"] == list(take.labels)
     assert ((back["flags"] & FLAG_RADIUS) != 0).all() and ((back["flags"] & FLAG_LABEL) != 0).sum() == found

@@ -208,3 +208,24 @@ fn malformed_bvh_and_scene() {
         &["scene.json", "lenses"],
     );
 }
+
+#[test]
+fn take_camera_missing_from_the_rig() {
+    let dir = scratch("missing-camera");
+    let data = repo().join("datasets-synthetic/small-walk");
+    let rig_text = std::fs::read_to_string(data.join("rig.json")).unwrap();
+    let renamed = dir.join("rig.json");
+    std::fs::write(&renamed, rig_text.replace("\"cam03\"", "\"camX\"")).unwrap();
+    fails_with(
+        &[
+            "reconstruct",
+            "--rig",
+            s(&renamed),
+            "--centroids",
+            s(&data.join("centroids.cst")),
+            "--out",
+            s(&dir.join("out")),
+        ],
+        &["cam03", "not in the rig"],
+    );
+}

@@ -361,7 +361,6 @@ pub fn calibrate(
         cam.wand_samples = obs.iter().filter(|o| o.camera as usize == c).count();
     }
     report::check_identification(&mut report, spec, &ident.report);
-    report::check_wave_geometry(&mut report, &projectors, spec, &obs, &ident.points_px);
 
     // 2. Initial extrinsics.
     let init = init::initial_poses(&projectors, spec, &obs, &ident.points_px, config);
@@ -409,6 +408,7 @@ pub fn calibrate(
         &bconfig,
     );
     report.solver = SolverReport::from(&solved);
+    report::check_wave_geometry(&mut report, &wand);
 
     // Residuals, coverage, bumps: per camera.
     report::camera_statistics(

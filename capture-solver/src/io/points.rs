@@ -1,8 +1,9 @@
 //! Reconstructed 3D points as CSV (`points.csv`): one row per point per frame.
 //!
-//! Columns: `frame,label,x_m,y_m,z_m,sigma_mm,cameras,residuals_px` where `label` is the
-//! marker name (empty for an unlabelled point), `sigma_mm` the RMS 1-σ uncertainty
-//! `sqrt(trace Σ)` from the triangulation's covariance, `cameras` the `;`-separated names of
+//! Columns: `frame,label,x_m,y_m,z_m,sigma_mm,residual_3d_mm,cameras,residuals_px` where
+//! `label` is the marker name (empty for an unlabelled point), `sigma_mm` the RMS 1-σ
+//! uncertainty `sqrt(trace Σ)` from the triangulation's covariance, `residual_3d_mm` the RMS
+//! distance of the point to its rays, `cameras` the `;`-separated names of
 //! the cameras used and `residuals_px` their reprojection residuals in the same order.
 //! Values are printed with Rust's shortest round-trip formatting.
 
@@ -20,7 +21,10 @@ pub struct PointsCsvWriter<'a, W: Write> {
 impl<'a, W: Write> PointsCsvWriter<'a, W> {
     /// Writes the header.
     pub fn new(mut out: W, labels: &'a [String], cameras: &'a [String]) -> std::io::Result<Self> {
-        writeln!(out, "frame,label,x_m,y_m,z_m,sigma_mm,cameras,residuals_px")?;
+        writeln!(
+            out,
+            "frame,label,x_m,y_m,z_m,sigma_mm,residual_3d_mm,cameras,residuals_px"
+        )?;
         Ok(Self {
             out,
             labels,
@@ -49,9 +53,14 @@ impl<'a, W: Write> PointsCsvWriter<'a, W> {
                 .sigma_m(i)
                 .map(|s| (s * 1e3).to_string())
                 .unwrap_or_default();
+            let r3 = f
+                .residual_3d_m
+                .get(i)
+                .map(|r| (f64::from(*r) * 1e3).to_string())
+                .unwrap_or_default();
             writeln!(
                 self.out,
-                "{},{label},{},{},{},{sigma},{},{}",
+                "{},{label},{},{},{},{sigma},{r3},{},{}",
                 f.frame,
                 p.x,
                 p.y,

@@ -34,6 +34,9 @@ pub struct PointFrame {
     pub obs_residual_px: Vec<f32>,
     /// Covariance of each point, upper triangle `xx, xy, xz, yy, yz, zz`, m².
     pub covariance_m2: Vec<[f64; 6]>,
+    /// 3D residual of each point: RMS distance to its rays, metres (see
+    /// [`Triangulated::residual_3d_m`]).
+    pub residual_3d_m: Vec<f32>,
 }
 
 impl PointFrame {
@@ -98,6 +101,7 @@ impl PointFrame {
         }
         self.labels.push(label);
         self.positions_m.push(t.point);
+        self.residual_3d_m.push(t.residual_3d_m as f32);
         for (&i, r) in t.inliers.iter().zip(&t.residuals_px) {
             let (camera, centroid) = provenance
                 .get(i)

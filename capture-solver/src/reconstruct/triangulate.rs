@@ -231,6 +231,10 @@ pub struct Triangulated {
     pub residuals_px: Vec<f64>,
     /// `σ² (JᵀJ)⁻¹` at the solution, m².
     pub covariance_m2: Matrix3<f64>,
+    /// RMS over the inliers of the distance between the point and each view's ray, metres,
+    /// to first order: each reprojection residual scaled by the point's depth over the focal
+    /// length (`r_px · z / f`).
+    pub residual_3d_m: f64,
     /// Gauss–Newton iterations of the last refinement.
     pub iterations: usize,
 }
@@ -457,11 +461,20 @@ pub fn triangulate_robust(
             .map(|&i| residual(projectors, &obs[i], x))
             .collect()
     };
+    let mut sum2 = 0.0;
+    for (&i, r) in inliers.iter().zip(&residuals_px) {
+        if let Some(p) = projectors.get(obs[i].camera) {
+            let f = 0.5 * (p.intrinsics.fx + p.intrinsics.fy);
+            sum2 += (r * p.to_camera(x).z / f).powi(2);
+        }
+    }
+    let residual_3d_m = (sum2 / inliers.len().max(1) as f64).sqrt();
     Ok(Triangulated {
         point: x,
         inliers,
         residuals_px,
         covariance_m2,
+        residual_3d_m,
         iterations,
     })
 }
