@@ -54,7 +54,11 @@ class Board:
 
     def outline_m(self) -> np.ndarray:
         """(4, 3) corners of the board including its white margin, board frame."""
-        lo, hi_x, hi_y = -2.0 * self.square_m, (self.cols + 1) * self.square_m, (self.rows + 1) * self.square_m
+        lo, hi_x, hi_y = (
+            -2.0 * self.square_m,
+            (self.cols + 1) * self.square_m,
+            (self.rows + 1) * self.square_m,
+        )
         return np.array([[lo, lo, 0.0], [hi_x, lo, 0.0], [hi_x, hi_y, 0.0], [lo, hi_y, 0.0]])
 
 
@@ -74,7 +78,9 @@ def normalized_pixel_grid(camera: Camera) -> np.ndarray:
     width, height = camera.image_size_px
     xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     pts = np.stack([xs, ys], axis=-1).reshape(-1, 1, 2)
-    normalised = cv2.undistortPoints(pts, camera.camera_matrix, camera.dist_coeffs, criteria=UNDISTORT_CRITERIA)
+    normalised = cv2.undistortPoints(
+        pts, camera.camera_matrix, camera.dist_coeffs, criteria=UNDISTORT_CRITERIA
+    )
     return normalised.reshape(height, width, 2)
 
 
@@ -102,14 +108,54 @@ def render_checkerboard(
 ) -> np.ndarray:
     """uint8 image of ``board`` at pose ``(rvec, tvec)`` (board → camera), see the module doc."""
     r, _ = cv2.Rodrigues(np.asarray(camera_from_board_rvec, dtype=np.float64).reshape(3, 1))
-    h = np.column_stack([r[:, 0], r[:, 1], np.asarray(camera_from_board_tvec, dtype=np.float64).reshape(3)])
-    h_inv = np.linalg.inv(h)
-    xn, yn = normalized_grid[..., 0], normalized_grid[..., 1]
+    t = np.asarray(camera_from_board_tvec, dtype=np.float64).reshape(3)
+    h_inv = np.linalg.inv(np.column_stack([r[:, 0], r[:, 1], t]))
+    width, height = camera.image_size_px
+    image = np.full((height, width), np.float32(look.background_dn), dtype=np.float32)
+    box = _board_box(camera, board, r, t)
+    if box is not None:
+        x0, y0, x1, y1 = box
+        grid = normalized_grid[y0:y1, x0:x1]
+        image[y0:y1, x0:x1] = _board_patch(grid[..., 0], grid[..., 1], h_inv, board, look)
+    if look.psf_sigma_px > 0.0:
+        image = cv2.GaussianBlur(image, (0, 0), sigmaX=look.psf_sigma_px, borderType=cv2.BORDER_REFLECT)
+    if look.read_noise_dn > 0.0:
+        image += np.float32(look.read_noise_dn) * rng.standard_normal(image.shape, dtype=np.float32)
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+def _board_box(
+    camera: Camera, board: Board, r: np.ndarray, t: np.ndarray
+) -> tuple[int, int, int, int] | None:
+    """Pixel box holding the board's image: its outline sampled densely, projected, padded 8 px.
+
+    The whole image when part of the outline is behind the camera; None when the board is
+    entirely outside the image.
+    """
+    width, height = camera.image_size_px
+    corners = board.outline_m()
+    s = np.linspace(0.0, 1.0, 65)[:, None]
+    outline = np.concatenate([corners[i] + s * (corners[(i + 1) % 4] - corners[i]) for i in range(4)])
+    if ((outline @ r.T + t)[:, 2] <= 1e-6).any():
+        return (0, 0, width, height)
+    rvec, _ = cv2.Rodrigues(r)
+    px, _ = cv2.projectPoints(outline, rvec, t, camera.camera_matrix, camera.dist_coeffs)
+    px = px.reshape(-1, 2)
+    x0, y0 = np.floor(px.min(axis=0)).astype(int) - 8
+    x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 9
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+    return (int(x0), int(y0), int(x1), int(y1)) if x0 < x1 and y0 < y1 else None
+
+
+def _board_patch(
+    xn: np.ndarray, yn: np.ndarray, h_inv: np.ndarray, board: Board, look: BoardLook
+) -> np.ndarray:
+    """Box-filtered board intensity at pixels with normalised coordinates ``(xn, yn)``."""
     bx = h_inv[0, 0] * xn + h_inv[0, 1] * yn + h_inv[0, 2]
     by = h_inv[1, 0] * xn + h_inv[1, 1] * yn + h_inv[1, 2]
     bw = h_inv[2, 0] * xn + h_inv[2, 1] * yn + h_inv[2, 2]
-    # The ray hits the plane in front of the camera when the homogeneous scale is positive
-    # (the board's plane is at depth 1/bw along the normalised ray).
+    # The ray meets the board's plane in front of the camera where the homogeneous scale is
+    # positive (the plane point is at depth 1/bw along the normalised ray).
     front = bw > 1e-12
     safe_w = np.where(front, bw, 1.0)
     u, v = bx / safe_w / board.square_m, by / safe_w / board.square_m
@@ -118,18 +164,17 @@ def render_checkerboard(
     wu, wv = np.abs(du_dx) + np.abs(du_dy), np.abs(dv_dx) + np.abs(dv_dy)
     checker = _square_wave(u, wu) * _square_wave(v, wv)
     pattern = look.white_dn + (look.black_dn - look.white_dn) * (0.5 - 0.5 * checker)
-    in_grid = (
-        _ramp(u + 1.0, wu) * _ramp(board.cols - u, wu) * _ramp(v + 1.0, wv) * _ramp(board.rows - v, wv)
+    in_grid = _ramp(u + 1.0, wu) * _ramp(board.cols - u, wu) * _ramp(v + 1.0, wv) * _ramp(board.rows - v, wv)
+    on_board = (
+        _ramp(u + 2.0, wu)
+        * _ramp(board.cols + 1.0 - u, wu)
+        * _ramp(v + 2.0, wv)
+        * _ramp(board.rows + 1.0 - v, wv)
     )
-    on_board = _ramp(u + 2.0, wu) * _ramp(board.cols + 1.0 - u, wu) * _ramp(v + 2.0, wv) * _ramp(board.rows + 1.0 - v, wv)
     board_dn = look.white_dn + in_grid * (pattern - look.white_dn)
-    image = look.background_dn + np.where(front, on_board, 0.0) * (board_dn - look.background_dn)
-    image = image.astype(np.float32)
-    if look.psf_sigma_px > 0.0:
-        image = cv2.GaussianBlur(image, (0, 0), sigmaX=look.psf_sigma_px, borderType=cv2.BORDER_REFLECT)
-    if look.read_noise_dn > 0.0:
-        image += np.float32(look.read_noise_dn) * rng.standard_normal(image.shape, dtype=np.float32)
-    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+    return (look.background_dn + np.where(front, on_board, 0.0) * (board_dn - look.background_dn)).astype(
+        np.float32
+    )
 
 
 def random_board_pose(
@@ -159,7 +204,12 @@ def random_board_pose(
             continue
         px, _ = cv2.projectPoints(board.outline_m(), rvec, tvec, camera.camera_matrix, camera.dist_coeffs)
         px = px.reshape(-1, 2)
-        if (px[:, 0] > 20).all() and (px[:, 0] < width - 21).all() and (px[:, 1] > 20).all() and (px[:, 1] < height - 21).all():
+        if (
+            (px[:, 0] > 20).all()
+            and (px[:, 0] < width - 21).all()
+            and (px[:, 1] > 20).all()
+            and (px[:, 1] < height - 21).all()
+        ):
             return rvec.reshape(3), tvec
     raise RuntimeError("no board pose fits the image; the board is too large for this camera")
 
@@ -202,6 +252,8 @@ class Calibration:
     camera_matrix: np.ndarray
     dist_coeffs: np.ndarray
     """(5,) ``k1 k2 p1 p2 k3``."""
+    std_fx_fy_cx_cy: np.ndarray
+    """(4,) OpenCV's standard deviations of ``fx, fy, cx, cy``, pixels."""
     used: tuple[int, ...]
     """Indices of the images whose board was found."""
     rvecs: tuple[np.ndarray, ...]
@@ -215,7 +267,10 @@ def calibrate_from_images(
     window: int = 5,
     flags: int = 0,
 ) -> Calibration:
-    """OpenCV calibration from the images in which the board is found (ValueError if < 3)."""
+    """OpenCV calibration from the images in which the board is found (ValueError if < 3).
+
+    ``cv2.calibrateCameraExtended``, so the result carries OpenCV's parameter uncertainties.
+    """
     object_points, image_points, used = [], [], []
     for i, image in enumerate(images):
         corners = find_corners(image, board.pattern_size, window)
@@ -225,13 +280,14 @@ def calibrate_from_images(
             used.append(i)
     if len(used) < 3:
         raise ValueError(f"the board was found in {len(used)} of {len(images)} images; calibration needs 3")
-    rms, k, dist, rvecs, tvecs = cv2.calibrateCamera(
+    rms, k, dist, rvecs, tvecs, std_intrinsics, _, _ = cv2.calibrateCameraExtended(
         object_points, image_points, tuple(image_size_px), None, None, flags=flags
     )
     return Calibration(
         rms_px=float(rms),
         camera_matrix=k,
         dist_coeffs=np.asarray(dist, dtype=np.float64).reshape(-1)[:5],
+        std_fx_fy_cx_cy=np.asarray(std_intrinsics, dtype=np.float64).reshape(-1)[:4],
         used=tuple(used),
         rvecs=tuple(np.asarray(r).reshape(3) for r in rvecs),
         tvecs=tuple(np.asarray(t).reshape(3) for t in tvecs),

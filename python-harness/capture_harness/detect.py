@@ -106,6 +106,30 @@ def detect_blobs(image: np.ndarray, config: DetectorConfig = DetectorConfig()) -
     )
 
 
+def detect_in_windows(windows: Iterable, config: DetectorConfig = DetectorConfig()) -> Blobs:
+    """:func:`detect_blobs` over image windows (objects with ``x0``, ``y0``, ``pixels``).
+
+    Same result as on the full image when the windows hold every above-threshold pixel with a
+    margin and a window's edge is either below threshold or the image's own edge.
+    """
+    parts = []
+    rejected = 0
+    for w in windows:
+        b = detect_blobs(w.pixels, config)
+        rejected += b.rejected
+        parts.append(Blobs(b.xy_px + (w.x0, w.y0), b.radius_px, b.area_px, b.roundness, 0))
+    if not parts:
+        empty = np.zeros(0)
+        return Blobs(np.zeros((0, 2)), empty, np.zeros(0, dtype=np.int64), empty, 0)
+    return Blobs(
+        np.concatenate([p.xy_px for p in parts]),
+        np.concatenate([p.radius_px for p in parts]),
+        np.concatenate([p.area_px for p in parts]),
+        np.concatenate([p.roundness for p in parts]),
+        rejected,
+    )
+
+
 def blob_records(frame: int, camera: int, blobs: Blobs, labels: np.ndarray | None = None) -> np.ndarray:
     """Centroid-take records of one image's blobs, sorted by y then x (raster order).
 
@@ -162,3 +186,90 @@ def write_detected_take(
     }
     write_centroids(path, header, all_records)
     return len(all_records)
+
+
+@dataclass(frozen=True)
+class DetectedTake:
+    """Centroid records detected in a rendered take, with their error against the truth."""
+
+    records: np.ndarray
+    """:data:`CENTROID_DTYPE` records, (frame, camera)-sorted; labelled where matched to a marker."""
+    errors_px: np.ndarray
+    """(K, 2) detected minus true centre of every matched detection."""
+    drawn: int
+    """Markers drawn in all images."""
+    matched: int
+    """Detections matched to a drawn marker."""
+    unmatched: int
+    """Detections matched to none (artefacts)."""
+    crowded: int
+    """Detections of markers whose blob touches another marker's (merged or biased): left
+    unlabelled and out of ``errors_px``."""
+
+    @property
+    def rms_px(self) -> float:
+        """RMS of the matched detections' 2D error."""
+        return float(np.sqrt((self.errors_px**2).sum(axis=1).mean())) if len(self.errors_px) else float("nan")
+
+
+def detect_synth_take(
+    take,
+    sensor,
+    seed: int,
+    config: DetectorConfig = DetectorConfig(),
+    frames: Iterable[int] | None = None,
+    windows: bool = True,
+    match_px: float = 2.0,
+) -> DetectedTake:
+    """Render every image of a :class:`~capture_harness.render.SynthTake` and detect its blobs.
+
+    ``windows=True`` renders and searches only the windows around the markers
+    (:func:`~capture_harness.render.render_windows`), for long takes; otherwise full frames.
+    Detections are labelled with the marker they match (within ``match_px`` of its true
+    projection, see :func:`match_to_truth`), for evaluation; calibration ignores labels. A
+    marker whose blob reaches another's (centres closer than the sum of radii plus twice the
+    blur padding) is *crowded*: its detection is a merged or biased blob, so it is left
+    unlabelled and counted apart.
+    """
+    from .render import Renderer, frame_rng, project_markers, render_windows
+
+    renderer = Renderer(take.rig, sensor, seed)
+    frames = range(take.frame_count) if frames is None else frames
+    radius_m = take.marker_diameter_m / 2.0
+    records, errors = [], []
+    drawn = matched = unmatched = crowded = 0
+    reach = 2.0 * (4.0 * sensor.psf_sigma_px + 1.0)
+    for f in frames:
+        for c, cam in enumerate(take.rig.cameras):
+            proj = project_markers(cam, take.truth_markers_m[f], radius_m)
+            keep = proj.in_view if take.visible is None else proj.in_view & take.visible[f, c]
+            ids = np.flatnonzero(keep)
+            px, rad = proj.pixels[ids], proj.radius_px[ids]
+            if windows:
+                blobs = detect_in_windows(
+                    render_windows(cam, px, rad, sensor, frame_rng(seed, f, c), renderer.vignetting(c)),
+                    config,
+                )
+            else:
+                blobs = detect_blobs(renderer.render(f, c, px, rad), config)
+            match = match_to_truth(blobs.xy_px, px, match_px)
+            gap = np.linalg.norm(px[:, None, :] - px[None, :, :], axis=2) - rad[:, None] - rad[None, :]
+            np.fill_diagonal(gap, np.inf)
+            is_crowded = (gap < reach).any(axis=1) if len(px) else np.zeros(0, dtype=bool)
+            hit_crowded = (match >= 0) & is_crowded[np.maximum(match, 0)] if len(px) else match < -1
+            ok = (match >= 0) & ~hit_crowded
+            labels = np.where(ok, ids[np.maximum(match, 0)], -1)
+            errors.append(blobs.xy_px[ok] - px[match[ok]])
+            drawn += len(ids)
+            matched += int(ok.sum())
+            crowded += int(hit_crowded.sum())
+            unmatched += int((match < 0).sum())
+            records.append(blob_records(f, c, blobs, labels))
+    return DetectedTake(
+        records=np.concatenate(records) if records else np.zeros(0, dtype=CENTROID_DTYPE),
+        errors_px=np.concatenate(errors) if errors else np.zeros((0, 2)),
+        drawn=drawn,
+        matched=matched,
+        unmatched=unmatched,
+        crowded=crowded,
+    )

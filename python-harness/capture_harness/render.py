@@ -172,7 +172,9 @@ class Exposure:
     signal and σ are cached; only the boxes where the light is non-zero are recomputed.
     """
 
-    def __init__(self, sensor: SensorModel, image_size_px: tuple[int, int], vignetting: np.ndarray | None) -> None:
+    def __init__(
+        self, sensor: SensorModel, image_size_px: tuple[int, int], vignetting: np.ndarray | None
+    ) -> None:
         width, height = image_size_px
         self.sensor = sensor
         self.vignetting = vignetting
@@ -186,7 +188,9 @@ class Exposure:
         s = self.sensor
         return np.sqrt(np.float32(s.read_noise_dn**2) + np.float32(s.shot_gain_dn) * signal, dtype=np.float32)
 
-    def __call__(self, light_dn: np.ndarray, rng: np.random.Generator, boxes: list[Box] | None = None) -> np.ndarray:
+    def __call__(
+        self, light_dn: np.ndarray, rng: np.random.Generator, boxes: list[Box] | None = None
+    ) -> np.ndarray:
         """The uint8 image of ``light_dn`` (boxes: where it may be non-zero; None = anywhere)."""
         height, width = self.base.shape
         if light_dn.shape != (height, width):
@@ -211,7 +215,9 @@ class Exposure:
         return cv2.convertScaleAbs(cv2.max(image, 0.0))
 
 
-def expose(light_dn: np.ndarray, sensor: SensorModel, rng: np.random.Generator, vignetting: np.ndarray | None) -> np.ndarray:
+def expose(
+    light_dn: np.ndarray, sensor: SensorModel, rng: np.random.Generator, vignetting: np.ndarray | None
+) -> np.ndarray:
     """Add background, vignetting and sensor noise to noiseless light (see :class:`Exposure`)."""
     height, width = light_dn.shape
     return Exposure(sensor, (width, height), vignetting)(light_dn, rng)
@@ -247,6 +253,88 @@ class Renderer:
             self._exposure[camera] = Exposure(self.sensor, cam.image_size_px, self.vignetting(camera))
         light, boxes = _render_discs(cam.image_size_px, centers_px, radii_px, self.sensor)
         return self._exposure[camera](light, frame_rng(self.seed, frame, camera), boxes)
+
+
+def merge_boxes(boxes: list[Box]) -> list[Box]:
+    """Union rectangles of the boxes that overlap or touch, repeatedly, until none do."""
+    out = list(boxes)
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(out)):
+            for j in range(i + 1, len(out)):
+                a, b = out[i], out[j]
+                if a[0] <= b[2] and b[0] <= a[2] and a[1] <= b[3] and b[1] <= a[3]:
+                    out[i] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+                    del out[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return sorted(out, key=lambda b: (b[1], b[0]))
+
+
+@dataclass(frozen=True)
+class Window:
+    """A rectangular part of an image: pixels ``image[y0:y0+h, x0:x0+w]``."""
+
+    x0: int
+    y0: int
+    pixels: np.ndarray
+    """(h, w) uint8."""
+
+
+def render_windows(
+    camera: Camera,
+    centers_px: np.ndarray,
+    radii_px: np.ndarray,
+    sensor: SensorModel,
+    rng: np.random.Generator,
+    vignetting: np.ndarray | None,
+) -> list[Window]:
+    """The image only in the windows around the discs (merged where they touch).
+
+    Statistically the same pixels as :meth:`Renderer.render` there (noise is drawn only in
+    the windows, so not the same values); elsewhere the image is background and noise, which
+    never exceed a detection threshold far above the noise. For long takes, where full
+    frames would dominate the run time.
+    """
+    centers = np.asarray(centers_px, dtype=np.float64).reshape(-1, 2)
+    radii = np.asarray(radii_px, dtype=np.float64).reshape(-1)
+    out = []
+    for x0, y0, x1, y1 in merge_boxes(_disc_boxes(camera.image_size_px, centers, radii, sensor)):
+        # Every disc's patch lies inside one merged window: the one holding its centre.
+        mine = (np.rint(centers[:, 0]) >= x0) & (np.rint(centers[:, 0]) < x1)
+        mine &= (np.rint(centers[:, 1]) >= y0) & (np.rint(centers[:, 1]) < y1)
+        light = render_discs((x1 - x0, y1 - y0), centers[mine] - (x0, y0), radii[mine], sensor)
+        v = None if vignetting is None else vignetting[y0:y1, x0:x1]
+        out.append(Window(x0, y0, Exposure(sensor, (x1 - x0, y1 - y0), v)(light, rng)))
+    return out
+
+
+def _disc_boxes(
+    image_size_px: tuple[int, int], centers_px: np.ndarray, radii_px: np.ndarray, sensor: SensorModel
+) -> list[Box]:
+    """The patch boxes :func:`render_discs` draws into, without drawing."""
+    width, height = image_size_px
+    pad = int(np.ceil(4.0 * sensor.psf_sigma_px)) + 2
+    boxes = []
+    for (cx, cy), radius in zip(
+        np.asarray(centers_px, dtype=np.float64).reshape(-1, 2), radii_px, strict=True
+    ):
+        if radius <= 0.0:
+            continue
+        half = int(np.ceil(float(radius))) + pad
+        ix, iy = int(np.rint(cx)), int(np.rint(cy))
+        x0, y0, x1, y1 = (
+            max(ix - half, 0),
+            max(iy - half, 0),
+            min(ix + half + 1, width),
+            min(iy + half + 1, height),
+        )
+        if x0 < x1 and y0 < y1:
+            boxes.append((x0, y0, x1, y1))
+    return boxes
 
 
 @dataclass(frozen=True)

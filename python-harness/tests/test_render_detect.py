@@ -141,7 +141,12 @@ def test_filters_reject_merged_blobs_and_specks() -> None:
     """Two overlapping discs fail the roundness filter; a hot pixel fails the area filter."""
     sensor = SensorModel.clean()
     centers = np.array([[100.0, 100.0], [104.5, 100.0], [300.0, 200.0]])
-    image = expose(render_discs((400, 300), centers, np.array([3.0, 3.0, 3.0]), sensor), sensor, np.random.default_rng(0), None)
+    image = expose(
+        render_discs((400, 300), centers, np.array([3.0, 3.0, 3.0]), sensor),
+        sensor,
+        np.random.default_rng(0),
+        None,
+    )
     image[250, 50] = 255
     blobs = detect_blobs(image)
     assert len(blobs) == 1, f"expected only the isolated disc, got {blobs.xy_px}"
@@ -192,18 +197,26 @@ def test_walk_images_reproduce_the_rust_take(walk_dir: Path, solver: CaptureSolv
         match = match_to_truth(blobs.xy_px, shot.truth_px, MATCH_PX)
         labels = np.where(match >= 0, shot.marker_ids[np.maximum(match, 0)], -1)
         errors.append(blobs.xy_px[match >= 0] - shot.truth_px[match[match >= 0]])
-        found, drawn, false = found + int((match >= 0).sum()), drawn + len(shot.marker_ids), false + int((match < 0).sum())
+        found, drawn, false = (
+            found + int((match >= 0).sum()),
+            drawn + len(shot.marker_ids),
+            false + int((match < 0).sum()),
+        )
         records.append(blob_records(shot.frame, shot.camera, blobs, labels))
     err = np.concatenate(errors)
     rms = float(np.sqrt((err**2).sum(axis=1).mean()))
-    print(f"walk, 8 frames x 8 cameras: {found}/{drawn} markers detected, {false} unmatched blobs, "
-          f"centroid RMS vs truth {rms:.4f} px, max {np.abs(err).max():.3f} px")
+    print(
+        f"walk, 8 frames x 8 cameras: {found}/{drawn} markers detected, {false} unmatched blobs, "
+        f"centroid RMS vs truth {rms:.4f} px, max {np.abs(err).max():.3f} px"
+    )
     # Overlapping markers merge into one blob (rejected or unmatched), so not all are found.
     assert found >= 0.95 * drawn, f"only {found} of {drawn} drawn markers detected"
     assert rms <= 0.1, f"centroid RMS vs truth {rms:.4f} px"
 
     cst = tmp_path / "detected.cst"
-    count = write_detected_take(cst, [c.name for c in take.rig.cameras], take.rate_hz, frames[-1] + 1, records, list(take.labels))
+    count = write_detected_take(
+        cst, [c.name for c in take.rig.cameras], take.rate_hz, frames[-1] + 1, records, list(take.labels)
+    )
     header, back = read_centroids(cst)
     assert len(back) == count and header["labels"] == list(take.labels)
     assert ((back["flags"] & FLAG_RADIUS) != 0).all() and ((back["flags"] & FLAG_LABEL) != 0).sum() == found
@@ -213,7 +226,9 @@ def test_walk_images_reproduce_the_rust_take(walk_dir: Path, solver: CaptureSolv
     points = read_points_csv(out / "points.csv", take.labels)
     truth = take.truth_markers_m[points.frame, points.label]
     err_mm = np.linalg.norm(points.xyz_m - truth, axis=1) * 1e3
-    print(f"reconstructed {len(points)} points from the detected take: RMS {np.sqrt((err_mm**2).mean()):.3f} mm, "
-          f"max {err_mm.max():.3f} mm")
+    print(
+        f"reconstructed {len(points)} points from the detected take: RMS {np.sqrt((err_mm**2).mean()):.3f} mm, "
+        f"max {err_mm.max():.3f} mm"
+    )
     assert len(points) >= 0.9 * len(frames) * len(take.labels)
     assert np.sqrt((err_mm**2).mean()) <= 0.5, "reconstruction from detected centroids is off"

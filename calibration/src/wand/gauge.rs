@@ -112,7 +112,8 @@ impl LFrame {
         let short = p[off];
         // Order along the line, then the corner is the end nearest the fourth marker.
         let dir = (arm[2] - arm[0]).normalize();
-        arm.sort_by(|a, b| (*a - arm[0]).dot(dir).total_cmp(&(*b - arm[0]).dot(dir)));
+        let a0 = arm[0];
+        arm.sort_by(|a, b| (*a - a0).dot(dir).total_cmp(&(*b - a0).dot(dir)));
         if (arm[2] - short).length() < (arm[0] - short).length() {
             arm.reverse();
         }
@@ -157,6 +158,9 @@ pub struct Gauge {
     pub warnings: Vec<String>,
     /// Failures for the report.
     pub failures: Vec<String>,
+    /// RMS distance of the L-frame's triangulated markers from its spec after the fit,
+    /// metres (L-frame gauge only).
+    pub fit_rms_m: Option<f64>,
 }
 
 /// Rigid `b_from_a` minimising `Σ ‖R a_k + t − b_k‖²` (Kabsch).
@@ -220,6 +224,7 @@ pub fn world_from_ba(
         world_from_ba: approximate(cameras, wand).unwrap_or(RigidTransform::IDENTITY),
         warnings: Vec::new(),
         failures: Vec::new(),
+        fit_rms_m: None,
     };
     if let Some(frames) = lframe {
         match (&spec.lframe_markers_m, frames.is_empty()) {
@@ -231,8 +236,9 @@ pub fn world_from_ba(
                 .map_err(|e| format!("L-frame spec: {e}"))
                 .and_then(|l| lframe_gauge(cameras, &l, frames, config))
             {
-                Ok((t, warnings)) => {
+                Ok((t, warnings, rms)) => {
                     g.kind = "lframe".into();
+                    g.fit_rms_m = Some(rms);
                     g.world_from_ba = t;
                     g.warnings.extend(warnings);
                     return g;
@@ -267,7 +273,7 @@ fn lframe_gauge(
     l: &LFrame,
     frames: &[BlobFrame],
     config: &WandConfig,
-) -> Result<(RigidTransform, Vec<String>), String> {
+) -> Result<(RigidTransform, Vec<String>, f64), String> {
     let ratios = spec_ratios(&l.arm_positions_m);
     // Per camera: mean arm positions and static candidate blobs for the fourth marker.
     let mut arm_views: [Vec<(Projector, DVec2)>; 3] = [Vec::new(), Vec::new(), Vec::new()];
@@ -397,7 +403,7 @@ fn lframe_gauge(
             rms * 1e3
         ));
     }
-    Ok((t, warnings))
+    Ok((t, warnings, rms))
 }
 
 fn floor_gauge(
@@ -514,11 +520,11 @@ mod tests {
 
     #[test]
     fn lframe_spec_finds_its_long_arm() {
-        let l = LFrame::from_spec(&[[0.0, 0.4, 0.0], [0.6, 0.0, 0.0], [0.0, 0.0, 0.0], [0.25, 0.0, 0.0]])
+        let l = LFrame::from_spec(&[[0.0, 0.4, 0.0], [0.6, 0.0, 0.0], [0.0, 0.0, 0.0], [0.2, 0.0, 0.0]])
             .unwrap();
         assert_eq!(l.arm_m[0], DVec3::ZERO);
         assert_eq!(l.short_m, DVec3::new(0.0, 0.4, 0.0));
-        assert!((l.arm_positions_m[1] - 0.25).abs() < 1e-12);
+        assert!((l.arm_positions_m[1] - 0.2).abs() < 1e-12);
         assert!(LFrame::from_spec(&[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]).is_err());
     }
 }

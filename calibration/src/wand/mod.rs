@@ -26,7 +26,7 @@
 //!   ```json
 //!   { "schema": "capture-solver/wand/v1",
 //!     "markers_m": [0.0, 0.15, 0.5],
-//!     "lframe_markers_m": [[0,0,0.007],[0.25,0,0.007],[0.6,0,0.007],[0,0.4,0.007]],
+//!     "lframe_markers_m": [[0,0,0.007],[0.2,0,0.007],[0.6,0,0.007],[0,0.4,0.007]],
 //!     "floor_height_m": 0.007 }
 //!   ```
 //!   `markers_m`: positions of the wand's markers along its axis, metres, in order, ≥ 3,
@@ -429,6 +429,7 @@ pub fn calibrate(
         .collect();
     let g = gauge::world_from_ba(&ba_cameras, spec, lframe, floor, &wand, config);
     report.gauge = g.kind.clone();
+    report.lframe_fit_mm = g.fit_rms_m.map(|m| m * 1e3);
     for r in g.warnings {
         report.warn(r);
     }

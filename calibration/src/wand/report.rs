@@ -180,6 +180,9 @@ pub struct CalibrationReport {
     pub frames: usize,
     /// `lframe`, `floor`, `floor_single_placement`, `approximate` or `none`.
     pub gauge: String,
+    /// RMS distance of the L-frame's triangulated markers from its spec after the fit,
+    /// millimetres.
+    pub lframe_fit_mm: Option<f64>,
     /// RMS reprojection error per axis over all cameras, pixels.
     pub reprojection_rms_px: Option<f64>,
     /// Mean free-triangulated distance between the wand's end markers minus the spec's,
@@ -209,6 +212,7 @@ impl CalibrationReport {
             reasons: Vec::new(),
             frames,
             gauge: "none".into(),
+            lframe_fit_mm: None,
             reprojection_rms_px: None,
             wand_length_error_mm: None,
             wand_length_rms_mm: None,

@@ -1,6 +1,8 @@
 //! The `capture-solver` command line: the only place with paths, `anyhow` and progress bars.
 
 mod bench;
+pub mod calibrate;
+mod c3d;
 mod demo;
 
 use std::io::{BufRead, BufReader, Write};
@@ -108,6 +110,10 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Calibrates a rig from a wand wave (and an L-frame or floor take).
+    Calibrate(calibrate::CalibrateArgs),
+    /// Generates a synthetic wand wave, L-frame and floor takes with the true rig.
+    SynthWand(calibrate::SynthWandArgs),
     /// Imports or exports camera rigs.
     Rig {
         #[command(subcommand)]
@@ -117,6 +123,11 @@ enum Command {
     Centroids {
         #[command(subcommand)]
         command: CentroidCommand,
+    },
+    /// Reads, dumps, copies and converts C3D files.
+    C3d {
+        #[command(subcommand)]
+        command: c3d::C3dCommand,
     },
 }
 
@@ -171,6 +182,8 @@ pub fn run() -> Result<()> {
             labelled,
         } => demo::run(&out, config.as_deref(), labelled),
         Command::Synth { config, out } => synth(&config, &out),
+        Command::Calibrate(args) => calibrate::run(&args),
+        Command::SynthWand(args) => calibrate::synth_wand(&args),
         Command::Bench {
             json,
             repeats,
@@ -204,6 +217,7 @@ pub fn run() -> Result<()> {
                 Ok(())
             }
         },
+        Command::C3d { command } => c3d::run(command),
         Command::Centroids { command } => match command {
             CentroidCommand::ImportCsv {
                 csv,

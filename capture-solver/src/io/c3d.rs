@@ -561,9 +561,7 @@ impl C3dMarkers {
             frame_numbers: (0..self.frames)
                 .map(|f| self.first_frame.saturating_add(f as u32))
                 .collect(),
-            times_secs: (0..self.frames)
-                .map(|f| f as f64 / self.rate_hz)
-                .collect(),
+            times_secs: (0..self.frames).map(|f| f as f64 / self.rate_hz).collect(),
             positions: self
                 .positions_m
                 .iter()
@@ -635,7 +633,10 @@ impl C3dFile {
         let k = metres_per_unit(&self.points.units).ok_or_else(|| IoError::Format {
             what: "C3D".to_owned(),
             offset: 0,
-            msg: format!("POINT:UNITS {:?} is not a known length unit", self.points.units),
+            msg: format!(
+                "POINT:UNITS {:?} is not a known length unit",
+                self.points.units
+            ),
         })?;
         let pts = &self.points;
         let mut m = C3dMarkers::new(pts.labels.clone(), pts.frames, pts.rate_hz);
@@ -663,7 +664,10 @@ impl C3dFile {
         let k = metres_per_unit(&self.points.units).ok_or_else(|| IoError::Format {
             what: "C3D".to_owned(),
             offset: 0,
-            msg: format!("POINT:UNITS {:?} is not a known length unit", self.points.units),
+            msg: format!(
+                "POINT:UNITS {:?} is not a known length unit",
+                self.points.units
+            ),
         })?;
         let n = markers.labels.len() * markers.frames;
         if markers.positions_m.len() != n || markers.kinds.len() != n {
@@ -680,7 +684,7 @@ impl C3dFile {
             });
         }
         let mut pts = PointData::new(markers.labels.clone(), markers.frames, markers.rate_hz);
-        pts.units = self.points.units.clone();
+        pts.units.clone_from(&self.points.units);
         pts.scale = self.points.scale;
         pts.first_frame = markers.first_frame;
         let old = &self.points;
@@ -864,7 +868,10 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
     if data.len() < BLOCK {
         return Err(r.err(
             data.len(),
-            format!("the header needs {BLOCK} bytes, the file has {}", data.len()),
+            format!(
+                "the header needs {BLOCK} bytes, the file has {}",
+                data.len()
+            ),
         ));
     }
 
@@ -924,11 +931,7 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
             first = start;
         }
     }
-    let channels = if analog_per_frame > 0 {
-        n_analog_total / analog_per_frame
-    } else {
-        0
-    };
+    let channels = n_analog_total.checked_div(analog_per_frame).unwrap_or(0);
     if data_block == 0 && (frames > 0 && (n_points > 0 || n_analog_total > 0)) {
         return Err(r.err(16, "data start block is 0 (blocks count from 1)"));
     }
@@ -974,15 +977,15 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
             .ok_or_else(|| r.err(base, "data section truncated"))?;
         for pt in 0..n_points {
             let off = pt * 4 * word;
-            let (xyz, w_word) = if float_points {
+            let (xyz, w_word, missing) = if float_points {
                 let v = |k: usize| {
                     let o = off + 4 * k;
                     decode_f32(p, [frame[o], frame[o + 1], frame[o + 2], frame[o + 3]])
                 };
                 let w = v(3);
-                // The fourth float holds the packed word as an integer value.
-                let w_word = if w < 0.0 { -1 } else { w as i32 };
-                ([v(0), v(1), v(2)].map(f64::from), w_word)
+                // The fourth float holds the packed word as an integer value; a negative
+                // value is a missing sample whatever its integer part.
+                ([v(0), v(1), v(2)].map(f64::from), w as i32, w < 0.0)
             } else {
                 let v = |k: usize| {
                     let o = off + 2 * k;
@@ -996,10 +999,11 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
                         f64::from(v(2)) * s,
                     ],
                     i32::from(v(3)),
+                    v(3) < 0,
                 )
             };
             camera_masks.push(((w_word >> 8) & 0x7f) as u8);
-            if w_word < 0 {
+            if missing {
                 positions.push(None);
                 residuals.push(-1.0);
             } else {
@@ -1074,6 +1078,8 @@ fn long_field(p: &Parameters, name: &str) -> Option<u32> {
 fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError> {
     let mut groups: Vec<Group> = Vec::new();
     let mut pending: Vec<(u8, Parameter)> = Vec::new();
+    let blocks = r.u8(start + 2, "parameter section: block count")? as usize;
+    let section_end = start + blocks.max(1) * BLOCK;
     let mut pos = start + 4;
     loop {
         if pos >= r.data.len() {
@@ -1149,7 +1155,8 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
             };
             q += count * size;
             let dlen = r.u8(q, &format!("parameter {name}: description length"))? as usize;
-            let description = latin1(r.bytes(q + 1, dlen, &format!("parameter {name}: description"))?);
+            let description =
+                latin1(r.bytes(q + 1, dlen, &format!("parameter {name}: description"))?);
             pending.push((
                 id as u8,
                 Parameter {
@@ -1163,6 +1170,15 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
         }
         if next == 0 {
             break;
+        }
+        let mut next = next;
+        if next_at + next.max(0) as usize > section_end {
+            // Some MIPS writers stored a few offsets little-endian (sample_02/sgi_*.c3d);
+            // accept the byte-swapped offset when only it stays inside the section.
+            let swapped = next.swap_bytes();
+            if swapped > 0 && next_at + swapped as usize <= section_end {
+                next = swapped;
+            }
         }
         if next < 0 {
             return Err(r.err(
@@ -1474,25 +1490,26 @@ pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
     for f in 0..p.frames {
         for pt in 0..n_points {
             let i = f * n_points + pt;
-            match p.positions[i] {
-                Some(v) => {
-                    for c in v.to_array() {
-                        out.extend_from_slice(&(c as f32).to_le_bytes());
-                    }
-                    let res = p.residuals[i].max(0.0);
-                    let byte = if scale > 0.0 {
-                        (res / scale).round().clamp(0.0, 255.0) as i32
-                    } else {
-                        0
-                    };
-                    let byte = if res > 0.0 { byte.max(1) } else { byte };
-                    let mask = i32::from(p.camera_masks[i] & 0x7f);
-                    out.extend_from_slice(&(((mask << 8) | byte) as f32).to_le_bytes());
+            if let Some(v) = p.positions[i] {
+                for c in v.to_array() {
+                    out.extend_from_slice(&(c as f32).to_le_bytes());
                 }
-                None => {
-                    out.extend_from_slice(&[0; 12]);
-                    out.extend_from_slice(&(-1.0f32).to_le_bytes());
-                }
+                let res = p.residuals[i].max(0.0);
+                let byte = if scale > 0.0 {
+                    (res / scale).round().clamp(0.0, 255.0) as i32
+                } else {
+                    0
+                };
+                let byte = if res > 0.0 { byte.max(1) } else { byte };
+                let mask = i32::from(p.camera_masks[i] & 0x7f);
+                out.extend_from_slice(&(((mask << 8) | byte) as f32).to_le_bytes());
+            } else {
+                // Negative (missing) with the stored mask in bits 8–14: −1 when all seven
+                // bits are set, as most writers store a missing sample.
+                let mask = i32::from(p.camera_masks[i] & 0x7f);
+                let w = (mask << 8) + 255 - 32768;
+                out.extend_from_slice(&[0; 12]);
+                out.extend_from_slice(&(w as f32).to_le_bytes());
             }
         }
         for v in &a.values[f * per_frame..(f + 1) * per_frame] {
@@ -1547,4 +1564,46 @@ pub fn summary(file: &C3dFile) -> String {
         .collect();
     let _ = writeln!(s, "groups         {}", names.join(" "));
     s
+}
+
+/// The points of `file` as JSON (the layout `capture-solver c3d dump` writes and the
+/// harness compares with ezc3d): `labels`, `rate_hz`, `first_frame`, `frames`, `units`,
+/// frame-major `positions` (`[x, y, z]` in file units, `null` when missing), `residuals`
+/// (−1 when missing) and `camera_masks` (bits 0–6), plus the processor, the point format,
+/// the analog shape and every group with its parameter names.
+pub fn dump_json(file: &C3dFile) -> serde_json::Value {
+    let p = &file.points;
+    let positions: Vec<serde_json::Value> = p
+        .positions
+        .iter()
+        .map(|x| match x {
+            Some(v) => serde_json::json!([v.x, v.y, v.z]),
+            None => serde_json::Value::Null,
+        })
+        .collect();
+    let groups: serde_json::Map<String, serde_json::Value> = file
+        .parameters
+        .groups
+        .iter()
+        .map(|g| {
+            let names: Vec<&str> = g.params.iter().map(|q| q.name.as_str()).collect();
+            (g.name.clone(), serde_json::json!(names))
+        })
+        .collect();
+    serde_json::json!({
+        "processor": file.header.processor,
+        "integer_points": file.header.integer_points,
+        "labels": p.labels,
+        "rate_hz": p.rate_hz,
+        "first_frame": p.first_frame,
+        "frames": p.frames,
+        "units": p.units,
+        "scale": p.scale,
+        "positions": positions,
+        "residuals": p.residuals,
+        "camera_masks": p.camera_masks,
+        "analog_channels": file.analog.channels,
+        "analog_samples_per_frame": file.analog.samples_per_frame,
+        "groups": groups,
+    })
 }

@@ -9,7 +9,7 @@
 //! | `Chest`, `Chest2`, `Head` | ball (3) | T10 STRN; RBAK C7 CLAV LSHO RSHO; 4 head |
 //! | `{Side}Hip`, `{Side}Knee`, `{Side}Ankle` | ball (3) | THI KNE; TIB ANK; HEE TOE |
 //! | `{Side}Shoulder`, `{Side}Elbow` | ball (3) | UPA ELB; FRM WRA WRB |
-//! | `{Side}Wrist` | universal (2), axes ⟂ to the hand | FIN |
+//! | `{Side}Wrist` | universal (2), axes ⟂ to the hand, ±90° | FIN |
 //! | `{Side}Toe`, `{S}Fingers` | fixed | — |
 //!
 //! Every other body joint (`lowerback`, `lowerneck`, `Neck`, `{Side}Collar`, `lhand`, CMU's
@@ -22,7 +22,7 @@
 use glam::{DAffine3, DQuat, DVec3};
 
 use super::model::{
-    Joint, JointKind, MarkerSpec, SegmentSpec, SkeletonFile, MIN_SEGMENT_LENGTH_M, SKELETON_SCHEMA,
+    Joint, JointKind, Limit, MarkerSpec, SegmentSpec, SkeletonFile, MIN_SEGMENT_LENGTH_M, SKELETON_SCHEMA,
 };
 use super::{Skeleton, SkeletonError};
 use crate::synthetic::body::Motion;
@@ -96,9 +96,9 @@ pub fn from_motion(motion: &Motion, markers: &[MarkerDef]) -> Result<BodySkeleto
                 name: joint.name.clone(),
                 parent: parent_seg.and_then(|s| segments.get(s)).map(|s| s.name.clone()),
                 joint: Joint {
+                    limits: wrist_limits(kind.as_ref()),
                     kind: kind.unwrap_or(JointKind::Fixed),
                     offset_m: offset,
-                    limits: Vec::new(),
                 },
                 end_site_m: joint.end_site_m,
             });
@@ -135,8 +135,24 @@ pub fn from_motion(motion: &Motion, markers: &[MarkerDef]) -> Result<BodySkeleto
     })
 }
 
-/// A universal wrist whose axes are perpendicular to the hand's direction (wrist to the
-/// centroid of the hand markers), the first one as close to the body's forward axis (+X) as
+/// ±90° on both wrist angles: a two-axis joint reaches every hand direction twice, and the
+/// second solution (the hand turned half a turn about itself) lies beyond these bounds.
+fn wrist_limits(kind: Option<&JointKind>) -> Vec<Limit> {
+    let quarter = std::f64::consts::FRAC_PI_2;
+    match kind {
+        Some(JointKind::Universal { .. }) => vec![
+            Limit {
+                min: -quarter,
+                max: quarter
+            };
+            2
+        ],
+        _ => Vec::new(),
+    }
+}
+
+/// A universal wrist whose axes are perpendicular to the hand's bone (wrist to fingers), the
+/// first one as close to the body's forward axis (+X) as
 /// that allows: the hand's twist about its own direction is what one marker cannot see.
 fn wrist_joint(motion: &Motion, markers: &[MarkerDef], wrist: usize, rest: &[DAffine3]) -> JointKind {
     let at = |j: usize| rest.get(j).map_or(DVec3::ZERO, |w| w.translation);
@@ -159,12 +175,22 @@ fn wrist_joint(motion: &Motion, markers: &[MarkerDef], wrist: usize, rest: &[DAf
                 .map_or(DVec3::ZERO, |w| w.transform_point3(m.joint_from_marker_m));
             (s + p, c + 1.0)
         });
-    let hand = if count > 0.0 {
-        (sum / count - at(wrist)).try_normalize()
-    } else {
-        None
-    }
-    .unwrap_or(DVec3::NEG_Z);
+    // The hand's bone: towards the farthest joint below the wrist (the fingers), else the
+    // hand markers' centroid.
+    let bone = (0..motion.joints.len())
+        .filter(|&j| j != wrist && is_hand(j))
+        .map(|j| at(j) - at(wrist))
+        .max_by(|a, b| a.length().total_cmp(&b.length()))
+        .and_then(DVec3::try_normalize);
+    let hand = bone
+        .or_else(|| {
+            if count > 0.0 {
+                (sum / count - at(wrist)).try_normalize()
+            } else {
+                None
+            }
+        })
+        .unwrap_or(DVec3::NEG_Z);
     let a0 = (DVec3::X - hand * hand.dot(DVec3::X))
         .try_normalize()
         .unwrap_or(DVec3::Y);

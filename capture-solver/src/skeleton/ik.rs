@@ -1,0 +1,939 @@
+//! Per-frame inverse kinematics: the skeleton's coordinates that best explain a frame of
+//! labelled markers.
+//!
+//! Objective, per frame, over the coordinates `q`:
+//!
+//! ```text
+//! C(q) = Σ_m w_m ‖p_m(q) − y_m‖² + s ‖q − q_prev‖²
+//! ```
+//!
+//! over the markers `m` measured in the frame (missing markers drop out), with `w_m` the
+//! marker's weight in the skeleton times [`IkConfig::filled_weight`] for gap-filled samples,
+//! `p_m(q)` the model marker (forward kinematics), `y_m` the measurement and `s` the optional
+//! temporal smoothness weight towards the previous frame's solution. Minimised by
+//! Levenberg–Marquardt with the analytic Jacobian, the step projected onto the joint limits.
+//!
+//! Start: the previous frame's solution (warm start) or, for the first frame of a chunk and
+//! whenever the warm-started fit is poor, a cold start that places each segment by a rigid
+//! fit of its markers (Kabsch for the root, a Wahba rotation about the known joint centre for
+//! the others, parents first), which does not fall into flipped limbs.
+//!
+//! Failure is data: every frame returns its estimate and a [`FrameReport`] (termination,
+//! iterations, cost, residuals). A frame with too few markers keeps its start.
+
+use glam::{DAffine3, DMat3, DQuat, DVec3};
+use nalgebra::Matrix3;
+use rayon::prelude::*;
+
+use super::model::{quat_from_rotvec, rotvec_from_quat, Kinematics, Twist};
+use super::{JointKind, JointModel, Skeleton};
+
+/// Labelled marker positions over a take, in the skeleton's marker order.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct MarkerTake {
+    /// Number of markers per frame (the skeleton's marker count).
+    pub marker_count: usize,
+    /// Frame rate, Hz.
+    pub rate_hz: f64,
+    /// Positions, frames × markers, metres, world; `None` when missing.
+    pub positions_m: Vec<Option<DVec3>>,
+    /// Whether a sample was gap-filled rather than measured (same layout).
+    pub filled: Vec<bool>,
+}
+
+impl MarkerTake {
+    /// Number of frames.
+    pub fn frame_count(&self) -> usize {
+        self.positions_m.len().checked_div(self.marker_count).unwrap_or(0)
+    }
+
+    /// The samples of one frame (empty when out of range).
+    pub fn frame(&self, f: usize) -> (&[Option<DVec3>], &[bool]) {
+        let n = self.marker_count;
+        (
+            self.positions_m.get(f * n..(f + 1) * n).unwrap_or(&[]),
+            self.filled.get(f * n..(f + 1) * n).unwrap_or(&[]),
+        )
+    }
+
+    /// A take of measured (not filled) samples.
+    pub fn measured(marker_count: usize, rate_hz: f64, positions_m: Vec<Option<DVec3>>) -> Self {
+        let filled = vec![false; positions_m.len()];
+        Self {
+            marker_count,
+            rate_hz,
+            positions_m,
+            filled,
+        }
+    }
+}
+
+/// IK settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IkConfig {
+    /// Most Levenberg–Marquardt iterations per frame.
+    pub max_iterations: usize,
+    /// Weight factor of gap-filled samples (measured ones have 1).
+    pub filled_weight: f64,
+    /// Smoothness weight `s` (per rad² or m² of coordinate change, against m² of marker
+    /// residual); 0 disables the term.
+    pub smoothness_weight: f64,
+    /// Converged when the step is below this (max-norm, rad or m).
+    pub step_tolerance: f64,
+    /// Converged when the gradient is below this (max-norm).
+    pub gradient_tolerance: f64,
+    /// Fewest markers for a solve.
+    pub min_markers: usize,
+    /// Frames per independently solved chunk (the unit of parallelism; each chunk starts
+    /// cold).
+    pub chunk_frames: usize,
+    /// A warm-started frame whose marker RMS exceeds this is solved again from a cold start
+    /// (the better of the two is kept), metres.
+    pub cold_restart_rms_m: f64,
+    /// Cold-start every frame (no warm start).
+    pub always_cold: bool,
+}
+
+impl Default for IkConfig {
+    fn default() -> Self {
+        Self {
+            max_iterations: 50,
+            filled_weight: 0.2,
+            smoothness_weight: 0.0,
+            step_tolerance: 1e-10,
+            gradient_tolerance: 1e-14,
+            min_markers: 3,
+            chunk_frames: 120,
+            cold_restart_rms_m: 0.015,
+            always_cold: false,
+        }
+    }
+}
+
+/// Why a frame's iterations stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Termination {
+    /// The step fell below the tolerance.
+    StepTolerance,
+    /// The gradient fell below the tolerance.
+    GradientTolerance,
+    /// No step lowered the cost any more (at the numerical floor).
+    NoImprovement,
+    /// The iteration limit was reached.
+    MaxIterations,
+    /// Fewer markers than [`IkConfig::min_markers`]; the start is returned.
+    TooFewMarkers,
+}
+
+/// Outcome of one frame.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FrameReport {
+    /// Frame index in the take.
+    pub frame: usize,
+    /// Markers used.
+    pub markers_used: usize,
+    /// RMS marker residual ‖p_m − y_m‖ over the used markers, metres.
+    pub rms_m: Option<f64>,
+    /// Largest marker residual, metres.
+    pub max_m: Option<f64>,
+    /// Index of the marker with the largest residual.
+    pub worst_marker: Option<usize>,
+    /// Levenberg–Marquardt iterations.
+    pub iterations: usize,
+    /// Why it stopped.
+    pub termination: Termination,
+    /// Final value of the objective.
+    pub final_cost: f64,
+    /// Whether the frame was started cold.
+    pub cold_start: bool,
+}
+
+/// A solved take: coordinates per frame and the per-frame reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SkeletonTake {
+    /// Coordinates per frame (`dof_count`).
+    pub dof_count: usize,
+    /// Frames × coordinates.
+    pub coordinates: Vec<f64>,
+    /// One report per frame.
+    pub reports: Vec<FrameReport>,
+}
+
+impl SkeletonTake {
+    /// Number of frames.
+    pub fn frame_count(&self) -> usize {
+        self.reports.len()
+    }
+
+    /// Coordinates of one frame (empty when out of range).
+    pub fn frame(&self, f: usize) -> &[f64] {
+        let n = self.dof_count;
+        self.coordinates.get(f * n..(f + 1) * n).unwrap_or(&[])
+    }
+
+    /// RMS and maximum marker residual over every used sample, metres.
+    pub fn marker_rms_max_m(&self) -> (Option<f64>, Option<f64>) {
+        let (mut sum2, mut count, mut max) = (0.0, 0usize, None::<f64>);
+        for r in &self.reports {
+            if let Some(rms) = r.rms_m {
+                sum2 += rms * rms * r.markers_used as f64;
+                count += r.markers_used;
+            }
+            if let Some(m) = r.max_m {
+                max = Some(max.map_or(m, |x| x.max(m)));
+            }
+        }
+        ((count > 0).then(|| (sum2 / count as f64).sqrt()), max)
+    }
+}
+
+/// Reusable per-thread solver state.
+pub struct Solver<'a> {
+    skeleton: &'a Skeleton,
+    config: &'a IkConfig,
+    /// Per marker: the coordinates that move it (those of its segment and its ancestors).
+    chains: Vec<Vec<usize>>,
+    kin: Kinematics,
+    world: Vec<DAffine3>,
+    h: Vec<f64>,
+    g: Vec<f64>,
+    a: Vec<f64>,
+    step: Vec<f64>,
+    jrow: Vec<DVec3>,
+}
+
+impl<'a> Solver<'a> {
+    /// A solver for a skeleton.
+    pub fn new(skeleton: &'a Skeleton, config: &'a IkConfig) -> Self {
+        let owners = skeleton.dof_owners();
+        let chains = skeleton
+            .markers
+            .iter()
+            .map(|m| {
+                (0..skeleton.dof_count())
+                    .filter(|&k| {
+                        owners
+                            .get(k)
+                            .is_some_and(|&(s, _)| skeleton.is_ancestor_or_self(s, m.segment))
+                    })
+                    .collect()
+            })
+            .collect();
+        let n = skeleton.dof_count();
+        Self {
+            skeleton,
+            config,
+            chains,
+            kin: Kinematics::default(),
+            world: Vec::new(),
+            h: vec![0.0; n * n],
+            g: vec![0.0; n],
+            a: vec![0.0; n * n],
+            step: vec![0.0; n],
+            jrow: Vec::new(),
+        }
+    }
+
+    fn weights(&self, positions: &[Option<DVec3>], filled: &[bool]) -> Vec<Option<(DVec3, f64)>> {
+        self.skeleton
+            .markers
+            .iter()
+            .enumerate()
+            .map(|(m, mk)| {
+                let y = positions.get(m).copied().flatten()?;
+                let f = if filled.get(m).copied().unwrap_or(false) {
+                    self.config.filled_weight
+                } else {
+                    1.0
+                };
+                Some((y, mk.weight * f))
+            })
+            .collect()
+    }
+
+    fn cost(&mut self, q: &[f64], obs: &[Option<(DVec3, f64)>], prior: Option<&[f64]>) -> f64 {
+        self.skeleton.forward(q, &mut self.world);
+        let mut c = 0.0;
+        for (mk, o) in self.skeleton.markers.iter().zip(obs) {
+            if let (Some((y, w)), Some(ws)) = (o, self.world.get(mk.segment)) {
+                c += w * (ws.transform_point3(mk.segment_from_marker_m) - *y).length_squared();
+            }
+        }
+        c + self.prior_cost(q, prior)
+    }
+
+    fn prior_cost(&self, q: &[f64], prior: Option<&[f64]>) -> f64 {
+        let s = self.config.smoothness_weight;
+        match prior {
+            Some(p) if s > 0.0 => s * q.iter().zip(p).map(|(a, b)| (a - b).powi(2)).sum::<f64>(),
+            _ => 0.0,
+        }
+    }
+
+    /// Builds `H = Jᵀ W J (+ s I)` and `g = Jᵀ W r (+ s (q − prior))` at `q`.
+    fn linearise(&mut self, q: &[f64], obs: &[Option<(DVec3, f64)>], prior: Option<&[f64]>) {
+        let n = self.skeleton.dof_count();
+        self.kin.update(self.skeleton, q);
+        self.h.iter_mut().for_each(|x| *x = 0.0);
+        self.g.iter_mut().for_each(|x| *x = 0.0);
+        for (m, mk) in self.skeleton.markers.iter().enumerate() {
+            let (Some(Some((y, w))), Some(ws), Some(chain)) =
+                (obs.get(m), self.kin.world_from_segment.get(mk.segment), self.chains.get(m))
+            else {
+                continue;
+            };
+            let p = ws.transform_point3(mk.segment_from_marker_m);
+            let r = p - *y;
+            self.jrow.clear();
+            for &k in chain {
+                let t = self.kin.twists.get(k).copied().unwrap_or(Twist::default());
+                self.jrow.push(t.omega.cross(p) + t.v);
+            }
+            for (ia, &ka) in chain.iter().enumerate() {
+                let ja = self.jrow[ia];
+                self.g[ka] += w * ja.dot(r);
+                let row = ka * n;
+                for (ib, &kb) in chain.iter().enumerate().take(ia + 1) {
+                    self.h[row + kb] += w * ja.dot(self.jrow[ib]);
+                }
+            }
+        }
+        // Mirror the lower triangle.
+        for i in 0..n {
+            for j in 0..i {
+                self.h[j * n + i] = self.h[i * n + j];
+            }
+        }
+        let s = self.config.smoothness_weight;
+        if let (Some(p), true) = (prior, s > 0.0) {
+            for k in 0..n {
+                self.h[k * n + k] += s;
+                self.g[k] += s * (q[k] - p.get(k).copied().unwrap_or(q[k]));
+            }
+        }
+    }
+
+    /// Levenberg–Marquardt from `q` (updated in place). Returns the report fields.
+    fn refine(
+        &mut self,
+        q: &mut [f64],
+        obs: &[Option<(DVec3, f64)>],
+        prior: Option<&[f64]>,
+    ) -> (usize, Termination, f64) {
+        let n = self.skeleton.dof_count();
+        let mut cost = self.cost(q, obs, prior);
+        let mut lambda = 1e-6;
+        let mut trial = q.to_vec();
+        for it in 0..self.config.max_iterations {
+            self.linearise(q, obs, prior);
+            let gmax = self.g.iter().fold(0.0_f64, |a, b| a.max(b.abs()));
+            if gmax < self.config.gradient_tolerance {
+                return (it, Termination::GradientTolerance, cost);
+            }
+            let dmax = (0..n).fold(0.0_f64, |a, k| a.max(self.h[k * n + k]));
+            let mut improved = false;
+            for _ in 0..12 {
+                self.a.copy_from_slice(&self.h);
+                for k in 0..n {
+                    let d = self.h[k * n + k];
+                    self.a[k * n + k] = d + lambda * d + 1e-12 * dmax + 1e-15;
+                }
+                for k in 0..n {
+                    self.step[k] = -self.g[k];
+                }
+                if !cholesky_solve(&mut self.a, &mut self.step, n) {
+                    lambda *= 10.0;
+                    continue;
+                }
+                for k in 0..n {
+                    trial[k] = q[k] + self.step[k];
+                }
+                self.skeleton.clamp_to_limits(&mut trial);
+                let new_cost = self.cost(&trial, obs, prior);
+                if new_cost <= cost {
+                    let moved = q
+                        .iter()
+                        .zip(&trial)
+                        .fold(0.0_f64, |a, (x, y)| a.max((x - y).abs()));
+                    q.copy_from_slice(&trial);
+                    let small = new_cost >= cost * (1.0 - 1e-15);
+                    cost = new_cost;
+                    lambda = (lambda / 10.0).max(1e-12);
+                    if moved < self.config.step_tolerance {
+                        return (it + 1, Termination::StepTolerance, cost);
+                    }
+                    improved = true;
+                    if small && moved < 1e3 * self.config.step_tolerance {
+                        return (it + 1, Termination::StepTolerance, cost);
+                    }
+                    break;
+                }
+                lambda *= 10.0;
+            }
+            if !improved {
+                return (it + 1, Termination::NoImprovement, cost);
+            }
+        }
+        (self.config.max_iterations, Termination::MaxIterations, cost)
+    }
+
+    /// The cold start: each segment placed by a rigid fit of its markers, parents first.
+    pub fn cold_start(&mut self, positions: &[Option<DVec3>], filled: &[bool]) -> Vec<f64> {
+        let sk = self.skeleton;
+        let obs = self.weights(positions, filled);
+        let mut q = vec![0.0; sk.dof_count()];
+        for (s, seg) in sk.segments.iter().enumerate() {
+            if seg.joint.dof_count() == 0 || matches!(seg.joint.kind, JointKind::Slider { .. }) {
+                continue;
+            }
+            sk.forward(&q, &mut self.world);
+            let world_from_parent = seg
+                .parent
+                .and_then(|p| self.world.get(p).copied())
+                .unwrap_or(DAffine3::IDENTITY);
+            // The segment's frame with its own (and its descendants') coordinates at zero.
+            let Some(world_from_seg0) = self.world.get(s).copied() else {
+                continue;
+            };
+            let seg0_from_world = world_from_seg0.inverse();
+            let mut pairs: Vec<(DVec3, DVec3, f64)> = Vec::new();
+            let need = if seg.parent.is_none() { 3 } else { 2 };
+            for depth in 0..2 {
+                for (m, mk) in sk.markers.iter().enumerate() {
+                    let own = mk.segment == s;
+                    let below = !own && sk.is_ancestor_or_self(s, mk.segment);
+                    if (depth == 0 && !own) || (depth == 1 && !below) {
+                        continue;
+                    }
+                    if let (Some(Some((y, w))), Some(ws)) = (obs.get(m), self.world.get(mk.segment)) {
+                        let x = seg0_from_world
+                            .transform_point3(ws.transform_point3(mk.segment_from_marker_m));
+                        pairs.push((x, *y, *w));
+                    }
+                }
+                if pairs.len() >= need {
+                    break;
+                }
+            }
+            if pairs.is_empty() {
+                continue;
+            }
+            let coords = if seg.parent.is_none() {
+                let Some((rotation, translation)) = kabsch(&pairs) else {
+                    continue;
+                };
+                // world_from_seg = T(offset + t) R; the fit gives world_from_seg0⁻¹-relative
+                // points, and seg0 is the parent frame moved by the offset only.
+                let parent_rot = DQuat::from_mat3(&world_from_parent.matrix3.into());
+                let local_rot = parent_rot.inverse() * rotation;
+                let local_t = world_from_parent.inverse().transform_point3(translation)
+                    - seg.joint.offset_m;
+                let mut c = seg.joint.kind.coordinates_from_rotation(local_rot);
+                if matches!(seg.joint.kind, JointKind::Free) {
+                    // The points are in the segment frame, so the fit is world_from_segment.
+                    c[0] = local_t.x;
+                    c[1] = local_t.y;
+                    c[2] = local_t.z;
+                }
+                c
+            } else {
+                // In the parent frame, so that a single marker gives the smallest local turn.
+                let center: DVec3 = world_from_seg0.translation.into();
+                let parent_from_world = DQuat::from_mat3(&world_from_parent.matrix3.into()).inverse();
+                let rel: Vec<(DVec3, DVec3, f64)> = pairs
+                    .iter()
+                    .map(|&(x, y, w)| (x, parent_from_world * (y - center), w))
+                    .collect();
+                seg.joint.kind.coordinates_from_rotation(wahba(&rel))
+            };
+            for (k, v) in coords.into_iter().enumerate() {
+                if let Some(slot) = q.get_mut(seg.dof_start + k) {
+                    *slot = v;
+                }
+            }
+            sk.clamp_to_limits(&mut q);
+        }
+        q
+    }
+
+    /// Solves one frame from `start` (or cold when `None`); `prior` feeds the smoothness term.
+    pub fn solve_frame(
+        &mut self,
+        frame: usize,
+        positions: &[Option<DVec3>],
+        filled: &[bool],
+        start: Option<&[f64]>,
+    ) -> (Vec<f64>, FrameReport) {
+        let obs = self.weights(positions, filled);
+        let used = obs.iter().filter(|o| o.is_some()).count();
+        let cold = start.is_none() || self.config.always_cold;
+        let mut q = match start {
+            Some(s) if !self.config.always_cold => s.to_vec(),
+            _ => self.cold_start(positions, filled),
+        };
+        if used < self.config.min_markers.max(1) {
+            let cost = self.cost(&q, &obs, None);
+            let report = self.report(frame, &q, &obs, 0, Termination::TooFewMarkers, cost, cold);
+            return (q, report);
+        }
+        let prior = if cold { None } else { start };
+        let (mut iterations, mut termination, mut cost) = self.refine(&mut q, &obs, prior);
+        let mut report = self.report(frame, &q, &obs, iterations, termination, cost, cold);
+        if !cold && report.rms_m.is_some_and(|r| r > self.config.cold_restart_rms_m) {
+            let mut q2 = self.cold_start(positions, filled);
+            let (it2, term2, cost2) = self.refine(&mut q2, &obs, None);
+            let cost2_with_prior = cost2 + self.prior_cost(&q2, prior);
+            if cost2_with_prior < cost {
+                q = q2;
+                iterations += it2;
+                termination = term2;
+                cost = cost2_with_prior;
+                report = self.report(frame, &q, &obs, iterations, termination, cost, true);
+            }
+        }
+        canonicalise(self.skeleton, &mut q);
+        (q, report)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn report(
+        &mut self,
+        frame: usize,
+        q: &[f64],
+        obs: &[Option<(DVec3, f64)>],
+        iterations: usize,
+        termination: Termination,
+        final_cost: f64,
+        cold_start: bool,
+    ) -> FrameReport {
+        self.skeleton.forward(q, &mut self.world);
+        let (mut sum2, mut used, mut worst) = (0.0, 0usize, None::<(usize, f64)>);
+        for (m, mk) in self.skeleton.markers.iter().enumerate() {
+            if let (Some(Some((y, _))), Some(ws)) = (obs.get(m), self.world.get(mk.segment)) {
+                let d = (ws.transform_point3(mk.segment_from_marker_m) - *y).length();
+                sum2 += d * d;
+                used += 1;
+                if worst.is_none_or(|(_, w)| d > w) {
+                    worst = Some((m, d));
+                }
+            }
+        }
+        FrameReport {
+            frame,
+            markers_used: used,
+            rms_m: (used > 0).then(|| (sum2 / used as f64).sqrt()),
+            max_m: worst.map(|w| w.1),
+            worst_marker: worst.map(|w| w.0),
+            iterations,
+            termination,
+            final_cost,
+            cold_start,
+        }
+    }
+}
+
+/// Rotation vectors of ball and free joints re-expressed with angle ≤ π (the same rotation).
+fn canonicalise(skeleton: &Skeleton, q: &mut [f64]) {
+    for s in &skeleton.segments {
+        let start = match s.joint.kind {
+            JointKind::Ball => s.dof_start,
+            JointKind::Free => s.dof_start + 3,
+            _ => continue,
+        };
+        if let Some(r) = q.get_mut(start..start + 3) {
+            let v = DVec3::new(r[0], r[1], r[2]);
+            if v.length() > std::f64::consts::PI {
+                let c = rotvec_from_quat(quat_from_rotvec(v));
+                r.copy_from_slice(&c.to_array());
+            }
+        }
+    }
+}
+
+/// In-place Cholesky solve of `A x = b` (A symmetric positive definite, row-major n × n);
+/// `false` when A is not positive definite.
+fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for k in 0..j {
+            d -= a[j * n + k] * a[j * n + k];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = a[i * n + j];
+            for k in 0..j {
+                s -= a[i * n + k] * a[j * n + k];
+            }
+            a[i * n + j] = s / d;
+        }
+    }
+    for i in 0..n {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= a[i * n + k] * b[k];
+        }
+        b[i] = s / a[i * n + i];
+    }
+    for i in (0..n).rev() {
+        let mut s = b[i];
+        for k in i + 1..n {
+            s -= a[k * n + i] * b[k];
+        }
+        b[i] = s / a[i * n + i];
+    }
+    true
+}
+
+/// Weighted Wahba problem: the rotation `R` minimising `Σ w ‖R x − y‖²` (SVD, Markley 1988).
+/// One pair gives the shortest arc; no pair gives the identity.
+pub fn wahba(pairs: &[(DVec3, DVec3, f64)]) -> DQuat {
+    match pairs {
+        [] => DQuat::IDENTITY,
+        [(x, y, _)] => match (x.try_normalize(), y.try_normalize()) {
+            (Some(a), Some(b)) => DQuat::from_rotation_arc(a, b),
+            _ => DQuat::IDENTITY,
+        },
+        _ => {
+            let mut b = Matrix3::<f64>::zeros();
+            for (x, y, w) in pairs {
+                let yv = nalgebra::Vector3::new(y.x, y.y, y.z);
+                let xv = nalgebra::Vector3::new(x.x, x.y, x.z);
+                b += yv * xv.transpose() * *w;
+            }
+            let svd = b.svd(true, true);
+            let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
+                return DQuat::IDENTITY;
+            };
+            let d = (u * vt).determinant().signum();
+            let r = u * Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, d)) * vt;
+            let m = DMat3::from_cols(
+                DVec3::new(r[(0, 0)], r[(1, 0)], r[(2, 0)]),
+                DVec3::new(r[(0, 1)], r[(1, 1)], r[(2, 1)]),
+                DVec3::new(r[(0, 2)], r[(1, 2)], r[(2, 2)]),
+            );
+            DQuat::from_mat3(&m).normalize()
+        }
+    }
+}
+
+/// Weighted Kabsch: the rigid motion `(R, t)` minimising `Σ w ‖R x + t − y‖²`; `None` with
+/// fewer than three pairs or zero total weight.
+pub fn kabsch(pairs: &[(DVec3, DVec3, f64)]) -> Option<(DQuat, DVec3)> {
+    let wsum: f64 = pairs.iter().map(|p| p.2).sum();
+    if pairs.len() < 3 || wsum <= 0.0 {
+        return None;
+    }
+    let cx = pairs.iter().map(|p| p.0 * p.2).sum::<DVec3>() / wsum;
+    let cy = pairs.iter().map(|p| p.1 * p.2).sum::<DVec3>() / wsum;
+    let centred: Vec<_> = pairs.iter().map(|&(x, y, w)| (x - cx, y - cy, w)).collect();
+    let r = wahba(&centred);
+    Some((r, cy - r * cx))
+}
+
+/// Solves a take frame by frame, chunks of [`IkConfig::chunk_frames`] in parallel; bitwise
+/// the same as [`solve_take_serial`] for any thread count.
+pub fn solve_take(skeleton: &Skeleton, take: &MarkerTake, config: &IkConfig) -> SkeletonTake {
+    let chunk = config.chunk_frames.max(1);
+    let frames = take.frame_count();
+    let starts: Vec<usize> = (0..frames).step_by(chunk).collect();
+    let parts: Vec<(Vec<f64>, Vec<FrameReport>)> = starts
+        .par_iter()
+        .map(|&s| solve_range(skeleton, take, config, s, (s + chunk).min(frames)))
+        .collect();
+    assemble(skeleton, parts)
+}
+
+/// The serial path of [`solve_take`].
+pub fn solve_take_serial(skeleton: &Skeleton, take: &MarkerTake, config: &IkConfig) -> SkeletonTake {
+    let chunk = config.chunk_frames.max(1);
+    let frames = take.frame_count();
+    let parts = (0..frames)
+        .step_by(chunk)
+        .map(|s| solve_range(skeleton, take, config, s, (s + chunk).min(frames)))
+        .collect();
+    assemble(skeleton, parts)
+}
+
+fn assemble(skeleton: &Skeleton, parts: Vec<(Vec<f64>, Vec<FrameReport>)>) -> SkeletonTake {
+    let mut out = SkeletonTake {
+        dof_count: skeleton.dof_count(),
+        coordinates: Vec::new(),
+        reports: Vec::new(),
+    };
+    for (q, r) in parts {
+        out.coordinates.extend(q);
+        out.reports.extend(r);
+    }
+    out
+}
+
+fn solve_range(
+    skeleton: &Skeleton,
+    take: &MarkerTake,
+    config: &IkConfig,
+    start: usize,
+    end: usize,
+) -> (Vec<f64>, Vec<FrameReport>) {
+    let mut solver = Solver::new(skeleton, config);
+    let mut coords = Vec::with_capacity((end - start) * skeleton.dof_count());
+    let mut reports = Vec::with_capacity(end - start);
+    let mut previous: Option<Vec<f64>> = None;
+    for f in start..end {
+        let (positions, filled) = take.frame(f);
+        let (q, report) = solver.solve_frame(f, positions, filled, previous.as_deref());
+        coords.extend_from_slice(&q);
+        reports.push(report);
+        previous = Some(q);
+    }
+    (coords, reports)
+}
+
+/// Per-coordinate differences `b − a`: for ball and free joints the rotation vector of
+/// `R_a⁻¹ R_b` (three angles, well defined however the rotations are parametrised), for
+/// hinge and universal angles the difference wrapped to (−π, π], for translations the
+/// difference in metres.
+pub fn coordinate_errors(skeleton: &Skeleton, a: &[f64], b: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; skeleton.dof_count()];
+    for s in &skeleton.segments {
+        let n = s.joint.dof_count();
+        let (Some(qa), Some(qb)) = (
+            a.get(s.dof_start..s.dof_start + n),
+            b.get(s.dof_start..s.dof_start + n),
+        ) else {
+            continue;
+        };
+        let rot_start = match s.joint.kind {
+            JointKind::Free => 3,
+            JointKind::Ball => 0,
+            _ => {
+                for k in 0..n {
+                    let mut d = qb[k] - qa[k];
+                    if s.joint.kind.is_rotation(k) {
+                        d = (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                            - std::f64::consts::PI;
+                    }
+                    out[s.dof_start + k] = d;
+                }
+                continue;
+            }
+        };
+        for k in 0..rot_start {
+            out[s.dof_start + k] = qb[k] - qa[k];
+        }
+        let ra = quat_from_rotvec(DVec3::new(qa[rot_start], qa[rot_start + 1], qa[rot_start + 2]));
+        let rb = quat_from_rotvec(DVec3::new(qb[rot_start], qb[rot_start + 1], qb[rot_start + 2]));
+        let d = rotvec_from_quat(ra.inverse() * rb);
+        out[s.dof_start + rot_start] = d.x;
+        out[s.dof_start + rot_start + 1] = d.y;
+        out[s.dof_start + rot_start + 2] = d.z;
+    }
+    out
+}
+
+/// RMS over frames and rotational coordinates of [`coordinate_errors`], radians, and the
+/// largest absolute one.
+pub fn joint_angle_errors(skeleton: &Skeleton, solved: &SkeletonTake, truth: &[f64]) -> (f64, f64) {
+    let n = skeleton.dof_count();
+    let owners = skeleton.dof_owners();
+    let (mut sum2, mut count, mut max) = (0.0, 0usize, 0.0_f64);
+    for f in 0..solved.frame_count() {
+        let Some(t) = truth.get(f * n..(f + 1) * n) else {
+            break;
+        };
+        for (k, e) in coordinate_errors(skeleton, t, solved.frame(f)).into_iter().enumerate() {
+            let Some(&(s, j)) = owners.get(k) else {
+                continue;
+            };
+            if skeleton.segments[s].joint.kind.is_rotation(j) {
+                sum2 += e * e;
+                count += 1;
+                max = max.max(e.abs());
+            }
+        }
+    }
+    ((sum2 / count.max(1) as f64).sqrt(), max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::skeleton::default::{from_motion, truth_coordinates, BodySkeleton};
+    use crate::skeleton::model::tests::chain_file;
+    use crate::synthetic::body::{procedural_walk, Motion};
+    use crate::synthetic::markers::plug_in_gait;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    fn walk(duration_secs: f64) -> (Motion, BodySkeleton, MarkerTake, Vec<f64>) {
+        let motion = procedural_walk(duration_secs, 120.0);
+        let markers = plug_in_gait(&motion).expect("places");
+        let body = from_motion(&motion, &markers).expect("builds");
+        let mut positions = Vec::new();
+        let mut truth = Vec::new();
+        for f in 0..motion.frame_count() {
+            let w = motion.world_from_joints(f);
+            positions.extend(
+                markers
+                    .iter()
+                    .map(|m| Some(w[m.joint].transform_point3(m.joint_from_marker_m))),
+            );
+            truth.extend(truth_coordinates(&body, &motion, f));
+        }
+        let take = MarkerTake::measured(markers.len(), 120.0, positions);
+        (motion, body, take, truth)
+    }
+
+    #[test]
+    fn noise_free_markers_give_the_true_joint_angles() {
+        let (_, body, take, truth) = walk(4.0);
+        let solved = solve_take(&body.skeleton, &take, &IkConfig::default());
+        let (rmse, max) = joint_angle_errors(&body.skeleton, &solved, &truth);
+        let names = body.skeleton.dof_names();
+        for f in 0..solved.frame_count() {
+            let e = coordinate_errors(&body.skeleton, &truth[f * 49..(f + 1) * 49], solved.frame(f));
+            for (k, x) in e.iter().enumerate() {
+                if x.abs() > 1e-3 {
+                    eprintln!("frame {f} {} err {x} solved {} truth {} cold {}", names[k], solved.frame(f)[k], truth[f * 49 + k], solved.reports[f].cold_start);
+                }
+            }
+        }
+        assert!(max.to_degrees() < 0.01, "max joint-angle error {} deg (rms {})", max.to_degrees(), rmse.to_degrees());
+        let (rms, _) = solved.marker_rms_max_m();
+        assert!(rms.expect("markers") < 1e-6);
+    }
+
+    #[test]
+    fn half_millimetre_noise_meets_the_angle_and_residual_targets() {
+        let (_, body, mut take, truth) = walk(10.0);
+        let sigma_m = 0.5e-3;
+        let normal = Normal::new(0.0, sigma_m).expect("normal");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mut noise2 = 0.0;
+        for p in take.positions_m.iter_mut().flatten() {
+            let n = DVec3::new(normal.sample(&mut rng), normal.sample(&mut rng), normal.sample(&mut rng));
+            noise2 += n.length_squared();
+            *p += n;
+        }
+        let noise_rms = (noise2 / take.positions_m.len() as f64).sqrt();
+        let solved = solve_take(&body.skeleton, &take, &IkConfig::default());
+        let (rmse, max) = joint_angle_errors(&body.skeleton, &solved, &truth);
+        let (rms, _) = solved.marker_rms_max_m();
+        let rms = rms.expect("markers");
+        eprintln!(
+            "0.5 mm noise: joint-angle RMSE {:.3} deg (max {:.3}), marker RMS {:.3} mm vs noise RMS {:.3} mm",
+            rmse.to_degrees(),
+            max.to_degrees(),
+            rms * 1e3,
+            noise_rms * 1e3
+        );
+        assert!(rmse.to_degrees() <= 1.0, "joint-angle RMSE {} deg", rmse.to_degrees());
+        assert!(rms <= 1.1 * noise_rms, "marker RMS {rms} vs noise {noise_rms}");
+    }
+
+    #[test]
+    fn parallel_and_serial_solves_agree_bitwise() {
+        let (_, body, take, _) = walk(2.0);
+        let config = IkConfig {
+            chunk_frames: 50,
+            ..IkConfig::default()
+        };
+        let a = solve_take(&body.skeleton, &take, &config);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().expect("pool");
+        let b = pool.install(|| solve_take_serial(&body.skeleton, &take, &config));
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn missing_markers_drop_out_and_filled_ones_weigh_less() {
+        let (_, body, mut take, truth) = walk(0.5);
+        let n = take.marker_count;
+        // Drop two markers everywhere, corrupt a third by 2 cm but flag it filled.
+        let lknee = body.skeleton.marker("LKNE").expect("LKNE");
+        let rthi = body.skeleton.marker("RTHI").expect("RTHI");
+        let lank = body.skeleton.marker("LANK").expect("LANK");
+        for f in 0..take.frame_count() {
+            take.positions_m[f * n + lknee] = None;
+            take.positions_m[f * n + rthi] = None;
+            if let Some(p) = take.positions_m[f * n + lank].as_mut() {
+                *p += DVec3::new(0.0, 0.0, 0.02);
+            }
+            take.filled[f * n + lank] = true;
+        }
+        let solved = solve_take(&body.skeleton, &take, &IkConfig::default());
+        assert!(solved.reports.iter().all(|r| r.markers_used == n - 2));
+        // The corrupted, filled marker is the worst and absorbs most of its error.
+        assert!(solved.reports.iter().all(|r| r.worst_marker == Some(lank)));
+        let heavy = solve_take(
+            &body.skeleton,
+            &take,
+            &IkConfig {
+                filled_weight: 1.0,
+                ..IkConfig::default()
+            },
+        );
+        let (light_err, _) = joint_angle_errors(&body.skeleton, &solved, &truth);
+        let (heavy_err, _) = joint_angle_errors(&body.skeleton, &heavy, &truth);
+        assert!(light_err < heavy_err, "{light_err} vs {heavy_err}");
+    }
+
+    #[test]
+    fn joint_limits_are_honoured() {
+        let mut file = chain_file();
+        file.segments[3].joint.limits = vec![crate::skeleton::Limit { min: -0.1, max: 0.1 }];
+        let sk = Skeleton::new(&file).expect("valid");
+        let mut q = vec![0.0; sk.dof_count()];
+        let hinge = sk.segments[sk.segment("c").expect("c")].dof_start;
+        q[hinge] = 0.8; // the markers want 0.8 rad, the limit allows 0.1
+        let mut w = Vec::new();
+        sk.forward(&q, &mut w);
+        let positions: Vec<Option<DVec3>> = sk.markers_in_world(&w).into_iter().map(Some).collect();
+        let config = IkConfig::default();
+        let mut solver = Solver::new(&sk, &config);
+        let filled = vec![false; positions.len()];
+        let (solved, report) = solver.solve_frame(0, &positions, &filled, None);
+        assert!((solved[hinge] - 0.1).abs() < 1e-12, "{}", solved[hinge]);
+        assert!(report.rms_m.expect("rms") > 1e-3);
+    }
+
+    #[test]
+    fn too_few_markers_is_reported_not_an_error() {
+        let (_, body, take, _) = walk(0.1);
+        let config = IkConfig::default();
+        let mut solver = Solver::new(&body.skeleton, &config);
+        let mut positions = take.frame(0).0.to_vec();
+        for p in positions.iter_mut().skip(2) {
+            *p = None;
+        }
+        let (_, report) = solver.solve_frame(0, &positions, &[], None);
+        assert_eq!(report.termination, Termination::TooFewMarkers);
+    }
+}
+#[cfg(test)]
+mod debug_tests {
+    use super::*;
+    #[test]
+    fn debug_cold() {
+        let motion = crate::synthetic::body::procedural_walk(2.0, 120.0);
+        let markers = crate::synthetic::markers::plug_in_gait(&motion).expect("places");
+        let body = crate::skeleton::default::from_motion(&motion, &markers).expect("builds");
+        let names = body.skeleton.dof_names();
+        let config = IkConfig::default();
+        let mut solver = Solver::new(&body.skeleton, &config);
+        for f in [0usize, 120] {
+            let w = motion.world_from_joints(f);
+            let pos: Vec<Option<DVec3>> = markers.iter().map(|m| Some(w[m.joint].transform_point3(m.joint_from_marker_m))).collect();
+            let q = solver.cold_start(&pos, &[]);
+            let t = crate::skeleton::default::truth_coordinates(&body, &motion, f);
+            for k in 0..q.len() { if names[k].contains("Wrist") || names[k].contains("Elbow") { eprintln!("{f} {} cold {} truth {}", names[k], q[k], t[k]); } }
+            let (qs, r) = solver.solve_frame(f, &pos, &[], None);
+            for k in 0..q.len() { if names[k].contains("Wrist") { eprintln!("{f} {} solved {} ", names[k], qs[k]); } }
+            eprintln!("{r:?}");
+        }
+        eprintln!("{:?}", body.skeleton.segments.iter().find(|s| s.name == "LeftWrist"));
+    }
+}

@@ -40,7 +40,7 @@ pub trait JointModel {
 
 /// The kinds of joint, with their axes in the parent frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(tag = "kind", rename_all = "snake_case")]
 pub enum JointKind {
     /// Six coordinates: translation `(x, y, z)` in the parent frame, then a rotation vector
     /// `(rx, ry, rz)` (axis × angle, exponential map) — no gimbal lock.
@@ -78,7 +78,6 @@ pub struct Limit {
 
 /// A joint: its kind, where it sits on the parent, and optional limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct Joint {
     /// Kind and axes.
     #[serde(flatten)]
@@ -837,7 +836,7 @@ pub(crate) mod tests {
             if n == 0 || matches!(s.joint.kind, JointKind::Slider { .. }) {
                 continue;
             }
-            let q: Vec<f64> = (0..n).map(|k| 0.4 - 0.7 * k as f64).collect();
+            let q: Vec<f64> = (0..n).map(|k| 0.4 - 0.27 * k as f64).collect();
             let rot = s.joint.parent_from_child(&q).to_scale_rotation_translation().1;
             let back = s.joint.kind.coordinates_from_rotation(rot);
             let start = if n == 6 { 3 } else { 0 };

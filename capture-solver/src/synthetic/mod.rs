@@ -9,6 +9,7 @@
 pub mod body;
 pub mod markers;
 pub mod rig;
+pub mod wand;
 
 use calibration::{CameraRig, NotVisible};
 use glam::{DAffine3, DVec2, DVec3};

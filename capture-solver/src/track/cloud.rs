@@ -87,6 +87,7 @@ impl PointCloudTake {
                     cameras: cams.len() as u16,
                     camera_mask: mask,
                     residual_px: frame.mean_residual_px(i).map(|r| r as f32),
+                    residual_m: frame.residual_3d_m.get(i).copied(),
                 };
                 let label = frame.labels.get(i).copied().flatten();
                 (frame.positions_m[i], prov, label)
@@ -124,6 +125,26 @@ impl PointCloudTake {
         }
         out
     }
+}
+
+/// The labelled points of reconstructed frames as a take: point labels index `names`;
+/// unlabelled points and labels beyond `names` are dropped, and a label seen twice in a
+/// frame keeps its first point.
+pub fn labelled_take(frames: &[PointFrame], names: Vec<String>, rate_hz: f64) -> MarkerTake {
+    let mut take = MarkerTake::new(names, frames.len(), rate_hz);
+    take.first_frame = frames.first().map_or(0, |f| f.frame);
+    let cloud = PointCloudTake::from_point_frames(frames, rate_hz);
+    for f in 0..cloud.frames() {
+        for i in cloud.frame(f) {
+            if let Some(l) = cloud.labels[i] {
+                let l = l as usize;
+                if take.position(l, f).is_none() {
+                    take.set(l, f, cloud.positions_m[i], cloud.provenance[i]);
+                }
+            }
+        }
+    }
+    take
 }
 
 #[cfg(test)]

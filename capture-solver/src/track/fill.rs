@@ -1,1 +1,489 @@
-//! stub
+//! Gap filling: rigid-body, pattern and spline fills, each up to its own maximum gap.
+//!
+//! Each gap (a run of missing frames of one marker `A`) is offered to the methods in
+//! `config.methods` order; the first that can fill it does, and every sample it makes is
+//! flagged [`Provenance::Filled`] with its method. A gap longer than a method's
+//! `max_gap_secs` is never filled by that method, and a gap no method may fill stays
+//! missing. Donors are chosen from the take's own statistics (pairwise distance σ over
+//! measured samples, [`LabelModel::train`]) and must be *measured* over the whole gap and
+//! its reference frames, so a fill never builds on another fill.
+//!
+//! * **Rigid body** (gap ≤ `rigid_max_gap_secs`; bounded on at least one side): the 3 to
+//!   `rigid_donors` markers of least distance σ to `A` (σ ≤ `rigid_max_std_m`) measured
+//!   at the reference frame `r` (the frame next to the gap) and over the gap. For each gap
+//!   frame `g`, the least-squares rigid motion `g_from_r` of the donors (Kabsch: minimises
+//!   `Σ |g_from_r · d_r − d_g|²`) carries `A(r)` to `A(g)`. With references on both sides
+//!   the two estimates are blended linearly in time, so the fill meets both ends.
+//! * **Pattern** (gap ≤ `pattern_max_gap_secs`; bounded on both sides): the donor `D` of
+//!   least σ measured from the frame before to the frame after the gap;
+//!   `A(g) = D(g) + lerp(A(f₀) − D(f₀), A(f₁) − D(f₁), w)`.
+//! * **Spline** (gap ≤ `spline_max_gap_secs`; bounded on both sides): the natural cubic
+//!   spline through up to `spline_context_frames` present samples on each side of the gap,
+//!   evaluated at the gap frames (linear when one sample bounds each side).
+
+use glam::{DQuat, DVec3};
+use nalgebra::Matrix3;
+use serde::{Deserialize, Serialize};
+
+use super::label::LabelModel;
+use super::take::{FillMethod, Gap, MarkerTake, Provenance};
+use super::{positive, TrackError};
+
+/// Options of gap filling.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FillConfig {
+    /// Methods tried for each gap, in order.
+    pub methods: Vec<FillMethod>,
+    /// Longest gap filled by a rigid body, seconds.
+    pub rigid_max_gap_secs: f64,
+    /// Longest gap filled from a pattern donor, seconds.
+    pub pattern_max_gap_secs: f64,
+    /// Longest gap filled by a spline, seconds.
+    pub spline_max_gap_secs: f64,
+    /// Largest distance σ between a marker and a rigid-body donor, metres.
+    pub rigid_max_std_m: f64,
+    /// Most donors of a rigid-body fill (at least 3 are needed).
+    pub rigid_donors: usize,
+    /// Present samples used on each side of a spline fill.
+    pub spline_context_frames: usize,
+}
+
+impl Default for FillConfig {
+    fn default() -> Self {
+        Self {
+            methods: vec![FillMethod::RigidBody, FillMethod::Pattern, FillMethod::Spline],
+            rigid_max_gap_secs: 1.0,
+            pattern_max_gap_secs: 0.5,
+            spline_max_gap_secs: 0.2,
+            rigid_max_std_m: 0.005,
+            rigid_donors: 4,
+            spline_context_frames: 4,
+        }
+    }
+}
+
+impl FillConfig {
+    /// Checks ranges, naming the field at fault.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        for (field, v) in [
+            ("rigid_max_gap_secs", self.rigid_max_gap_secs),
+            ("pattern_max_gap_secs", self.pattern_max_gap_secs),
+            ("spline_max_gap_secs", self.spline_max_gap_secs),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(TrackError::Config {
+                    field,
+                    what: format!("must be ≥ 0, got {v}"),
+                });
+            }
+        }
+        positive("rigid_max_std_m", self.rigid_max_std_m)?;
+        if self.rigid_donors < 3 {
+            return Err(TrackError::Config {
+                field: "rigid_donors",
+                what: format!("must be at least 3, got {}", self.rigid_donors),
+            });
+        }
+        if self.spline_context_frames == 0 {
+            return Err(TrackError::Config {
+                field: "spline_context_frames",
+                what: "must be at least 1".into(),
+            });
+        }
+        Ok(())
+    }
+
+    fn max_frames(&self, method: FillMethod, rate_hz: f64) -> usize {
+        let secs = match method {
+            FillMethod::RigidBody => self.rigid_max_gap_secs,
+            FillMethod::Pattern => self.pattern_max_gap_secs,
+            FillMethod::Spline => self.spline_max_gap_secs,
+            FillMethod::Skeleton => 0.0,
+        };
+        (secs * rate_hz + 1e-9).floor() as usize
+    }
+}
+
+/// Counts of a fill run.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct FillReport {
+    /// Gaps found (interior and at the ends).
+    pub gaps: usize,
+    /// Gaps filled, per method, in [`FillMethod::ALL`] order.
+    pub gaps_filled: [usize; 4],
+    /// Samples filled, per method, in [`FillMethod::ALL`] order.
+    pub samples_filled: [usize; 4],
+    /// Gaps left missing.
+    pub gaps_unfilled: usize,
+}
+
+impl FillReport {
+    /// Samples filled by every method.
+    pub fn filled_samples(&self) -> usize {
+        self.samples_filled.iter().sum()
+    }
+}
+
+fn method_slot(m: FillMethod) -> usize {
+    FillMethod::ALL.iter().position(|x| *x == m).unwrap_or(0)
+}
+
+/// Fills the gaps of `take` in place (see the module docs).
+pub fn fill_gaps(take: &mut MarkerTake, config: &FillConfig) -> Result<FillReport, TrackError> {
+    config.validate()?;
+    positive("rate_hz", take.rate_hz)?;
+    let stats = LabelModel::train(&[take])?;
+    let mut report = FillReport::default();
+    // Gaps are found before any fill, so a fill never changes which gaps exist.
+    let gaps: Vec<Gap> = (0..take.markers()).flat_map(|m| take.gaps(m)).collect();
+    report.gaps = gaps.len();
+    for gap in gaps {
+        let mut done = None;
+        for &method in &config.methods {
+            if gap.len > config.max_frames(method, take.rate_hz) {
+                continue;
+            }
+            let filled = match method {
+                FillMethod::RigidBody => rigid_fill(take, &stats, gap, config),
+                FillMethod::Pattern => pattern_fill(take, &stats, gap),
+                FillMethod::Spline => spline_fill(take, gap, config.spline_context_frames),
+                FillMethod::Skeleton => None,
+            };
+            if let Some(points) = filled {
+                for (k, p) in points.into_iter().enumerate() {
+                    take.set(gap.marker, gap.first + k, p, Provenance::Filled(method));
+                }
+                done = Some(method);
+                break;
+            }
+        }
+        match done {
+            Some(m) => {
+                report.gaps_filled[method_slot(m)] += 1;
+                report.samples_filled[method_slot(m)] += gap.len;
+            }
+            None => report.gaps_unfilled += 1,
+        }
+    }
+    Ok(report)
+}
+
+fn measured(take: &MarkerTake, m: usize, f: usize) -> Option<DVec3> {
+    take.provenance(m, f)
+        .is_measured()
+        .then(|| take.position(m, f))
+        .flatten()
+}
+
+/// Markers other than `a` in order of increasing distance σ to `a`, with their σ.
+fn donors_by_std(stats: &LabelModel, a: usize) -> Vec<(usize, f64)> {
+    let mut v: Vec<(usize, f64)> = (0..stats.names.len())
+        .filter_map(|j| {
+            stats
+                .pair(a, j)
+                .filter(|s| s.count >= 3)
+                .map(|s| (j, s.std_m))
+        })
+        .collect();
+    v.sort_by(|x, y| x.1.total_cmp(&y.1).then(x.0.cmp(&y.0)));
+    v
+}
+
+fn rigid_fill(
+    take: &MarkerTake,
+    stats: &LabelModel,
+    gap: Gap,
+    config: &FillConfig,
+) -> Option<Vec<DVec3>> {
+    let a = gap.marker;
+    let before = gap.first.checked_sub(1).filter(|_| gap.bounded_before);
+    let after = gap.bounded_after.then_some(gap.first + gap.len);
+    let refs: Vec<usize> = before.into_iter().chain(after).collect();
+    if refs.is_empty() || refs.iter().any(|&r| measured(take, a, r).is_none()) {
+        return None;
+    }
+    let frames_needed = || refs.iter().copied().chain(gap.first..gap.first + gap.len);
+    let donors: Vec<usize> = donors_by_std(stats, a)
+        .into_iter()
+        .filter(|&(_, s)| s <= config.rigid_max_std_m)
+        .map(|(j, _)| j)
+        .filter(|&j| frames_needed().all(|f| measured(take, j, f).is_some()))
+        .take(config.rigid_donors)
+        .collect();
+    if donors.len() < 3 {
+        return None;
+    }
+    let at = |f: usize| -> Vec<DVec3> {
+        donors
+            .iter()
+            .map(|&j| measured(take, j, f).unwrap_or_default())
+            .collect()
+    };
+    let estimates: Vec<(Vec<DVec3>, usize)> = refs
+        .iter()
+        .map(|&r| {
+            let (dr, ar) = (at(r), measured(take, a, r).unwrap_or_default());
+            let est = (gap.first..gap.first + gap.len)
+                .map(|g| {
+                    let (rot, t) = kabsch(&dr, &at(g));
+                    rot * ar + t
+                })
+                .collect();
+            (est, r)
+        })
+        .collect();
+    Some(match estimates.as_slice() {
+        [(e, _)] => e.clone(),
+        [(e0, r0), (e1, r1)] => e0
+            .iter()
+            .zip(e1)
+            .enumerate()
+            .map(|(k, (p0, p1))| {
+                let w = (gap.first + k - r0) as f64 / (r1 - r0) as f64;
+                p0.lerp(*p1, w)
+            })
+            .collect(),
+        _ => return None,
+    })
+}
+
+/// The rigid motion `(R, t)` minimising `Σ |R a_i + t − b_i|²` (Kabsch, reflection-safe).
+pub fn kabsch(a: &[DVec3], b: &[DVec3]) -> (DQuat, DVec3) {
+    let n = a.len().min(b.len()).max(1) as f64;
+    let ca = a.iter().copied().sum::<DVec3>() / n;
+    let cb = b.iter().copied().sum::<DVec3>() / n;
+    let mut h = Matrix3::<f64>::zeros();
+    for (p, q) in a.iter().zip(b) {
+        let (p, q) = (*p - ca, *q - cb);
+        h += nalgebra::Vector3::new(q.x, q.y, q.z) * nalgebra::Vector3::new(p.x, p.y, p.z).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
+        return (DQuat::IDENTITY, cb - ca);
+    };
+    let d = (u * vt).determinant().signum();
+    let r = u * Matrix3::from_diagonal(&nalgebra::Vector3::new(1.0, 1.0, d)) * vt;
+    let m = glam::DMat3::from_cols_array(&[
+        r[(0, 0)],
+        r[(1, 0)],
+        r[(2, 0)],
+        r[(0, 1)],
+        r[(1, 1)],
+        r[(2, 1)],
+        r[(0, 2)],
+        r[(1, 2)],
+        r[(2, 2)],
+    ]);
+    let q = DQuat::from_mat3(&m).normalize();
+    (q, cb - q * ca)
+}
+
+fn pattern_fill(take: &MarkerTake, stats: &LabelModel, gap: Gap) -> Option<Vec<DVec3>> {
+    if !(gap.bounded_before && gap.bounded_after) {
+        return None;
+    }
+    let a = gap.marker;
+    let (f0, f1) = (gap.first - 1, gap.first + gap.len);
+    let (a0, a1) = (measured(take, a, f0)?, measured(take, a, f1)?);
+    let d = donors_by_std(stats, a)
+        .into_iter()
+        .map(|(j, _)| j)
+        .find(|&j| (f0..=f1).all(|f| measured(take, j, f).is_some()))?;
+    let (o0, o1) = (a0 - measured(take, d, f0)?, a1 - measured(take, d, f1)?);
+    (gap.first..f1)
+        .map(|g| {
+            let w = (g - f0) as f64 / (f1 - f0) as f64;
+            measured(take, d, g).map(|x| x + o0.lerp(o1, w))
+        })
+        .collect()
+}
+
+fn spline_fill(take: &MarkerTake, gap: Gap, context: usize) -> Option<Vec<DVec3>> {
+    if !(gap.bounded_before && gap.bounded_after) {
+        return None;
+    }
+    let a = gap.marker;
+    let t = take.trajectory(a);
+    let mut knots: Vec<(f64, DVec3)> = Vec::new();
+    for f in (gap.first.saturating_sub(context)..gap.first).rev() {
+        match t.get(f).copied().flatten() {
+            Some(p) => knots.push((f as f64, p)),
+            None => break,
+        }
+    }
+    knots.reverse();
+    let end = gap.first + gap.len;
+    for f in end..(end + context).min(t.len()) {
+        match t.get(f).copied().flatten() {
+            Some(p) => knots.push((f as f64, p)),
+            None => break,
+        }
+    }
+    if knots.len() < 2 {
+        return None;
+    }
+    let spline = NaturalCubic::new(&knots)?;
+    Some((gap.first..end).map(|g| spline.at(g as f64)).collect())
+}
+
+/// A natural cubic spline through knots `(t_i, y_i)` (increasing `t`): second derivative
+/// zero at both ends.
+struct NaturalCubic {
+    t: Vec<f64>,
+    y: Vec<DVec3>,
+    /// Second derivatives at the knots.
+    m: Vec<DVec3>,
+}
+
+impl NaturalCubic {
+    fn new(knots: &[(f64, DVec3)]) -> Option<Self> {
+        let n = knots.len();
+        let t: Vec<f64> = knots.iter().map(|k| k.0).collect();
+        let y: Vec<DVec3> = knots.iter().map(|k| k.1).collect();
+        if n < 2 || t.windows(2).any(|w| w[1] <= w[0]) {
+            return None;
+        }
+        let mut m = vec![DVec3::ZERO; n];
+        if n > 2 {
+            // Thomas algorithm on the interior equations
+            // h_{i-1} m_{i-1} + 2 (h_{i-1} + h_i) m_i + h_i m_{i+1} = 6 (s_i − s_{i-1}).
+            let h: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+            let s: Vec<DVec3> = (0..n - 1).map(|i| (y[i + 1] - y[i]) / h[i]).collect();
+            let k = n - 2;
+            let mut c = vec![0.0; k];
+            let mut d = vec![DVec3::ZERO; k];
+            for j in 0..k {
+                let i = j + 1;
+                let (lo, diag, up) = (h[i - 1], 2.0 * (h[i - 1] + h[i]), h[i]);
+                let rhs = 6.0 * (s[i] - s[i - 1]);
+                let (cp, dp) = if j == 0 {
+                    (0.0, DVec3::ZERO)
+                } else {
+                    (c[j - 1], d[j - 1])
+                };
+                let denom = diag - lo * cp;
+                c[j] = up / denom;
+                d[j] = (rhs - lo * dp) / denom;
+            }
+            for j in (0..k).rev() {
+                let next = if j + 1 < k { m[j + 2] } else { DVec3::ZERO };
+                m[j + 1] = d[j] - c[j] * next;
+            }
+        }
+        Some(Self { t, y, m })
+    }
+
+    fn at(&self, x: f64) -> DVec3 {
+        let n = self.t.len();
+        let i = self.t.partition_point(|&t| t <= x).clamp(1, n - 1) - 1;
+        let h = self.t[i + 1] - self.t[i];
+        let (a, b) = ((self.t[i + 1] - x) / h, (x - self.t[i]) / h);
+        a * self.y[i]
+            + b * self.y[i + 1]
+            + ((a * a * a - a) * self.m[i] + (b * b * b - b) * self.m[i + 1]) * (h * h / 6.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn moving_body(frames: usize) -> (MarkerTake, Vec<DVec3>) {
+        // Four markers on one rigid body that rotates and translates, plus one far marker.
+        let shape = [
+            DVec3::new(0.1, 0.0, 0.0),
+            DVec3::new(0.0, 0.12, 0.0),
+            DVec3::new(-0.08, -0.05, 0.03),
+            DVec3::new(0.02, 0.03, 0.15),
+        ];
+        let names = ["A", "B", "C", "D"].map(String::from).to_vec();
+        let mut t = MarkerTake::new(names, frames, 100.0);
+        let mut truth = Vec::new();
+        for f in 0..frames {
+            let s = f as f64 / 100.0;
+            let q = DQuat::from_rotation_z(1.5 * s) * DQuat::from_rotation_x(0.7 * s.sin());
+            let o = DVec3::new(s, 0.3 * (2.0 * s).sin(), 1.0);
+            for (m, p) in shape.iter().enumerate() {
+                let x = o + q * *p;
+                truth.push(x);
+                t.set(m, f, x, Provenance::MEASURED_UNKNOWN);
+            }
+        }
+        (t, truth)
+    }
+
+    #[test]
+    fn rigid_fill_is_exact_for_a_rigid_body() {
+        let (mut t, truth) = moving_body(200);
+        for f in 50..100 {
+            t.clear(3, f);
+        }
+        let r = fill_gaps(&mut t, &FillConfig::default()).expect("fills");
+        assert_eq!(r.gaps_filled[method_slot(FillMethod::RigidBody)], 1);
+        for f in 50..100 {
+            assert_eq!(t.provenance(3, f), Provenance::Filled(FillMethod::RigidBody));
+            let e = t.position(3, f).expect("filled").distance(truth[f * 4 + 3]);
+            assert!(e < 1e-9, "frame {f}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_gap_longer_than_every_limit_stays_missing() {
+        let (mut t, _) = moving_body(300);
+        for f in 50..200 {
+            t.clear(0, f);
+        }
+        let r = fill_gaps(&mut t, &FillConfig::default()).expect("fills");
+        assert_eq!(r.gaps_unfilled, 1);
+        assert!((50..200).all(|f| t.position(0, f).is_none()));
+    }
+
+    #[test]
+    fn spline_reproduces_a_cubic_and_pattern_follows_its_donor() {
+        let names = vec!["A".into(), "B".into()];
+        let mut t = MarkerTake::new(names, 40, 100.0);
+        for f in 0..40 {
+            let x = f as f64 * 0.01;
+            t.set(0, f, DVec3::new(x, x * x, 0.0), Provenance::MEASURED_UNKNOWN);
+            t.set(1, f, DVec3::new(x, x * x, 0.1), Provenance::MEASURED_UNKNOWN);
+        }
+        for f in 10..15 {
+            t.clear(0, f);
+        }
+        let spline_only = FillConfig {
+            methods: vec![FillMethod::Spline],
+            ..FillConfig::default()
+        };
+        let mut s = t.clone();
+        fill_gaps(&mut s, &spline_only).expect("fills");
+        for f in 10..15 {
+            let x = f as f64 * 0.01;
+            let e = s.position(0, f).expect("filled").distance(DVec3::new(x, x * x, 0.0));
+            assert!(e < 2e-5, "frame {f}: {e}");
+        }
+        let pattern_only = FillConfig {
+            methods: vec![FillMethod::Pattern],
+            ..FillConfig::default()
+        };
+        fill_gaps(&mut t, &pattern_only).expect("fills");
+        for f in 10..15 {
+            let x = f as f64 * 0.01;
+            let e = t.position(0, f).expect("filled").distance(DVec3::new(x, x * x, 0.0));
+            assert!(e < 1e-12, "frame {f}: {e}");
+            assert_eq!(t.provenance(0, f), Provenance::Filled(FillMethod::Pattern));
+        }
+    }
+
+    #[test]
+    fn natural_spline_interpolates_its_knots() {
+        let knots: Vec<(f64, DVec3)> = [0.0, 1.0, 2.5, 4.0]
+            .iter()
+            .map(|&t: &f64| (t, DVec3::new(t.sin(), t * t, 1.0)))
+            .collect();
+        let s = NaturalCubic::new(&knots).expect("increasing");
+        for (t, y) in &knots {
+            assert!(s.at(*t).distance(*y) < 1e-12);
+        }
+    }
+}

@@ -1,1 +1,618 @@
-//! stub
+//! Labelling trajectories from a marker set's distance statistics.
+//!
+//! # The model
+//! [`LabelModel::train`] learns, for every pair of markers, the mean and standard deviation
+//! of their distance over the frames of labelled takes where both are present (a
+//! range-of-motion trial, or the labelled start of a take). Markers on one rigid segment
+//! keep their distance (small σ); [`LabelModel::partners`] are, per marker, the markers of
+//! smallest σ — its rigid cluster and the nearest joints' markers.
+//!
+//! # Labelling
+//! [`label`] names whole trajectories (see [`super::link`]):
+//! 1. a trajectory holding seed labels (points that arrived labelled, e.g. the first frame
+//!    or the labelled first second) takes the majority seed label;
+//! 2. every other trajectory `T` is scored against each label `l` free over all of `T`'s
+//!    frames (no other trajectory holds `l` there): over up to `frames_sampled` frames `f`
+//!    of `T` and every partner `q` of `l` labelled at `f`,
+//!    ```text
+//!      z = (|x_T(f) − x_q(f)| − μ_lq) / sqrt(σ_lq² + σ_floor²),   score = sqrt(mean z²)
+//!    ```
+//!    and takes the label of least score if that score is at most `accept_rms_z`, no
+//!    residual exceeds `max_abs_z` and there are at least `min_residuals` residuals. Passes
+//!    repeat until no trajectory changes, since a label given in one pass is evidence for
+//!    the next (markers that reappear together after an occlusion);
+//! 3. swap check: every labelled trajectory is checked frame by frame against its partners;
+//!    from the first frame where the RMS residual exceeds `max_abs_z`, the rest of the
+//!    trajectory is cut off and labelled afresh (step 2), so a trajectory that switched
+//!    markers does not carry the wrong name on.
+//!
+//! A trajectory that fits no free label stays unlabelled: ghosts are not forced onto a
+//! marker. Several subjects in one take are several marker sets with distinct names in one
+//! model; their cross-subject pairs have a large σ and never become partners.
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+use super::cloud::PointCloudTake;
+use super::link::{Trajectories, Trajectory};
+use super::take::MarkerTake;
+use super::{positive, TrackError};
+
+/// The schema tag of a saved model.
+pub const MODEL_SCHEMA: &str = "capture-solver/label-model/v1";
+
+/// Distance statistics of one marker pair.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PairStat {
+    /// Frames where both were present.
+    pub count: u32,
+    /// Mean distance, metres.
+    pub mean_m: f64,
+    /// Standard deviation of the distance, metres.
+    pub std_m: f64,
+}
+
+/// A labelling model: the marker names and their pairwise distance statistics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelModel {
+    /// Always [`MODEL_SCHEMA`].
+    pub schema: String,
+    /// Marker names; labels are indices into it.
+    pub names: Vec<String>,
+    /// Pair `(i, j)`, `i < j`, at index `j * (j − 1) / 2 + i`.
+    pub pairs: Vec<PairStat>,
+}
+
+fn pair_index(i: usize, j: usize) -> usize {
+    let (a, b) = if i < j { (i, j) } else { (j, i) };
+    b * (b - 1) / 2 + a
+}
+
+impl LabelModel {
+    /// Learns the model from labelled takes with the same marker names (in the same order).
+    pub fn train(takes: &[&MarkerTake]) -> Result<Self, TrackError> {
+        let Some(first) = takes.first() else {
+            return Err(TrackError::Mismatch {
+                what: "no take to train the labelling model on".into(),
+            });
+        };
+        let names = first.names.clone();
+        let n = names.len();
+        // Welford accumulators per pair: count, mean, M2.
+        let mut acc = vec![(0_u32, 0.0_f64, 0.0_f64); n * n.saturating_sub(1) / 2];
+        for t in takes {
+            if t.names != names {
+                return Err(TrackError::Mismatch {
+                    what: "takes used to train a labelling model must name the same markers"
+                        .into(),
+                });
+            }
+            let mut present: Vec<(usize, DVec3)> = Vec::with_capacity(n);
+            for f in 0..t.frames {
+                present.clear();
+                present.extend((0..n).filter_map(|m| t.position(m, f).map(|p| (m, p))));
+                for (k, &(j, pj)) in present.iter().enumerate() {
+                    for &(i, pi) in &present[..k] {
+                        let d = pi.distance(pj);
+                        let a = &mut acc[pair_index(i, j)];
+                        a.0 += 1;
+                        let delta = d - a.1;
+                        a.1 += delta / f64::from(a.0);
+                        a.2 += delta * (d - a.1);
+                    }
+                }
+            }
+        }
+        let pairs = acc
+            .into_iter()
+            .map(|(count, mean_m, m2)| PairStat {
+                count,
+                mean_m,
+                std_m: if count > 1 {
+                    (m2 / f64::from(count - 1)).max(0.0).sqrt()
+                } else {
+                    0.0
+                },
+            })
+            .collect();
+        Ok(Self {
+            schema: MODEL_SCHEMA.to_owned(),
+            names,
+            pairs,
+        })
+    }
+
+    /// Statistics of a pair (`None` for `i == j` or out of range).
+    pub fn pair(&self, i: usize, j: usize) -> Option<PairStat> {
+        if i == j || i >= self.names.len() || j >= self.names.len() {
+            return None;
+        }
+        self.pairs.get(pair_index(i, j)).copied()
+    }
+
+    /// Each marker's partners `(marker, mean_m, sigma_m)` with `sigma_m` the pair's σ and
+    /// the floor added in quadrature: up to `max` markers of least σ, seen together in at
+    /// least `min_count` frames, with σ at most `max_std_m`, least σ first.
+    pub fn partners(
+        &self,
+        max: usize,
+        max_std_m: f64,
+        min_count: u32,
+        sigma_floor_m: f64,
+    ) -> Vec<Vec<(usize, f64, f64)>> {
+        let n = self.names.len();
+        (0..n)
+            .map(|i| {
+                let mut v: Vec<(usize, PairStat)> = (0..n)
+                    .filter_map(|j| self.pair(i, j).map(|s| (j, s)))
+                    .filter(|(_, s)| s.count >= min_count && s.std_m <= max_std_m)
+                    .collect();
+                v.sort_by(|a, b| a.1.std_m.total_cmp(&b.1.std_m).then(a.0.cmp(&b.0)));
+                v.truncate(max);
+                v.into_iter()
+                    .map(|(j, s)| (j, s.mean_m, s.std_m.hypot(sigma_floor_m)))
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// JSON text.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default() + "\n"
+    }
+
+    /// Parses JSON text, checking the schema and the pair count.
+    pub fn from_json(text: &str) -> Result<Self, TrackError> {
+        let m: Self = serde_json::from_str(text).map_err(|e| TrackError::Mismatch {
+            what: format!("not a labelling model: {e}"),
+        })?;
+        if m.schema != MODEL_SCHEMA {
+            return Err(TrackError::Mismatch {
+                what: format!("labelling model schema {:?}, expected {MODEL_SCHEMA:?}", m.schema),
+            });
+        }
+        let n = m.names.len();
+        if m.pairs.len() != n * n.saturating_sub(1) / 2 {
+            return Err(TrackError::Mismatch {
+                what: format!(
+                    "labelling model has {} pairs for {n} markers, expected {}",
+                    m.pairs.len(),
+                    n * n.saturating_sub(1) / 2
+                ),
+            });
+        }
+        Ok(m)
+    }
+}
+
+/// Options of labelling.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LabelConfig {
+    /// Partners per marker.
+    pub max_partners: usize,
+    /// Largest σ of a partner pair, metres.
+    pub max_partner_std_m: f64,
+    /// Fewest frames a partner pair was seen together in training.
+    pub min_pair_count: u32,
+    /// Added in quadrature to each pair's σ (noise and skin motion not in training), metres.
+    pub sigma_floor_m: f64,
+    /// Largest RMS normalised residual of an accepted label.
+    pub accept_rms_z: f64,
+    /// Largest single normalised residual of an accepted label; also the swap threshold.
+    pub max_abs_z: f64,
+    /// Fewest residuals behind an accepted label.
+    pub min_residuals: usize,
+    /// Frames of a trajectory scored.
+    pub frames_sampled: usize,
+    /// Most labelling passes.
+    pub max_passes: usize,
+    /// Check labelled trajectories for swaps and relabel what follows one.
+    pub fix_swaps: bool,
+}
+
+impl Default for LabelConfig {
+    fn default() -> Self {
+        Self {
+            max_partners: 8,
+            max_partner_std_m: 0.02,
+            min_pair_count: 10,
+            sigma_floor_m: 0.002,
+            accept_rms_z: 3.0,
+            max_abs_z: 6.0,
+            min_residuals: 3,
+            frames_sampled: 12,
+            max_passes: 4,
+            fix_swaps: true,
+        }
+    }
+}
+
+impl LabelConfig {
+    /// Checks ranges, naming the field at fault.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        positive("max_partner_std_m", self.max_partner_std_m)?;
+        positive("sigma_floor_m", self.sigma_floor_m)?;
+        positive("accept_rms_z", self.accept_rms_z)?;
+        positive("max_abs_z", self.max_abs_z)?;
+        for (field, v) in [
+            ("max_partners", self.max_partners),
+            ("min_residuals", self.min_residuals),
+            ("frames_sampled", self.frames_sampled),
+            ("max_passes", self.max_passes),
+        ] {
+            if v == 0 {
+                return Err(TrackError::Config {
+                    field,
+                    what: "must be at least 1".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Counts of a labelling run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct LabelReport {
+    /// Trajectories labelled from seeds.
+    pub seeded: usize,
+    /// Trajectories labelled by the model.
+    pub by_model: usize,
+    /// Trajectories left unlabelled (ghosts, or too little evidence).
+    pub unlabelled: usize,
+    /// Trajectories cut by the swap check.
+    pub swaps_fixed: usize,
+    /// Passes run.
+    pub passes: usize,
+}
+
+/// The result of labelling.
+#[derive(Debug, Clone)]
+pub struct Labelling {
+    /// Label of each point of the cloud (`None`: unlabelled).
+    pub point_labels: Vec<Option<u32>>,
+    /// The labelled take (every labelled point as a measured sample).
+    pub take: MarkerTake,
+    /// Counts.
+    pub report: LabelReport,
+}
+
+struct State<'a> {
+    cloud: &'a PointCloudTake,
+    partners: Vec<Vec<(usize, f64, f64)>>,
+    /// Per label, the frame intervals `[first, end)` held, unsorted.
+    held: Vec<Vec<(usize, usize)>>,
+    /// Position of each label per frame, marker-major.
+    at: Vec<Option<DVec3>>,
+    frames: usize,
+    config: LabelConfig,
+}
+
+impl State<'_> {
+    fn free(&self, l: usize, first: usize, end: usize) -> bool {
+        self.held
+            .get(l)
+            .is_some_and(|h| h.iter().all(|&(a, b)| b <= first || a >= end))
+    }
+
+    fn pos(&self, l: usize, f: usize) -> Option<DVec3> {
+        self.at.get(l * self.frames + f).copied().flatten()
+    }
+
+    fn assign(&mut self, l: usize, t: &Trajectory) {
+        if let Some(h) = self.held.get_mut(l) {
+            h.push((t.first_frame, t.end_frame()));
+        }
+        for (k, &p) in t.points.iter().enumerate() {
+            if let Some(slot) = self.at.get_mut(l * self.frames + t.first_frame + k) {
+                *slot = self.cloud.positions_m.get(p as usize).copied();
+            }
+        }
+    }
+
+    fn unassign(&mut self, l: usize, t: &Trajectory) {
+        if let Some(h) = self.held.get_mut(l) {
+            h.retain(|&iv| iv != (t.first_frame, t.end_frame()));
+        }
+        for k in 0..t.len() {
+            if let Some(slot) = self.at.get_mut(l * self.frames + t.first_frame + k) {
+                *slot = None;
+            }
+        }
+    }
+
+    /// Score of label `l` for trajectory `t`: (RMS z, residual count), `None` when a
+    /// residual exceeds `max_abs_z`.
+    fn score(&self, l: usize, t: &Trajectory) -> Option<(f64, usize)> {
+        let partners = self.partners.get(l)?;
+        let n = t.len();
+        let k = self.config.frames_sampled.min(n).max(1);
+        let (mut sum, mut count) = (0.0, 0usize);
+        for s in 0..k {
+            // Evenly spaced, first and last included.
+            let i = if k == 1 { 0 } else { s * (n - 1) / (k - 1) };
+            let f = t.first_frame + i;
+            let x = self.cloud.positions_m.get(*t.points.get(i)? as usize)?;
+            for &(q, mean, sigma) in partners {
+                if let Some(y) = self.pos(q, f) {
+                    let z = (x.distance(y) - mean) / sigma;
+                    if z.abs() > self.config.max_abs_z {
+                        return None;
+                    }
+                    sum += z * z;
+                    count += 1;
+                }
+            }
+        }
+        (count > 0).then(|| ((sum / count as f64).sqrt(), count))
+    }
+
+    /// Whether trajectory point `i` of `t` (labelled `l`) disagrees with its partners: at
+    /// least two residuals, and their RMS beyond `max_abs_z` (one wrong partner among
+    /// several does not reach it; a wrong point does).
+    fn inconsistent(&self, l: usize, t: &Trajectory, i: usize) -> bool {
+        let Some(partners) = self.partners.get(l) else {
+            return false;
+        };
+        let f = t.first_frame + i;
+        let Some(x) = t
+            .points
+            .get(i)
+            .and_then(|&p| self.cloud.positions_m.get(p as usize))
+        else {
+            return false;
+        };
+        let (mut sum, mut count) = (0.0, 0usize);
+        for &(q, mean, sigma) in partners {
+            if let Some(y) = self.pos(q, f) {
+                count += 1;
+                sum += ((x.distance(y) - mean) / sigma).powi(2);
+            }
+        }
+        count >= 2 && sum / count as f64 > self.config.max_abs_z * self.config.max_abs_z
+    }
+}
+
+/// Labels the trajectories of `cloud` with `model` (see the module docs). Seed labels are
+/// the cloud's point labels; they index `model.names`.
+pub fn label(
+    cloud: &PointCloudTake,
+    tracks: &Trajectories,
+    model: &LabelModel,
+    config: &LabelConfig,
+) -> Result<Labelling, TrackError> {
+    config.validate()?;
+    let frames = cloud.frames();
+    let n = model.names.len();
+    let mut st = State {
+        cloud,
+        partners: model.partners(
+            config.max_partners,
+            config.max_partner_std_m,
+            config.min_pair_count,
+            config.sigma_floor_m,
+        ),
+        held: vec![Vec::new(); n],
+        at: vec![None; n * frames],
+        frames,
+        config: *config,
+    };
+    let mut trajs: Vec<Trajectory> = tracks.trajectories.clone();
+    let mut labels: Vec<Option<usize>> = vec![None; trajs.len()];
+    let mut report = LabelReport::default();
+    // 1. Seeds.
+    for (k, t) in trajs.iter().enumerate() {
+        let mut seeds: Vec<u32> = t
+            .points
+            .iter()
+            .filter_map(|&p| cloud.labels.get(p as usize).copied().flatten())
+            .filter(|&l| (l as usize) < n)
+            .collect();
+        if seeds.is_empty() {
+            continue;
+        }
+        seeds.sort_unstable();
+        let best = seeds
+            .chunk_by(|a, b| a == b)
+            .max_by(|a, b| a.len().cmp(&b.len()).then(b[0].cmp(&a[0])))
+            .map(|r| r[0] as usize);
+        if let Some(l) = best {
+            if st.free(l, t.first_frame, t.end_frame()) {
+                st.assign(l, t);
+                labels[k] = Some(l);
+                report.seeded += 1;
+            }
+        }
+    }
+    // 2 and 3: model passes, then the swap check, until nothing changes.
+    for _ in 0..config.max_passes {
+        report.passes += 1;
+        let mut changed = false;
+        for k in 0..trajs.len() {
+            if labels[k].is_some() {
+                continue;
+            }
+            let t = &trajs[k];
+            let mut best: Option<(f64, usize)> = None;
+            for l in 0..n {
+                if !st.free(l, t.first_frame, t.end_frame()) {
+                    continue;
+                }
+                if let Some((s, c)) = st.score(l, t) {
+                    if c >= config.min_residuals
+                        && s <= config.accept_rms_z
+                        && best.is_none_or(|(b, _)| s < b)
+                    {
+                        best = Some((s, l));
+                    }
+                }
+            }
+            if let Some((_, l)) = best {
+                let t = trajs[k].clone();
+                st.assign(l, &t);
+                labels[k] = Some(l);
+                report.by_model += 1;
+                changed = true;
+            }
+        }
+        if config.fix_swaps {
+            let mut k = 0;
+            while k < trajs.len() {
+                if let Some(l) = labels[k] {
+                    let t = trajs[k].clone();
+                    if let Some(i) = (1..t.len()).find(|&i| st.inconsistent(l, &t, i)) {
+                        // Keep the consistent head; the rest is labelled afresh.
+                        st.unassign(l, &t);
+                        let head = Trajectory {
+                            first_frame: t.first_frame,
+                            points: t.points[..i].to_vec(),
+                        };
+                        let tail = Trajectory {
+                            first_frame: t.first_frame + i,
+                            points: t.points[i..].to_vec(),
+                        };
+                        st.assign(l, &head);
+                        trajs[k] = head;
+                        trajs.push(tail);
+                        labels.push(None);
+                        report.swaps_fixed += 1;
+                        changed = true;
+                    }
+                }
+                k += 1;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    let mut point_labels = vec![None; cloud.len()];
+    let mut names = model.names.clone();
+    names.truncate(n);
+    let mut take = MarkerTake::new(names, frames, cloud.rate_hz);
+    take.first_frame = cloud.first_frame;
+    for (t, l) in trajs.iter().zip(&labels) {
+        let Some(l) = *l else {
+            report.unlabelled += 1;
+            continue;
+        };
+        for (k, &p) in t.points.iter().enumerate() {
+            let p = p as usize;
+            if let (Some(slot), Some(x), Some(prov)) = (
+                point_labels.get_mut(p),
+                cloud.positions_m.get(p),
+                cloud.provenance.get(p),
+            ) {
+                *slot = Some(l as u32);
+                take.set(l, t.first_frame + k, *x, *prov);
+            }
+        }
+    }
+    Ok(Labelling {
+        point_labels,
+        take,
+        report,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::link::{link, LinkConfig};
+    use crate::track::take::Provenance;
+
+    /// A rigid triangle plus a fourth marker, translating; marker 3 hides in frames 20..30.
+    fn take(frames: usize) -> MarkerTake {
+        let names = ["A", "B", "C", "D"].map(String::from).to_vec();
+        let mut t = MarkerTake::new(names, frames, 100.0);
+        let shape = [
+            DVec3::ZERO,
+            DVec3::new(0.1, 0.0, 0.0),
+            DVec3::new(0.0, 0.15, 0.0),
+            DVec3::new(0.05, 0.05, 0.12),
+        ];
+        for f in 0..frames {
+            let o = DVec3::new(0.005 * f as f64, 0.0, 1.0);
+            for (m, s) in shape.iter().enumerate() {
+                if !(m == 3 && (20..30).contains(&f)) {
+                    t.set(m, f, o + *s, Provenance::MEASURED_UNKNOWN);
+                }
+            }
+        }
+        t
+    }
+
+    #[test]
+    fn model_learns_rigid_distances() {
+        let t = take(50);
+        let m = LabelModel::train(&[&t]).expect("trains");
+        let ab = m.pair(0, 1).expect("pair");
+        assert!((ab.mean_m - 0.1).abs() < 1e-12 && ab.std_m < 1e-9);
+        assert_eq!(m.pair(3, 0).expect("pair").count, 40);
+        let back = LabelModel::from_json(&m.to_json()).expect("parses");
+        assert_eq!(back.names, m.names);
+        for (a, b) in back.pairs.iter().zip(&m.pairs) {
+            assert_eq!(a.count, b.count);
+            assert!((a.mean_m - b.mean_m).abs() < 1e-15 && (a.std_m - b.std_m).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn marker_is_relabelled_after_occlusion_and_a_ghost_is_left_alone() {
+        let t = take(60);
+        let model = LabelModel::train(&[&t]).expect("trains");
+        // Labels only in frame 0; a still ghost appears in frames 25..40.
+        let mut cloud = PointCloudTake::from_marker_take(&t, 1);
+        let ghost = DVec3::new(0.3, 0.3, 1.0);
+        let mut with_ghost = PointCloudTake::new(cloud.rate_hz);
+        for f in 0..cloud.frames() {
+            let r = cloud.frame(f);
+            let mut pts: Vec<_> = r
+                .map(|i| (cloud.positions_m[i], cloud.provenance[i], cloud.labels[i]))
+                .collect();
+            if (25..40).contains(&f) {
+                pts.push((ghost, Provenance::MEASURED_UNKNOWN, None));
+            }
+            with_ghost.push_frame(pts);
+        }
+        cloud = with_ghost;
+        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+        let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+        for f in 0..60 {
+            for m in 0..4 {
+                assert_eq!(out.take.position(m, f), t.position(m, f), "marker {m} frame {f}");
+            }
+        }
+        let ghosts = cloud
+            .positions_m
+            .iter()
+            .zip(&out.point_labels)
+            .filter(|(p, l)| **p == ghost && l.is_none())
+            .count();
+        assert_eq!(ghosts, 15);
+    }
+
+    #[test]
+    fn a_switched_trajectory_is_cut_and_relabelled() {
+        // Frame 0 labelled; from frame 30 the points of A and B are exchanged inside one
+        // trajectory each (as a tracker that jumped would produce).
+        let t = take(60);
+        let model = LabelModel::train(&[&t]).expect("trains");
+        let cloud = PointCloudTake::from_marker_take(&t, 1);
+        let (mut tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+        let (ia, ib) = (0, 1);
+        assert!(tracks.trajectories[ia].len() == 60 && tracks.trajectories[ib].len() == 60);
+        for f in 30..60 {
+            let a = tracks.trajectories[ia].points[f];
+            tracks.trajectories[ia].points[f] = tracks.trajectories[ib].points[f];
+            tracks.trajectories[ib].points[f] = a;
+        }
+        let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+        assert!(out.report.swaps_fixed >= 1);
+        for f in 0..60 {
+            assert_eq!(out.take.position(0, f), t.position(0, f), "frame {f}");
+            assert_eq!(out.take.position(1, f), t.position(1, f), "frame {f}");
+        }
+    }
+}

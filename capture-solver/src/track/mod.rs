@@ -30,6 +30,7 @@ pub mod filter;
 pub mod label;
 pub mod link;
 pub mod metrics;
+pub mod perturb;
 pub mod take;
 
 /// Errors of the track module family (per-frame outcomes are data, not errors).

@@ -49,6 +49,8 @@ pub enum Provenance {
         camera_mask: u64,
         /// Mean reprojection residual, pixels, when known.
         residual_px: Option<f32>,
+        /// 3D residual (as C3D stores it), metres, when known.
+        residual_m: Option<f32>,
     },
     /// Made by a gap fill.
     Filled(FillMethod),
@@ -60,6 +62,7 @@ impl Provenance {
         cameras: 0,
         camera_mask: 0,
         residual_px: None,
+        residual_m: None,
     };
 
     /// Whether the sample is measured.

@@ -1,0 +1,379 @@
+//! `capture-solver calibrate` and `capture-solver synth-wand`: rig calibration from a wand
+//! wave (see `calibration::wand` for the method and the file formats), and the synthetic
+//! wand takes that test it; plus the demo's calibration stage.
+//!
+//! ```text
+//! capture-solver synth-wand [--config wand-scene.json] --out DIR
+//!     writes DIR/{rig.json (true rig), intrinsics.json (rig handed to calibrate: names,
+//!     image sizes, intrinsics; placeholder poses), wand.json (spec), wand.cst (wave),
+//!     lframe.cst (static L-frame, when configured), floor.cst (wand on the floor, when
+//!     configured), wand-scene.json (the config)}
+//! capture-solver calibrate --wand wand.cst --wand-spec wand.json --intrinsics intrinsics.json
+//!     [--lframe lframe.cst] [--floor floor.cst] [--truth rig.json]
+//!     [--refine-intrinsics] [--refine-distortion] [--sigma-px 0.2]
+//!     --out rig.json [--report calibration-report.json]
+//! ```
+//! `calibrate` writes the rig and the report (default: `calibration-report.json` beside the
+//! rig) in every case, prints a per-camera table, and exits non-zero when the verdict is
+//! `failed` (the rig then holds input poses for the cameras that failed).
+
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use calibration::wand::{self, BlobFrame, Calibration, Verdict, WandConfig, WandSpec};
+use calibration::CameraRig;
+use glam::DVec2;
+
+use crate::io::report::{CalibrationSection, CameraCalibration};
+use crate::io::{self, centroids, write_atomic, write_text_atomic};
+use crate::synthetic::wand::{generate_wand, generate_wand_for_rig, WandScene, WandSceneConfig};
+use crate::synthetic::Scene;
+use crate::take::{CentroidFrame, TakeInfo};
+
+/// Arguments of `calibrate`.
+#[derive(Debug, clap::Args)]
+pub struct CalibrateArgs {
+    /// The wand wave (centroid take, .cst).
+    #[arg(long)]
+    pub wand: PathBuf,
+    /// The wand spec (wand.json).
+    #[arg(long)]
+    pub wand_spec: PathBuf,
+    /// A rig.json with the cameras' names, image sizes, intrinsics (poses ignored).
+    #[arg(long)]
+    pub intrinsics: PathBuf,
+    /// A static L-frame take (.cst); sets origin and axes.
+    #[arg(long)]
+    pub lframe: Option<PathBuf>,
+    /// A take of the wand lying on the floor (.cst); sets the floor plane.
+    #[arg(long)]
+    pub floor: Option<PathBuf>,
+    /// The true rig, to measure the calibration's errors.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// Refine focal lengths and principal points.
+    #[arg(long)]
+    pub refine_intrinsics: bool,
+    /// Refine distortion (k1, k2, p1, p2).
+    #[arg(long)]
+    pub refine_distortion: bool,
+    /// Expected centroid noise, pixels.
+    #[arg(long, default_value_t = 0.2)]
+    pub sigma_px: f64,
+    /// Output rig.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Output report (default: calibration-report.json beside --out).
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+}
+
+/// Arguments of `synth-wand`.
+#[derive(Debug, clap::Args)]
+pub struct SynthWandArgs {
+    /// Wand scene config (JSON); the default scene when absent.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Blob frames in rig camera order from centroid frames whose cameras are `take_cameras`.
+pub fn blob_frames(frames: &[CentroidFrame], camera_of: &[usize], cameras: usize) -> Vec<BlobFrame> {
+    frames
+        .iter()
+        .map(|f| {
+            let mut per: Vec<Vec<DVec2>> = vec![Vec::new(); cameras];
+            for (tc, rc) in camera_of.iter().enumerate() {
+                if let Some(list) = per.get_mut(*rc) {
+                    list.extend(f.camera(tc).iter().map(|c| DVec2::new(c.x_px, c.y_px)));
+                }
+            }
+            BlobFrame::from_cameras(&per)
+        })
+        .collect()
+}
+
+fn read_take(path: &Path, rig: &CameraRig) -> Result<Vec<BlobFrame>> {
+    let what = path.display().to_string();
+    let file = std::fs::File::open(path).with_context(|| format!("opening {what}"))?;
+    let (info, frames) = centroids::read_all(BufReader::new(file), &what)?;
+    let camera_of = take_cameras(&info, rig, &what)?;
+    Ok(blob_frames(&frames, &camera_of, rig.cameras.len()))
+}
+
+fn take_cameras(info: &TakeInfo, rig: &CameraRig, what: &str) -> Result<Vec<usize>> {
+    info.cameras
+        .iter()
+        .map(|name| {
+            rig.camera_index(name)
+                .with_context(|| format!("{what}: camera {name:?} is not in the intrinsics rig"))
+        })
+        .collect()
+}
+
+/// Writes a wand scene's files into `out` (see the module doc).
+pub fn write_wand_scene(out: &Path, scene: &WandScene) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_text_atomic(&out.join("rig.json"), &scene.rig.to_json())?;
+    write_text_atomic(&out.join("intrinsics.json"), &scene.intrinsics.to_json())?;
+    write_text_atomic(&out.join("wand.json"), &scene.spec.to_json())?;
+    write_text_atomic(
+        &out.join("wand-scene.json"),
+        &(serde_json::to_string_pretty(&scene.config)? + "\n"),
+    )?;
+    let takes = [
+        ("wand.cst", &scene.wave),
+        ("lframe.cst", &scene.lframe),
+        ("floor.cst", &scene.floor),
+    ];
+    for (name, frames) in takes {
+        if frames.is_empty() {
+            continue;
+        }
+        let mut info = scene.info.clone();
+        info.frame_count = Some(frames.len() as u32);
+        write_atomic(&out.join(name), |w| {
+            let mut writer = centroids::CentroidWriter::new(w, &info)?;
+            for f in frames {
+                writer.write_frame(f)?;
+            }
+            writer.finish().map(|_| ())
+        })?;
+    }
+    Ok(())
+}
+
+/// `synth-wand`.
+pub fn synth_wand(args: &SynthWandArgs) -> Result<()> {
+    let config: WandSceneConfig = match &args.config {
+        Some(path) => serde_json::from_str(&io::read_text(path)?)
+            .with_context(|| format!("{}: not a valid wand scene config", path.display()))?,
+        None => WandSceneConfig::default(),
+    };
+    let scene = generate_wand(&config).context("generating the wand scene")?;
+    write_wand_scene(&args.out, &scene)?;
+    println!(
+        "wrote {} wave frames, {} L-frame frames, {} floor frames, {} cameras to {}",
+        scene.wave.len(),
+        scene.lframe.len(),
+        scene.floor.len(),
+        scene.rig.cameras.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Calibrates the rig of a wand scene from its takes (what `calibrate` does on files).
+pub fn calibrate_scene(scene: &WandScene, config: &WandConfig) -> Result<Calibration> {
+    let n = scene.intrinsics.cameras.len();
+    let camera_of = take_cameras(&scene.info, &scene.intrinsics, "wand scene")?;
+    let wave = blob_frames(&scene.wave, &camera_of, n);
+    let lframe = blob_frames(&scene.lframe, &camera_of, n);
+    let floor = blob_frames(&scene.floor, &camera_of, n);
+    let mut cal = wand::calibrate(
+        &scene.intrinsics,
+        &scene.spec,
+        &wave,
+        (!lframe.is_empty()).then_some(&lframe[..]),
+        (!floor.is_empty()).then_some(&floor[..]),
+        config,
+    )?;
+    wand::compare_with_truth(&mut cal.report, &cal.rig, &scene.rig);
+    Ok(cal)
+}
+
+fn verdict_str(v: Verdict) -> &'static str {
+    match v {
+        Verdict::Ok => "ok",
+        Verdict::Warning => "warning",
+        Verdict::Failed => "FAILED",
+    }
+}
+
+fn print_report(cal: &Calibration) {
+    let r = &cal.report;
+    let f = |v: Option<f64>, d: usize| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.d$}"));
+    println!(
+        "calibration: {} ({} gauge), reprojection {} px RMS, wand length error {} mm, solver {} \
+         after {} iterations, {:.2} s",
+        verdict_str(r.verdict),
+        r.gauge,
+        f(r.reprojection_rms_px, 3),
+        f(r.wand_length_error_mm, 3),
+        r.solver.termination,
+        r.solver.iterations,
+        r.seconds
+    );
+    if let Some(t) = &r.truth {
+        println!(
+            "  vs truth ({} alignment): rotation {:.1} µrad RMS, centre {:.3} mm RMS; as \
+             calibrated: {:.1} µrad, {:.3} mm",
+            t.alignment,
+            t.rotation_error_urad,
+            t.center_error_mm,
+            t.as_calibrated_rotation_error_urad,
+            t.as_calibrated_center_error_mm
+        );
+    }
+    println!(
+        "  {:<10} {:>8} {:>8} {:>9} {:>9} {:>10}  verdict",
+        "camera", "samples", "img px", "coverage", "world mm", "rot µrad"
+    );
+    for c in &r.cameras {
+        println!(
+            "  {:<10} {:>8} {:>8} {:>9.2} {:>9} {:>10}  {}{}",
+            c.name,
+            c.wand_samples,
+            f(c.image_error_px, 3),
+            c.coverage,
+            f(c.world_error_mm, 3),
+            f(c.rotation_error_urad, 1),
+            verdict_str(c.verdict),
+            if c.reasons.is_empty() {
+                String::new()
+            } else {
+                format!(": {}", c.reasons.join("; "))
+            }
+        );
+    }
+    for reason in &r.reasons {
+        println!("  - {reason}");
+    }
+}
+
+/// `calibrate`.
+pub fn run(args: &CalibrateArgs) -> Result<()> {
+    let initial = super::load_rig(&args.intrinsics)?;
+    let spec = WandSpec::from_json(&io::read_text(&args.wand_spec)?)
+        .with_context(|| format!("{}", args.wand_spec.display()))?;
+    if !(args.sigma_px.is_finite() && args.sigma_px > 0.0) {
+        bail!("--sigma-px must be positive, got {}", args.sigma_px);
+    }
+    let wave = read_take(&args.wand, &initial)?;
+    let lframe = args.lframe.as_deref().map(|p| read_take(p, &initial)).transpose()?;
+    let floor = args.floor.as_deref().map(|p| read_take(p, &initial)).transpose()?;
+    let config = WandConfig {
+        expected_sigma_px: args.sigma_px,
+        refine_intrinsics: args.refine_intrinsics,
+        refine_distortion: args.refine_distortion,
+        ..WandConfig::default()
+    };
+    let bar = super::spinner("calibrating");
+    let mut cal = wand::calibrate(
+        &initial,
+        &spec,
+        &wave,
+        lframe.as_deref(),
+        floor.as_deref(),
+        &config,
+    )
+    .with_context(|| format!("{}", args.wand.display()))?;
+    bar.finish_and_clear();
+    if let Some(t) = &args.truth {
+        let truth = super::load_rig(t)?;
+        wand::compare_with_truth(&mut cal.report, &cal.rig, &truth);
+    }
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    write_text_atomic(&args.out, &cal.rig.to_json())?;
+    let report_path = args.report.clone().unwrap_or_else(|| {
+        args.out
+            .with_file_name("calibration-report.json")
+    });
+    write_text_atomic(&report_path, &cal.report.to_json())?;
+    print_report(&cal);
+    if cal.report.verdict == Verdict::Failed {
+        bail!(
+            "calibration failed (see {}): {}",
+            report_path.display(),
+            cal.report.reasons.join("; ")
+        );
+    }
+    Ok(())
+}
+
+/// The wand scene the demo calibrates its rig from: the scene's seed, rig and noise,
+/// 2000 wave frames with an L-frame.
+pub fn demo_wand_config(scene: &Scene) -> WandSceneConfig {
+    WandSceneConfig {
+        seed: scene.config.seed,
+        rig: scene.config.rig.clone(),
+        centroid_sigma_px: scene.config.noise.centroid_sigma_px,
+        spurious_fraction: 0.05,
+        ..WandSceneConfig::default()
+    }
+}
+
+/// The demo's calibration stage: a synthetic wand wave of the scene's true rig, calibrated
+/// with known intrinsics and an L-frame; returns the calibrated rig (to reconstruct with),
+/// the report section against the true rig, and a one-line summary.
+pub fn demo_stage(scene: &Scene) -> Result<(CameraRig, CalibrationSection, String)> {
+    let wcfg = demo_wand_config(scene);
+    let wscene = generate_wand_for_rig(&wcfg, &scene.rig).context("generating the wand wave")?;
+    let config = WandConfig {
+        expected_sigma_px: wcfg.centroid_sigma_px.max(0.05),
+        ..WandConfig::default()
+    };
+    let cal = calibrate_scene(&wscene, &config)?;
+    let r = &cal.report;
+    if r.verdict == Verdict::Failed {
+        bail!("demo calibration failed: {}", r.reasons.join("; "));
+    }
+    let section = CalibrationSection {
+        reprojection_rms_px: r.reprojection_rms_px,
+        rotation_error_urad: r.truth.as_ref().map(|t| t.rotation_error_urad),
+        center_error_mm: r.truth.as_ref().map(|t| t.center_error_mm),
+        wand_length_error_mm: r.wand_length_error_mm,
+        per_camera: Some(
+            r.cameras
+                .iter()
+                .map(|c| CameraCalibration {
+                    name: c.name.clone(),
+                    image_error_px: c.image_error_px,
+                    world_error_mm: c.world_error_mm,
+                })
+                .collect(),
+        ),
+    };
+    let f = |v: Option<f64>, d: usize| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.d$}"));
+    let summary = format!(
+        "{} frames: {} px, rot {} µrad, centre {} mm, wand {} mm",
+        wscene.wave.len(),
+        f(section.reprojection_rms_px, 3),
+        f(section.rotation_error_urad, 1),
+        f(section.center_error_mm, 3),
+        f(section.wand_length_error_mm, 3),
+    );
+    Ok((cal.rig, section, summary))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(config: &WandSceneConfig) -> (WandScene, Calibration) {
+        let scene = generate_wand(config).expect("generates");
+        let cal = calibrate_scene(&scene, &WandConfig::default()).expect("calibrates");
+        (scene, cal)
+    }
+
+    #[test]
+    fn twelve_cameras_2000_frames_meet_the_targets() {
+        let (_, cal) = run(&WandSceneConfig::default());
+        let r = &cal.report;
+        let t = r.truth.as_ref().expect("truth");
+        eprintln!("{}", r.to_json());
+        assert_eq!(r.verdict, Verdict::Ok, "{:?}", r.reasons);
+        assert!(t.rotation_error_urad <= 50.0, "rotation {}", t.rotation_error_urad);
+        assert!(t.center_error_mm <= 0.2, "centre {}", t.center_error_mm);
+        let wl = r.wand_length_error_mm.expect("length");
+        assert!(wl.abs() <= 0.1, "wand length {wl}");
+        let rms = r.reprojection_rms_px.expect("rms");
+        assert!(rms <= 1.1 * 0.2, "reprojection {rms}");
+        assert_eq!(r.solver.termination, "converged");
+    }
+}
