@@ -127,12 +127,13 @@ def _rms_per_axis(rig: Rig, tracks: Tracks, points: np.ndarray) -> float:
 
 
 def bundle_adjust(
-    start: Rig, tracks: Tracks, max_iterations: int = 100, fixed_poses: bool = False
+    start: Rig, tracks: Tracks, max_iterations: int = 100, fixed_poses: bool = False, threads: int = 1
 ) -> ColmapResult:
     """pycolmap bundle adjustment of all camera poses and points from ``start`` (see module doc).
 
     ``fixed_poses=True`` holds every camera pose: only the points move, which is optimal
     triangulation with ``start``'s poses, and the reprojection error is that of ``start``.
+    ``threads``: Ceres threads (-1: all); 1 by default, for reproducible figures.
     """
     points0 = triangulate(start, tracks)
     initial = _rms_per_axis(start, tracks, points0)
@@ -167,7 +168,7 @@ def bundle_adjust(
     options.refine_extra_params = False
     options.print_summary = False
     options.ceres.solver_options.max_num_iterations = max_iterations
-    options.ceres.solver_options.num_threads = 1
+    options.ceres.solver_options.num_threads = threads
     config = pycolmap.BundleAdjustmentConfig()
     for c in range(len(start.cameras)):
         config.add_image(c + 1)

@@ -16,7 +16,7 @@ Coordinates follow OpenCV: pixel ``(row i, column j)`` is centred at ``(x, y) = 
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from .centroids import CENTROID_DTYPE, CENTROIDS_SCHEMA, FLAG_LABEL, FLAG_RADIUS, write_centroids
+from .render import Renderer, SensorModel, SynthTake, frame_rng, project_markers, render_windows
 
 
 @dataclass(frozen=True)
@@ -201,7 +202,7 @@ class DetectedTake:
     matched: int
     """Detections matched to a drawn marker."""
     unmatched: int
-    """Detections matched to none (artefacts)."""
+    """Detections matched to no marker (clutter, artefacts)."""
     crowded: int
     """Detections of markers whose blob touches another marker's (merged or biased): left
     unlabelled and out of ``errors_px``."""
@@ -213,13 +214,14 @@ class DetectedTake:
 
 
 def detect_synth_take(
-    take,
-    sensor,
+    take: SynthTake,
+    sensor: SensorModel,
     seed: int,
     config: DetectorConfig = DetectorConfig(),
     frames: Iterable[int] | None = None,
     windows: bool = True,
     match_px: float = 2.0,
+    clutter: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> DetectedTake:
     """Render every image of a :class:`~capture_harness.render.SynthTake` and detect its blobs.
 
@@ -230,9 +232,11 @@ def detect_synth_take(
     marker whose blob reaches another's (centres closer than the sum of radii plus twice the
     blur padding) is *crowded*: its detection is a merged or biased blob, so it is left
     unlabelled and counted apart.
-    """
-    from .render import Renderer, frame_rng, project_markers, render_windows
 
+    ``clutter`` (one ``(centres (K, 2), radii (K,))`` per camera) adds static blobs that are no
+    marker, drawn in every frame: reflections. Their detections stay unlabelled, and markers
+    whose blob reaches one are crowded.
+    """
     renderer = Renderer(take.rig, sensor, seed)
     frames = range(take.frame_count) if frames is None else frames
     radius_m = take.marker_diameter_m / 2.0
@@ -245,16 +249,26 @@ def detect_synth_take(
             keep = proj.in_view if take.visible is None else proj.in_view & take.visible[f, c]
             ids = np.flatnonzero(keep)
             px, rad = proj.pixels[ids], proj.radius_px[ids]
+            draw_px, draw_rad = px, rad
+            if clutter is not None:
+                draw_px = np.concatenate([px, np.asarray(clutter[c][0], dtype=np.float64).reshape(-1, 2)])
+                draw_rad = np.concatenate([rad, np.asarray(clutter[c][1], dtype=np.float64).reshape(-1)])
             if windows:
                 blobs = detect_in_windows(
-                    render_windows(cam, px, rad, sensor, frame_rng(seed, f, c), renderer.vignetting(c)),
+                    render_windows(
+                        cam, draw_px, draw_rad, sensor, frame_rng(seed, f, c), renderer.vignetting(c)
+                    ),
                     config,
                 )
             else:
-                blobs = detect_blobs(renderer.render(f, c, px, rad), config)
+                blobs = detect_blobs(renderer.render(f, c, draw_px, draw_rad), config)
             match = match_to_truth(blobs.xy_px, px, match_px)
-            gap = np.linalg.norm(px[:, None, :] - px[None, :, :], axis=2) - rad[:, None] - rad[None, :]
-            np.fill_diagonal(gap, np.inf)
+            gap = (
+                np.linalg.norm(px[:, None, :] - draw_px[None, :, :], axis=2)
+                - rad[:, None]
+                - draw_rad[None, :]
+            )
+            gap[np.arange(len(px)), np.arange(len(px))] = np.inf
             is_crowded = (gap < reach).any(axis=1) if len(px) else np.zeros(0, dtype=bool)
             hit_crowded = (match >= 0) & is_crowded[np.maximum(match, 0)] if len(px) else match < -1
             ok = (match >= 0) & ~hit_crowded

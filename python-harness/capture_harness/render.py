@@ -168,7 +168,8 @@ class Exposure:
     ``σ² = read_noise² + shot_gain · signal`` and ``n`` unit normal deviates, rounded to
     nearest and clipped to ``[0, 255]``. The deviates come from OpenCV's generator
     (``cv2.randn``, several times faster than numpy's on a full frame), seeded from the given
-    numpy generator, so an image depends only on that generator's state. The background's
+    numpy generator, so an image depends only on that generator's state (this reseeds OpenCV's
+    generator of the calling thread). The background's
     signal and σ are cached; only the boxes where the light is non-zero are recomputed.
     """
 

@@ -1,12 +1,10 @@
-"""Synthetic wand waves and L-frames for calibration, and the ``wand.json`` spec file.
+"""Wand calibration scenes from ``capture-solver synth-wand``, made renderable, and the CLI calls.
 
-A wand is a rigid bar with collinear markers at known positions along its axis
-(capture-solver's ``wand.json``, schema ``capture-solver/wand/v1``: ``markers_m``,
-optional ``lframe_markers_m`` (the L-frame's 4 marker centres in world coordinates) and
-``floor_height_m``). :func:`wand_wave` waves it through the capture volume: the wand's centre
-follows a smooth random path (sums of sinusoids, seeded) and its axis turns smoothly through
-all directions, as an operator sweeping the volume would. The result is a
-:class:`~capture_harness.render.SynthTake` that can be rendered and detected like any other.
+``synth-wand`` writes the true rig, the wand spec (``wand.json``, schema
+``capture-solver/wand/v1``), the intrinsics handed to ``calibrate`` and the centroid takes of a
+wand wave and a static L-frame, but not the wand's 3D positions. Written without centroid noise,
+its take gives them back exactly (:func:`load_rust_wand_scene`), so the rendered images show the
+same wave as the Rust take.
 """
 
 from __future__ import annotations
@@ -20,100 +18,8 @@ import numpy as np
 from .render import SynthTake
 from .rig import Rig
 
-WAND_SCHEMA = "capture-solver/wand/v1"
-
-
-@dataclass(frozen=True)
-class WandSpec:
-    """The wand (and L-frame) spec."""
-
-    markers_m: tuple[float, ...] = (0.0, 0.15, 0.5)
-    """Marker positions along the wand's axis, metres, strictly increasing."""
-    lframe_markers_m: tuple[tuple[float, float, float], ...] | None = (
-        (0.0, 0.0, 0.007),
-        (0.25, 0.0, 0.007),
-        (0.6, 0.0, 0.007),
-        (0.0, 0.4, 0.007),
-    )
-    """World positions of the L-frame's markers (three on the long arm, one off it)."""
-    floor_height_m: float = 0.007
-    marker_diameter_m: float = 0.02
-    """Marker size, for rendering (not part of ``wand.json``)."""
-
-    def to_json(self) -> dict:
-        """The ``wand.json`` document."""
-        doc: dict = {
-            "schema": WAND_SCHEMA,
-            "markers_m": list(self.markers_m),
-            "floor_height_m": self.floor_height_m,
-        }
-        if self.lframe_markers_m is not None:
-            doc["lframe_markers_m"] = [list(p) for p in self.lframe_markers_m]
-        return doc
-
-    def save(self, path: Path) -> None:
-        """Write ``wand.json``."""
-        Path(path).write_text(json.dumps(self.to_json(), indent=2) + "\n", encoding="utf-8")
-
-
-@dataclass(frozen=True)
-class WaveConfig:
-    """How the wand is waved."""
-
-    frames: int = 600
-    rate_hz: float = 100.0
-    centre_min_m: tuple[float, float, float] = (-1.5, -1.5, 0.4)
-    centre_max_m: tuple[float, float, float] = (1.5, 1.5, 2.0)
-    harmonics: int = 4
-    """Sinusoids per coordinate of the path; more gives a busier path."""
-    turns: float = 3.0
-    """Rough number of full turns of the wand's axis over the take."""
-
-
-def wand_wave(rig: Rig, spec: WandSpec, config: WaveConfig, seed: int) -> SynthTake:
-    """A seeded wave: (frames, markers, 3) true marker positions and the rig that sees them."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(config.frames) / config.frames
-    lo, hi = np.array(config.centre_min_m), np.array(config.centre_max_m)
-    centre = np.empty((config.frames, 3))
-    for k in range(3):
-        freq = rng.uniform(0.5, 3.0 * config.harmonics / 2.0, config.harmonics)
-        phase = rng.uniform(0.0, 2.0 * np.pi, config.harmonics)
-        amp = rng.uniform(0.5, 1.0, config.harmonics)
-        wave = (amp[:, None] * np.sin(2.0 * np.pi * freq[:, None] * t[None, :] + phase[:, None])).sum(axis=0)
-        wave = (wave - wave.min()) / max(wave.max() - wave.min(), 1e-12)
-        centre[:, k] = lo[k] + wave * (hi[k] - lo[k])
-    # Axis direction: azimuth turns steadily, elevation swings, so all directions are visited.
-    azimuth = 2.0 * np.pi * config.turns * t + rng.uniform(0, 2 * np.pi)
-    elevation = 1.2 * np.sin(2.0 * np.pi * (config.turns * 0.7) * t + rng.uniform(0, 2 * np.pi))
-    axis = np.column_stack(
-        [np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)]
-    )
-    offsets = np.asarray(spec.markers_m) - np.mean(spec.markers_m)
-    markers = centre[:, None, :] + offsets[None, :, None] * axis[:, None, :]
-    return SynthTake(
-        rig=rig,
-        truth_markers_m=markers,
-        labels=tuple(f"wand{i}" for i in range(len(spec.markers_m))),
-        rate_hz=config.rate_hz,
-        marker_diameter_m=spec.marker_diameter_m,
-        visible=None,
-    )
-
-
-def lframe_take(rig: Rig, spec: WandSpec, frames: int = 10, rate_hz: float = 100.0) -> SynthTake:
-    """The static L-frame, ``frames`` identical frames."""
-    if spec.lframe_markers_m is None:
-        raise ValueError("the wand spec has no L-frame")
-    pts = np.asarray(spec.lframe_markers_m, dtype=np.float64)
-    return SynthTake(
-        rig=rig,
-        truth_markers_m=np.repeat(pts[None], frames, axis=0),
-        labels=tuple(f"lframe{i}" for i in range(len(pts))),
-        rate_hz=rate_hz,
-        marker_diameter_m=spec.marker_diameter_m,
-        visible=None,
-    )
+#: Diameter of the rendered wand and L-frame markers (synth-wand's scene has no marker size).
+WAND_MARKER_DIAMETER_M = 0.02
 
 
 @dataclass(frozen=True)
@@ -132,9 +38,7 @@ class RustWandScene:
     """Largest reprojection residual of the recovered truth on the exact centroids."""
 
 
-def load_rust_wand_scene(
-    folder: Path, marker_diameter_m: float = WandSpec.marker_diameter_m
-) -> RustWandScene:
+def load_rust_wand_scene(folder: Path, marker_diameter_m: float = WAND_MARKER_DIAMETER_M) -> RustWandScene:
     """Read a ``synth-wand`` folder written with ``centroid_sigma_px = 0``.
 
     ``synth-wand`` writes the true rig and noiseless labelled centroids but not the wand's 3D
@@ -224,11 +128,13 @@ def run_calibrate(
     lframe_take: Path | None = None,
     truth: Path | None = None,
     sigma_px: float | None = None,
+    allow_failed: bool = False,
 ) -> tuple[str, dict]:
     """``capture-solver calibrate …``; returns its stdout and the parsed report.
 
     The command exits non-zero when its verdict is ``failed``; that raises the solver's
-    :class:`~capture_harness.cli.CliError`.
+    :class:`~capture_harness.cli.CliError`, unless ``allow_failed`` and the report says
+    ``failed`` (then the stdout returned is the error text).
     """
     args: list = ["calibrate", "--wand", wand_take, "--wand-spec", wand_spec, "--intrinsics", intrinsics]
     if lframe_take is not None:
@@ -238,5 +144,13 @@ def run_calibrate(
     if sigma_px is not None:
         args += ["--sigma-px", repr(float(sigma_px))]
     args += ["--out", out_rig, "--report", report]
-    stdout = solver.run(*args)
+    try:
+        stdout = solver.run(*args)
+    except RuntimeError as err:
+        if not allow_failed or not Path(report).is_file():
+            raise
+        doc = json.loads(Path(report).read_text(encoding="utf-8"))
+        if doc.get("verdict") != "failed":
+            raise
+        return str(err), doc
     return stdout, json.loads(Path(report).read_text(encoding="utf-8"))

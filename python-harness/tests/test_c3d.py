@@ -9,24 +9,40 @@ back identically. Files ezc3d rejects are listed in ``EZC3D_REJECTS`` with what 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
-import ezc3d
 import numpy as np
 import pytest
 
-from capture_harness.cli import REPO_ROOT, CaptureSolver
+from capture_harness.cli import REPO_ROOT, CaptureSolver, CliError
 
 SAMPLES = REPO_ROOT.parent / "shared" / "data" / "c3d-samples"
 
-#: Files ezc3d 1.7.2 cannot read, and what capture-solver does with them.
+#: Files ezc3d 1.7.2 cannot read, and what capture-solver does with them instead:
+#: ``same as X`` (the file holds the same data as X, which ezc3d reads: our two readings must
+#: agree), ``lenient`` (ezc3d reads it with ``ignore_bad_formatting=True``: we must agree with
+#: that reading), ``reads`` (nothing to compare with: we read it and round-trip it) or
+#: ``error`` (we reject it with an error naming the byte offset).
 EZC3D_REJECTS = {
-    # ezc3d: "MIPS processor type not supported yet". The files hold the same data as
-    # pc_*.c3d (sample_02 readme); a few parameter offsets are stored little-endian.
+    # ezc3d: "MIPS processor type not supported yet"
+    "sample_01/Eb015si.c3d": "same as sample_01/Eb015pi.c3d",
+    "sample_01/Eb015sr.c3d": "same as sample_01/Eb015pr.c3d",
+    # … and a few parameter offsets of these are stored little-endian (sample_02 readme)
     "sample_02/sgi_int.c3d": "same as sample_02/pc_int.c3d",
     "sample_02/sgi_real.c3d": "same as sample_02/pc_real.c3d",
-    # ezc3d: "The format is not standard"; an empty group record has offset -1.
+    "sample_06/MACsample.c3d": "reads",
+    # ezc3d: "OFFSET parameter is not an INT" (ANALOG:OFFSET stored as floats); with
+    # ignore_bad_formatting ezc3d crashes on Dance.c3d
+    "sample_13/Dance.c3d": "reads",
+    "sample_13/golfswing.c3d": "reads",
+    # ezc3d: "The format is not standard": an empty group record with offset -1 (readme)
     "sample_18/bad_parameter_section.c3d": "error",
+    # ezc3d: "The format is not standard"; read with ignore_bad_formatting
+    "sample_22/BKINtechnologies.c3d": "lenient",
+    # ezc3d: "The format is not standard", and "Parameter type unrecognized" when lenient
+    "sample_29/Facial-Sing.c3d": "reads",
 }
 
 #: Positions: ints are computed in double by both readers; floats are stored exactly.
@@ -50,34 +66,57 @@ def test_samples_present() -> None:
     assert len(FILES) >= 80, f"expected the ~81 sample files under {SAMPLES}, found {len(FILES)}"
 
 
-def ez_labels(c: dict, n: int) -> list[str]:
-    point = c["parameters"]["POINT"]
-    labels: list[str] = []
-    for key in ["LABELS"] + [f"LABELS{k}" for k in range(2, 100)]:
-        if key not in point:
-            break
-        labels += list(point[key]["value"])
-    labels = [s.strip() for s in labels[:n]]
-    return labels + [""] * (n - len(labels))
+#: Runs in a child process: ezc3d 1.7.2 crashes (segfault) on some files, which must fail
+#: one test, not the session. Writes the arrays ``read_ezc3d`` returns to an .npz file.
+EZC3D_CHILD = r"""
+import json, sys
+import numpy as np
+import ezc3d
+path, out, ignore = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
+try:
+    c = ezc3d.c3d(path, ignore_bad_formatting=ignore)
+except Exception as e:
+    print(json.dumps({"error": f"{type(e).__name__}: {e}"}))
+    sys.exit(0)
+pts = c["data"]["points"]
+cam = c["data"]["meta_points"]["camera_masks"]
+masks = np.zeros(cam.shape[1:], dtype=np.int64)
+for bit in range(cam.shape[0]):
+    masks |= cam[bit].astype(np.int64) << bit
+point = c["parameters"]["POINT"]
+labels = []
+for key in ["LABELS"] + [f"LABELS{k}" for k in range(2, 100)]:
+    if key not in point:
+        break
+    labels += list(point[key]["value"])
+n = pts.shape[1]
+labels = [s.strip() for s in labels[:n]]
+labels += [""] * (n - len(labels))
+np.savez(out, positions=np.transpose(pts[:3], (2, 1, 0)),
+         residuals=c["data"]["meta_points"]["residuals"][0].T, masks=masks.T)
+print(json.dumps({"labels": labels, "rate_hz": float(c["header"]["points"]["frame_rate"]),
+                  "frames": int(pts.shape[2])}))
+"""
 
 
-def ez_arrays(c: dict) -> dict:
-    """ezc3d's points as frame-major arrays: positions (F, N, 3), residuals (F, N), masks (F, N)."""
-    pts = c["data"]["points"]  # (4, N, F)
-    res = c["data"]["meta_points"]["residuals"]  # (1, N, F)
-    cam = c["data"]["meta_points"]["camera_masks"]  # (7, N, F) bool
-    masks = np.zeros(cam.shape[1:], dtype=np.int64)
-    for bit in range(cam.shape[0]):
-        masks |= cam[bit].astype(np.int64) << bit
-    n = pts.shape[1]
-    return {
-        "positions": np.transpose(pts[:3], (2, 1, 0)),
-        "residuals": res[0].T,
-        "masks": masks.T,
-        "labels": ez_labels(c, n),
-        "rate_hz": float(c["header"]["points"]["frame_rate"]),
-        "frames": pts.shape[2],
-    }
+def read_ezc3d(path: Path, workdir: Path, ignore_bad_formatting: bool = False) -> dict | str:
+    """ezc3d's reading of ``path`` as frame-major arrays: positions (F, N, 3) with NaN for
+    missing samples, residuals (F, N), camera masks (F, N) as bits; or the error text."""
+    out = workdir / f"ez-{path.stem}-{int(ignore_bad_formatting)}.npz"
+    done = subprocess.run(
+        [sys.executable, "-c", EZC3D_CHILD, str(path), str(out), "1" if ignore_bad_formatting else "0"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=600,
+    )
+    if done.returncode != 0:
+        return f"ezc3d exited with status {done.returncode} (crash)"
+    meta = json.loads(done.stdout.strip().splitlines()[-1])
+    if "error" in meta:
+        return meta["error"]
+    arrays = np.load(out)
+    return {**meta, **{k: arrays[k] for k in ["positions", "residuals", "masks"]}}
 
 
 def our_arrays(dump: dict) -> dict:
@@ -92,6 +131,7 @@ def our_arrays(dump: dict) -> dict:
         "labels": [s.strip() for s in dump["labels"]],
         "rate_hz": float(dump["rate_hz"]),
         "frames": f,
+        "scale": float(dump["scale"]),
     }
 
 
@@ -101,7 +141,9 @@ def dump(solver: CaptureSolver, path: Path, tmp_path: Path, name: str = "dump.js
     return json.loads(out.read_text())
 
 
-def assert_same(ours: dict, ez: dict, what: str) -> None:
+def assert_same(ours: dict, ez: dict, what: str, rtol: float = 1e-7) -> None:
+    """Our reading (``our_arrays``) equals ezc3d's: frames, labels, rate, missing samples,
+    positions, and residuals and camera masks as described in ``assert_same_meta``."""
     assert ours["frames"] == ez["frames"], f"{what}: frames {ours['frames']} vs ezc3d {ez['frames']}"
     assert ours["labels"] == ez["labels"], f"{what}: labels differ"
     assert ours["rate_hz"] == pytest.approx(ez["rate_hz"], rel=1e-9), f"{what}: rate"
@@ -110,38 +152,65 @@ def assert_same(ours: dict, ez: dict, what: str) -> None:
         np.isnan(ours["positions"]), np.isnan(ez["positions"]), err_msg=f"{what}: missing samples"
     )
     np.testing.assert_allclose(
-        ours["positions"], ez["positions"], rtol=1e-7, atol=POSITION_ATOL_MM, err_msg=what
+        ours["positions"], ez["positions"], rtol=rtol, atol=POSITION_ATOL_MM, err_msg=what
     )
-    np.testing.assert_allclose(ours["residuals"], ez["residuals"], atol=RESIDUAL_ATOL, err_msg=what)
-    np.testing.assert_array_equal(ours["masks"], ez["masks"], err_msg=f"{what}: camera masks")
+    assert_same_meta(ours, ez, what)
 
 
-def read_ezc3d(path: Path) -> dict | None:
-    try:
-        return ezc3d.c3d(str(path))
-    except Exception:  # ezc3d raises RuntimeError/ValueError/IndexError on files it rejects
-        return None
+def assert_same_meta(ours: dict, ez: dict, what: str) -> None:
+    """Residuals and camera masks agree with ezc3d's, byte for byte.
+
+    The fourth word of a point sample packs the camera mask in its high byte (bits 8-14) and
+    the residual, in units of |POINT:SCALE|, in its low byte (C3D User Guide). ezc3d 1.7.2
+    reads them the other way round (residual = high byte, mask = low 7 bits). We follow the
+    guide: on Eb015pi.c3d our masks have 2-6 cameras per measured point and our only
+    mask-0 samples are the residual-0 (interpolated) ones, whereas ezc3d's reading gives
+    single-camera masks to triangulated points. So the bytes are compared crosswise: our
+    mask = ezc3d's residual byte, and our residual byte (7 low bits) = ezc3d's mask. Missing
+    samples (residual -1) are compared as missing only; ezc3d reports their mask bits
+    inconsistently (all set for integer files, none for float files).
+    """
+    scale = ours["scale"]
+    present = ours["residuals"] >= 0
+    np.testing.assert_array_equal(present, ez["residuals"] >= 0, err_msg=f"{what}: missing")
+    np.testing.assert_array_equal(ez["residuals"][~present], -1.0, err_msg=what)
+    if not present.any():
+        return
+    our_res_byte = np.rint(ours["residuals"][present] / scale).astype(np.int64)
+    ez_res_byte = np.rint(ez["residuals"][present] / scale).astype(np.int64)
+    np.testing.assert_allclose(
+        ours["residuals"][present], our_res_byte * scale, atol=RESIDUAL_ATOL, err_msg=what
+    )
+    np.testing.assert_array_equal(ours["masks"][present], ez_res_byte & 0x7F, err_msg=f"{what}: masks")
+    np.testing.assert_array_equal(our_res_byte & 0x7F, ez["masks"][present], err_msg=f"{what}: residuals")
 
 
 @pytest.mark.parametrize("rel", FILES)
 def test_reads_like_ezc3d(solver: CaptureSolver, tmp_path: Path, rel: str) -> None:
     path = SAMPLES / rel
-    ez = read_ezc3d(path)
-    if ez is None:
-        assert rel in EZC3D_REJECTS, f"ezc3d rejects {rel}, which EZC3D_REJECTS does not list"
-        expected = EZC3D_REJECTS[rel]
-        if expected == "error":
-            with pytest.raises(Exception, match=r"byte \d+"):
-                solver.run("c3d", "dump", path, "--json", tmp_path / "x.json")
-        else:
-            twin = expected.removeprefix("same as ")
-            a = dump(solver, path, tmp_path, "a.json")
-            b = dump(solver, SAMPLES / twin, tmp_path, "b.json")
-            for key in ["labels", "rate_hz", "frames", "positions", "residuals", "camera_masks"]:
-                assert a[key] == b[key], f"{rel} vs {twin}: {key}"
+    ez = read_ezc3d(path, tmp_path)
+    if isinstance(ez, dict):
+        assert rel not in EZC3D_REJECTS, f"ezc3d now reads {rel}; update EZC3D_REJECTS"
+        assert_same(our_arrays(dump(solver, path, tmp_path)), ez, rel)
         return
-    assert rel not in EZC3D_REJECTS, f"ezc3d now reads {rel}; update EZC3D_REJECTS"
-    assert_same(our_arrays(dump(solver, path, tmp_path)), ez_arrays(ez), rel)
+    assert rel in EZC3D_REJECTS, f"ezc3d rejects {rel} ({ez}), which EZC3D_REJECTS does not list"
+    expected = EZC3D_REJECTS[rel]
+    if expected == "error":
+        with pytest.raises(CliError, match=r"byte \d+"):
+            solver.run("c3d", "dump", path, "--json", tmp_path / "x.json")
+    elif expected.startswith("same as "):
+        twin = expected.removeprefix("same as ")
+        a = dump(solver, path, tmp_path, "a.json")
+        b = dump(solver, SAMPLES / twin, tmp_path, "b.json")
+        for key in ["labels", "rate_hz", "frames", "positions", "residuals", "camera_masks"]:
+            assert a[key] == b[key], f"{rel} vs {twin}: {key}"
+    elif expected == "lenient":
+        lenient = read_ezc3d(path, tmp_path, ignore_bad_formatting=True)
+        assert isinstance(lenient, dict), f"ezc3d (lenient) on {rel}: {lenient}"
+        assert_same(our_arrays(dump(solver, path, tmp_path)), lenient, f"{rel} (ezc3d lenient)")
+    else:
+        ours = dump(solver, path, tmp_path)
+        assert ours["frames"] > 0 and ours["labels"], rel
 
 
 @pytest.mark.parametrize("rel", FILES)
@@ -149,40 +218,38 @@ def test_written_file_reads_back_in_ezc3d_and_ours(
     solver: CaptureSolver, tmp_path: Path, rel: str
 ) -> None:
     path = SAMPLES / rel
-    if rel in EZC3D_REJECTS and EZC3D_REJECTS[rel] == "error":
-        return  # covered by test_reads_like_ezc3d
+    if EZC3D_REJECTS.get(rel) == "error":
+        with pytest.raises(CliError, match=r"byte \d+"):
+            solver.run("c3d", "copy", path, "--out", tmp_path / "copy.c3d")
+        return
     out = tmp_path / "copy.c3d"
     solver.run("c3d", "copy", path, "--out", out)
     original = dump(solver, path, tmp_path, "orig.json")
     copied = dump(solver, out, tmp_path, "copy.json")
-    for key in ["labels", "rate_hz", "frames", "first_frame", "positions", "residuals", "camera_masks"]:
-        if key == "positions" and original["integer_points"]:
-            # integer data are written back as floats: equal to float precision
-            np.testing.assert_allclose(
-                our_arrays(copied)["positions"], our_arrays(original)["positions"], rtol=1e-7, atol=1e-9
-            )
-        else:
-            assert copied[key] == original[key], f"{rel}: our copy changes {key}"
-    assert copied["groups"].keys() == original["groups"].keys(), f"{rel}: groups"
-    ez_copy = read_ezc3d(out)
-    assert ez_copy is not None, f"ezc3d cannot read our copy of {rel}"
-    ez_orig = read_ezc3d(path)
-    reference = ez_arrays(ez_orig) if ez_orig is not None else our_arrays(original)
-    what = f"ezc3d on our copy of {rel}"
-    if original["integer_points"]:
-        assert_same_float(ez_arrays(ez_copy), reference, what)
+    exact = ["labels", "rate_hz", "frames", "first_frame", "residuals", "camera_masks"]
+    for key in exact:
+        assert copied[key] == original[key], f"{rel}: our copy changes {key}"
+    ours_orig, ours_copy = our_arrays(original), our_arrays(copied)
+    if original["integer_points"] or original["processor"] == "Dec":
+        # written back as IEEE float32: equal to float32 rounding
+        assert_close(ours_copy, ours_orig, f"{rel}: our copy", rtol=6e-8)
     else:
-        assert_same(ez_arrays(ez_copy), reference, what)
+        assert copied["positions"] == original["positions"], f"{rel}: our copy changes positions"
+    assert copied["groups"] == original["groups"], f"{rel}: our copy changes the groups"
+
+    ez_copy = read_ezc3d(out, tmp_path)
+    assert isinstance(ez_copy, dict), f"ezc3d cannot read our copy of {rel}: {ez_copy}"
+    assert_same(ours_copy, ez_copy, f"ezc3d on our copy of {rel}", rtol=0.0)
 
 
-def assert_same_float(a: dict, b: dict, what: str) -> None:
-    """As assert_same, with float32 tolerance on positions (integer data written as floats)."""
-    pa, pb = a["positions"], b["positions"]
-    assert a["labels"] == b["labels"] and a["frames"] == b["frames"], what
-    np.testing.assert_array_equal(np.isnan(pa), np.isnan(pb), err_msg=what)
-    np.testing.assert_allclose(pa, pb, rtol=1e-7, atol=1e-9, err_msg=what)
-    np.testing.assert_allclose(a["residuals"], b["residuals"], atol=RESIDUAL_ATOL, err_msg=what)
-    np.testing.assert_array_equal(a["masks"], b["masks"], err_msg=what)
+def assert_close(a: dict, b: dict, what: str, rtol: float) -> None:
+    """Two of our readings agree: positions to ``rtol``, residuals and masks exactly."""
+    assert a["frames"] == b["frames"] and a["labels"] == b["labels"], what
+    assert a["rate_hz"] == pytest.approx(b["rate_hz"], rel=1e-9), what
+    np.testing.assert_array_equal(np.isnan(a["positions"]), np.isnan(b["positions"]), err_msg=what)
+    np.testing.assert_allclose(a["positions"], b["positions"], rtol=rtol, atol=1e-9, err_msg=what)
+    np.testing.assert_array_equal(a["residuals"], b["residuals"], err_msg=what)
+    np.testing.assert_array_equal(a["masks"], b["masks"], err_msg=f"{what}: camera masks")
 
 
 def write_trc(path: Path, names: list[str], positions_mm: np.ndarray, rate_hz: float) -> None:
@@ -209,7 +276,8 @@ def test_more_than_255_labels_round_trip_through_ezc3d(solver: CaptureSolver, tm
     trc, c3d = tmp_path / "many.trc", tmp_path / "many.c3d"
     write_trc(trc, names, pos, 100.0)
     solver.run("c3d", "from-trc", trc, "--out", c3d)
-    ez = ez_arrays(ezc3d.c3d(str(c3d)))
+    ez = read_ezc3d(c3d, tmp_path)
+    assert isinstance(ez, dict), ez
     assert ez["labels"] == names
     ours = our_arrays(dump(solver, c3d, tmp_path))
     assert ours["labels"] == names
@@ -232,7 +300,8 @@ def test_more_than_65535_frames_round_trip(solver: CaptureSolver, tmp_path: Path
     np.testing.assert_allclose(ours["positions"][:, 0, :], pos[:, 0, [2, 0, 1]], atol=1e-3)
     # ezc3d 1.7.2 reads the header's saturated frame range (at most 65535 frames) and ignores
     # TRIAL:ACTUAL_END_FIELD; the frames it does read must agree with ours.
-    ez = ez_arrays(ezc3d.c3d(str(c3d)))
+    ez = read_ezc3d(c3d, tmp_path)
+    assert isinstance(ez, dict), ez
     k = ez["frames"]
     assert k == 65535
     np.testing.assert_allclose(ez["positions"], ours["positions"][:k], atol=1e-9)

@@ -304,3 +304,96 @@ def test_compare_rigs_sees_through_a_similarity(wand_case: WandCase) -> None:
     assert cmp.rotation_urad.min() > 1e4, "raw errors must see the motion"
     same = compare_rigs(truth, truth)
     assert same.rotation_urad.max() < 1e-3 and same.centre_mm.max() == 0.0
+
+
+REFLECTION_FRAMES = 300
+HEAVY_CLUTTER_FRAMES = 150
+
+
+def _reflections(wand_case: WandCase, per_camera: int, cameras: int, seed: int) -> list:
+    rng = np.random.default_rng(seed)
+    clutter = []
+    for c, cam in enumerate(wand_case.true_rig.cameras):
+        width, height = cam.image_size_px
+        k = per_camera if c < cameras else 0
+        centres = rng.uniform((20.0, 20.0), (width - 20.0, height - 20.0), (k, 2))
+        clutter.append((centres, rng.uniform(2.0, 5.0, k)))
+    return clutter
+
+
+def _calibrate_with_reflections(
+    wand_case: WandCase, solver: CaptureSolver, name: str, clutter: list, frames: int
+):
+    detected = detect_synth_take(
+        wand_case.scene.wave, SensorModel(), SEED + 2, frames=range(frames), clutter=clutter
+    )
+    names = [c.name for c in wand_case.true_rig.cameras]
+    take = wand_case.folder / f"wand-{name}.cst"
+    write_detected_take(take, names, wand_case.scene.wave.rate_hz, frames, [detected.records])
+    out = wand_case.folder / f"calibrated-{name}"
+    out.mkdir(exist_ok=True)
+    sigma = detected.rms_px / np.sqrt(2.0)
+    _, report = run_calibrate(
+        solver,
+        take,
+        wand_case.folder / "synth" / "wand.json",
+        wand_case.folder / "synth" / "intrinsics.json",
+        out / "rig.json",
+        out / "report.json",
+        lframe_take=wand_case.lframe_cst,
+        sigma_px=sigma,
+        allow_failed=True,
+    )
+    cmp = compare_rigs(load_rig(out / "rig.json"), wand_case.true_rig)
+    spurious = detected.unmatched / max(len(detected.records), 1)
+    failed = [c["name"] for c in report["cameras"] if c["verdict"] == "failed"]
+    print(
+        f"\n{name}: {len(detected.records)} blobs, {100 * spurious:.1f} % not a wand marker, "
+        f"{detected.crowded} crowded; identification {report['identification']}; verdict {report['verdict']}, "
+        f"failed cameras {failed}; reprojection {report['reprojection_rms_px']:.4f} px (σ {sigma:.4f}); "
+        f"{cmp.summary()}"
+    )
+    return detected, report, cmp, sigma
+
+
+def test_calibrate_with_ten_percent_reflections(wand_case: WandCase, solver: CaptureSolver) -> None:
+    """300 frames with one static reflection (radius 2–5 px) in 4 of the 12 cameras, ≈ 10 % of all
+    blobs (issue 6's robustness level): no camera fails or has a high residual, and the same
+    targets. The only warnings allowed are on image coverage, which the 300-frame excerpt of the
+    wave lowers."""
+    clutter = _reflections(wand_case, per_camera=1, cameras=4, seed=SEED + 7)
+    _, report, cmp, sigma = _calibrate_with_reflections(
+        wand_case, solver, "reflections-10pc", clutter, REFLECTION_FRAMES
+    )
+    assert report["verdict"] != "failed", f"verdict failed: {report['reasons']}"
+    other = [(c["name"], r) for c in report["cameras"] for r in c["reasons"] if "coverage" not in r]
+    assert not other, f"reasons other than coverage: {other}"
+    assert _rms(cmp.rigid_rotation_urad) <= ROTATION_URAD
+    assert _rms(cmp.rigid_centre_mm) <= CENTRE_MM
+    assert report["reprojection_rms_px"] <= REPROJECTION_FACTOR * sigma
+
+
+def test_calibrate_is_never_silently_wrong_under_heavy_clutter(
+    wand_case: WandCase, solver: CaptureSolver
+) -> None:
+    """150 frames with 8 static reflections in every camera (≈ 70 % of the blobs): whatever the verdict, the
+    cameras not reported failed must be right (rotation ≤ 50 µrad, centre ≤ 0.2 mm RMS after
+    the rigid alignment of those cameras onto the truth), and a failed verdict must say why."""
+    clutter = _reflections(wand_case, per_camera=8, cameras=len(wand_case.true_rig.cameras), seed=SEED + 8)
+    _, report, _, _ = _calibrate_with_reflections(
+        wand_case, solver, "reflections-heavy", clutter, HEAVY_CLUTTER_FRAMES
+    )
+    if report["verdict"] == "failed":
+        assert report["reasons"], "failed verdict without reasons"
+    for cam in report["cameras"]:
+        if cam["verdict"] != "ok":
+            print(f"  {cam['name']} {cam['verdict']}: {'; '.join(cam['reasons'])}")
+    standing = [c["name"] for c in report["cameras"] if c["verdict"] != "failed"]
+    assert len(standing) >= 3, f"only {standing} not failed"
+    rig = load_rig(wand_case.folder / "calibrated-reflections-heavy" / "rig.json")
+    keep = Rig(tuple(rig.camera(n) for n in standing))
+    truth = Rig(tuple(wand_case.true_rig.camera(n) for n in standing))
+    cmp = compare_rigs(keep, truth)
+    print(f"cameras not failed: {len(standing)}; their errors: {cmp.summary()}")
+    assert _rms(cmp.rigid_rotation_urad) <= ROTATION_URAD, f"cameras not failed are off: {cmp.summary()}"
+    assert _rms(cmp.rigid_centre_mm) <= CENTRE_MM, f"cameras not failed are off: {cmp.summary()}"

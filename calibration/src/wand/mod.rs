@@ -174,18 +174,21 @@ impl WandSpec {
                 format!("must increase by ≥ 10 mm from marker to marker, smallest gap {min_gap} m"),
             );
         }
-        if self.markers_m.len() == 3 {
-            // A 3-marker wand is told end from end by its asymmetry only.
-            let r = (self.markers_m[1] - self.markers_m[0]) / self.length_m();
-            if (r - 0.5).abs() < 0.1 {
-                return bad(
-                    "markers_m",
-                    format!(
-                        "a 3-marker wand needs an off-centre middle marker (ratio {r:.3}, \
-                         need < 0.4 or > 0.6) so its ends can be told apart"
-                    ),
-                );
-            }
+        // The ends are told apart by the spacing's asymmetry only.
+        let r = identify::spec_ratios(&self.markers_m);
+        let asymmetry = r
+            .iter()
+            .zip(r.iter().rev())
+            .map(|(a, b)| (a - (1.0 - b)).abs())
+            .fold(0.0, f64::max);
+        if asymmetry < 0.2 {
+            return bad(
+                "markers_m",
+                format!(
+                    "the spacing must be asymmetric so the wand's ends can be told apart: \
+                     reversed, the spacing ratios move by at most {asymmetry:.3} (need ≥ 0.2)"
+                ),
+            );
         }
         if !self.floor_height_m.is_finite() {
             return bad("floor_height_m", "must be finite".into());
@@ -390,30 +393,81 @@ pub fn calibrate(
         .copied()
         .filter(|o| active.get(o.camera as usize).copied().unwrap_or(false))
         .collect();
-    let bconfig = BundleConfig {
-        huber_px: 3.0 * config.expected_sigma_px.max(1e-3),
-        refine_intrinsics: config.refine_intrinsics,
-        refine_distortion: config.refine_distortion,
-        max_iterations: config.max_iterations,
-        fixed_camera: Some(root),
-    };
-    let mut wand = bundle::initial_wand_poses(&cameras, spec, &used, &ident.points_px);
-    let solved = bundle::solve(
-        &mut cameras,
-        &active,
-        spec,
-        &used,
-        &ident.points_px,
-        &mut wand,
-        &bconfig,
-    );
-    report.solver = SolverReport::from(&solved);
+    // Solve; a camera that moved mid-take is taken out and the rest solved again (up to
+    // three such cameras), so its two poses are not averaged into everyone's estimate.
+    let mut bumped: Vec<usize> = Vec::new();
+    let mut wand;
+    loop {
+        let ba_active: Vec<bool> = (0..n_cam).map(|c| active[c] && !bumped.contains(&c)).collect();
+        let fixed = if ba_active[root] {
+            Some(root)
+        } else {
+            ba_active.iter().position(|a| *a)
+        };
+        let bconfig = BundleConfig {
+            huber_px: 3.0 * config.expected_sigma_px.max(1e-3),
+            refine_intrinsics: config.refine_intrinsics,
+            refine_distortion: config.refine_distortion,
+            max_iterations: config.max_iterations,
+            fixed_camera: fixed,
+        };
+        let ba_obs: Vec<WandObservation> = used
+            .iter()
+            .copied()
+            .filter(|o| ba_active[o.camera as usize])
+            .collect();
+        wand = bundle::initial_wand_poses(&cameras, spec, &ba_obs, &ident.points_px);
+        let solved = bundle::solve(
+            &mut cameras,
+            &ba_active,
+            spec,
+            &ba_obs,
+            &ident.points_px,
+            &mut wand,
+            &bconfig,
+        );
+        report.solver = SolverReport::from(&solved);
+        let mut worst: Option<(usize, f64)> = None;
+        for c in (0..n_cam).filter(|c| ba_active[*c]) {
+            let cam_obs: Vec<WandObservation> =
+                ba_obs.iter().copied().filter(|o| o.camera as usize == c).collect();
+            let check = report::bump_check(&cameras[c], spec, &cam_obs, &ident.points_px, &wand, config);
+            if let Some(rep) = report.cameras.get_mut(c) {
+                rep.bump = check.as_ref().map(|(b, _)| b.clone());
+            }
+            if let Some((b, _)) = check.filter(|(b, _)| b.bumped) {
+                if worst.is_none_or(|(_, s)| b.significance > s) {
+                    worst = Some((c, b.significance));
+                }
+            }
+        }
+        match worst {
+            Some((c, _)) if bumped.len() < 3 => bumped.push(c),
+            _ => break,
+        }
+    }
+    // A moved camera keeps its pose of the take's second half (its pose at the end).
+    for &c in &bumped {
+        let cam_obs: Vec<WandObservation> = used.iter().copied().filter(|o| o.camera as usize == c).collect();
+        if let Some((b, pose)) = report::bump_check(&cameras[c], spec, &cam_obs, &ident.points_px, &wand, config) {
+            cameras[c] = pose;
+            if let Some(rep) = report.cameras.get_mut(c) {
+                rep.fail(format!(
+                    "camera moved during the take: between its first and second half (split \
+                     at frame {}) it rotated {:.2} mrad and its centre moved {:.2} mm; rig.json \
+                     holds the second half's pose",
+                    b.split_frame, b.rotation_mrad, b.center_mm
+                ));
+                rep.bump = Some(b);
+            }
+        }
+    }
     report::check_wave_geometry(&mut report, &wand);
 
-    // Residuals, coverage, bumps: per camera.
+    // Residuals, coverage: per camera.
     report::camera_statistics(
         &mut report,
-        &mut cameras,
+        &cameras,
         &active,
         spec,
         &used,

@@ -357,11 +357,55 @@ fn rms(sum2: f64, n: usize) -> Option<f64> {
     (n > 0).then(|| (sum2 / n as f64).sqrt())
 }
 
-/// Per-camera residuals, coverage and bump checks; a bumped camera takes its second-half
-/// pose (its pose at the end of the take).
+/// The pose change of one camera between the first and second half of its observations
+/// (each half resected with the wand poses fixed), and the second half's pose.
+pub(crate) fn bump_check(
+    camera: &Projector,
+    spec: &WandSpec,
+    cam_obs: &[WandObservation],
+    points_px: &[DVec2],
+    wand: &[Option<WandPose>],
+    config: &WandConfig,
+) -> Option<(BumpReport, Projector)> {
+    if cam_obs.len() < 2 * config.min_samples {
+        return None;
+    }
+    let (first, second) = cam_obs.split_at(cam_obs.len() / 2);
+    let (pa, ia, _) = bundle::resect(camera, spec, first, points_px, wand)?;
+    let (pb, ib, _) = bundle::resect(camera, spec, second, points_px, wand)?;
+    let ra = DQuat::from_mat3(&pa.rotation);
+    let rb = DQuat::from_mat3(&pb.rotation);
+    let mut d = (rb * ra.conjugate()).normalize();
+    if d.w < 0.0 {
+        d = -d;
+    }
+    let omega = d.to_scaled_axis();
+    let r = glam::DMat3::from_quat(DQuat::from_scaled_axis(omega));
+    let dt = pb.translation - r * pa.translation;
+    let delta = nalgebra::Vector6::new(omega.x, omega.y, omega.z, dt.x, dt.y, dt.z);
+    let cov = ia.try_inverse().zip(ib.try_inverse()).map(|(x, y)| x + y);
+    let significance = cov
+        .and_then(|c| c.try_inverse())
+        .map_or(f64::INFINITY, |info| (delta.transpose() * info * delta)[(0, 0)]);
+    let rotation_mrad = omega.length() * 1e3;
+    let center_mm = (pb.center_in_world() - pa.center_in_world()).length() * 1e3;
+    let bumped = significance > 100.0 && (rotation_mrad > 0.1 || center_mm > 0.5);
+    Some((
+        BumpReport {
+            rotation_mrad,
+            center_mm,
+            significance,
+            split_frame: second.first().map_or(0, |o| o.frame),
+            bumped,
+        },
+        pb,
+    ))
+}
+
+/// Per-camera residuals, coverage and sample-count verdicts.
 pub(crate) fn camera_statistics(
     report: &mut CalibrationReport,
-    cameras: &mut [Projector],
+    cameras: &[Projector],
     active: &[bool],
     spec: &WandSpec,
     obs: &[WandObservation],
@@ -440,49 +484,6 @@ pub(crate) fn camera_statistics(
                 rep.warn(format!(
                     "residual high: {e:.3} px RMS (expected ≈ {sigma} px)"
                 ));
-            }
-        }
-        // Bump: pose from each half with the wand fixed.
-        if samples >= 2 * config.min_samples {
-            let (first, second) = cam_obs.split_at(split);
-            let a = bundle::resect(&cameras[c], spec, first, points_px, wand);
-            let b = bundle::resect(&cameras[c], spec, second, points_px, wand);
-            if let (Some((pa, ia, _)), Some((pb, ib, _))) = (a, b) {
-                let ra = DQuat::from_mat3(&pa.rotation);
-                let rb = DQuat::from_mat3(&pb.rotation);
-                let omega = (rb * ra.conjugate()).normalize().to_scaled_axis();
-                let omega = if omega.length() > std::f64::consts::PI {
-                    -omega
-                } else {
-                    omega
-                };
-                let r = glam::DMat3::from_quat(DQuat::from_scaled_axis(omega));
-                let dt = pb.translation - r * pa.translation;
-                let delta = nalgebra::Vector6::new(omega.x, omega.y, omega.z, dt.x, dt.y, dt.z);
-                let cov = ia.try_inverse().zip(ib.try_inverse()).map(|(x, y)| x + y);
-                let significance = cov
-                    .and_then(|c| c.try_inverse())
-                    .map_or(f64::INFINITY, |info| (delta.transpose() * info * delta)[(0, 0)]);
-                let rotation_mrad = omega.length() * 1e3;
-                let center_mm = (pb.center_in_world() - pa.center_in_world()).length() * 1e3;
-                let bumped =
-                    significance > 100.0 && (rotation_mrad > 0.1 || center_mm > 0.5);
-                let split_frame = second.first().map_or(0, |o| o.frame);
-                if bumped {
-                    rep.fail(format!(
-                        "camera moved during the take: between its first and second half (split \
-                         at frame {split_frame}) it rotated {rotation_mrad:.2} mrad and its \
-                         centre moved {center_mm:.2} mm; rig.json holds the second half's pose"
-                    ));
-                    cameras[c] = pb;
-                }
-                rep.bump = Some(BumpReport {
-                    rotation_mrad,
-                    center_mm,
-                    significance,
-                    split_frame,
-                    bumped,
-                });
             }
         }
     }

@@ -115,6 +115,37 @@ pub fn run(
             });
         }
     }
+    if only.is_none_or(|o| o == "ik") && cameras_only.is_none() {
+        let (t1, markers, _) = super::solve::bench_ik(FRAMES, 1, repeats)?;
+        let (t2, _, _) = super::solve::bench_ik(FRAMES, 2, repeats)?;
+        let n = FRAMES as f64;
+        figures.push(StageFigure {
+            stage: "ik",
+            cameras: 0,
+            markers,
+            frames: FRAMES,
+            us_per_frame_1_thread: t1 / n * 1e6,
+            us_per_frame_2_threads: t2 / n * 1e6,
+            speedup_1_to_2_threads: t1 / t2,
+            points_per_frame: markers as f64,
+        });
+    }
+    if only.is_none_or(|o| o == "calibrate") && cameras_only.is_none_or(|c| c == 12) {
+        // Full wand calibration of 12 cameras from 2000 frames; per frame = total / frames.
+        let (t1, frames, observations) = super::calibrate::bench_calibration(1, repeats)?;
+        let (t2, _, _) = super::calibrate::bench_calibration(2, repeats)?;
+        let n = frames as f64;
+        figures.push(StageFigure {
+            stage: "calibrate",
+            cameras: 12,
+            markers: 3,
+            frames,
+            us_per_frame_1_thread: t1 / n * 1e6,
+            us_per_frame_2_threads: t2 / n * 1e6,
+            speedup_1_to_2_threads: t1 / t2,
+            points_per_frame: observations as f64 / n,
+        });
+    }
     let report = BenchReport {
         schema: "capture-solver/bench/v1",
         repeats,

@@ -351,6 +351,26 @@ pub fn demo_stage(scene: &Scene) -> Result<(CameraRig, CalibrationSection, Strin
     Ok((cal.rig, section, summary))
 }
 
+/// Seconds of a full calibration (identification to gauge) of the default wand scene
+/// (12 cameras, 2000 frames, L-frame) on a pool of `threads` threads, best of `repeats`;
+/// with the frames and the camera-frame observations used.
+pub fn bench_calibration(threads: usize, repeats: usize) -> Result<(f64, usize, usize)> {
+    let scene = generate_wand(&WandSceneConfig::default()).context("generating the wand scene")?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("building the thread pool")?;
+    let mut best = f64::INFINITY;
+    let mut observations = 0;
+    for _ in 0..repeats.max(1) {
+        let t = std::time::Instant::now();
+        let cal = pool.install(|| calibrate_scene(&scene, &WandConfig::default()))?;
+        best = best.min(t.elapsed().as_secs_f64());
+        observations = cal.report.solver.observations;
+    }
+    Ok((best, scene.wave.len(), observations))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -375,5 +395,212 @@ mod tests {
         let rms = r.reprojection_rms_px.expect("rms");
         assert!(rms <= 1.1 * 0.2, "reprojection {rms}");
         assert_eq!(r.solver.termination, "converged");
+    }
+
+    fn targets_hold(cal: &Calibration, skip: &[usize]) {
+        let r = &cal.report;
+        let t = r.truth.as_ref().expect("truth");
+        assert!(t.rotation_error_urad <= 50.0, "rotation {}", t.rotation_error_urad);
+        assert!(t.center_error_mm <= 0.2, "centre {}", t.center_error_mm);
+        let wl = r.wand_length_error_mm.expect("length");
+        assert!(wl.abs() <= 0.1, "wand length {wl}");
+        for (i, c) in r.cameras.iter().enumerate() {
+            if skip.contains(&i) {
+                continue;
+            }
+            assert!(c.image_error_px.expect("rms") <= 1.1 * 0.2, "{} {:?}", c.name, c.image_error_px);
+        }
+    }
+
+    #[test]
+    fn ten_percent_spurious_blobs_are_rejected() {
+        let (_, cal) = run(&WandSceneConfig {
+            spurious_fraction: 0.1,
+            ..WandSceneConfig::default()
+        });
+        assert_eq!(cal.report.verdict, Verdict::Ok, "{:?}", cal.report.reasons);
+        let id = &cal.report.identification;
+        assert!(id.identified as f64 > 0.9 * id.camera_frames as f64, "{id:?}");
+        targets_hold(&cal, &[]);
+    }
+
+    #[test]
+    fn camera_seeing_the_wand_in_few_frames_is_still_calibrated() {
+        let (_, cal) = run(&WandSceneConfig {
+            visibility: vec![calibration_visibility(3, 0.03)],
+            ..WandSceneConfig::default()
+        });
+        let cam = &cal.report.cameras[3];
+        assert!(cam.wand_samples < 100 && cam.wand_samples >= 30, "{}", cam.wand_samples);
+        assert_ne!(cam.verdict, Verdict::Failed, "{:?}", cam.reasons);
+        assert!(cam.rotation_error_urad.expect("truth") < 200.0, "{cam:?}");
+        assert!(cam.world_error_mm.expect("truth") < 1.0, "{cam:?}");
+        targets_hold(&cal, &[]);
+    }
+
+    fn calibration_visibility(camera: usize, fraction: f64) -> crate::synthetic::wand::CameraVisibility {
+        crate::synthetic::wand::CameraVisibility { camera, fraction }
+    }
+
+    #[test]
+    fn bumped_camera_is_flagged_not_averaged() {
+        let (_, cal) = run(&WandSceneConfig {
+            bump: Some(crate::synthetic::wand::Bump {
+                camera: 5,
+                at_frame: 1000,
+                rotation_mrad: 2.0,
+                translation_mm: 2.0,
+            }),
+            ..WandSceneConfig::default()
+        });
+        let r = &cal.report;
+        assert_eq!(r.verdict, Verdict::Failed);
+        let cam = &r.cameras[5];
+        assert_eq!(cam.verdict, Verdict::Failed);
+        assert!(cam.reasons.iter().any(|x| x.contains("moved during the take")), "{:?}", cam.reasons);
+        let bump = cam.bump.as_ref().expect("bump");
+        assert!((bump.rotation_mrad - 2.0).abs() < 0.3, "{bump:?}");
+        for (i, c) in r.cameras.iter().enumerate() {
+            if i != 5 {
+                assert!(!c.bump.as_ref().is_some_and(|b| b.bumped), "{} {:?}", c.name, c.bump);
+            }
+        }
+    }
+
+    #[test]
+    fn camera_without_wand_samples_fails_with_that_reason() {
+        let (_, cal) = run(&WandSceneConfig {
+            frames: 600,
+            visibility: vec![calibration_visibility(2, 0.0)],
+            ..WandSceneConfig::default()
+        });
+        let r = &cal.report;
+        assert_eq!(r.verdict, Verdict::Failed);
+        assert!(r.cameras[2].reasons.iter().any(|x| x.contains("no wand samples")), "{:?}", r.cameras[2]);
+        for (i, c) in r.cameras.iter().enumerate() {
+            if i != 2 {
+                assert_ne!(c.verdict, Verdict::Failed, "{} {:?}", c.name, c.reasons);
+            }
+        }
+    }
+
+    #[test]
+    fn wand_spec_that_does_not_match_the_blobs_says_so() {
+        let scene = generate_wand(&WandSceneConfig {
+            frames: 400,
+            ..WandSceneConfig::default()
+        })
+        .expect("generates");
+        for markers in [vec![0.0, 0.1, 0.5], vec![0.0, 0.1, 0.25, 0.4, 0.5]] {
+            let mut wrong = scene.clone();
+            wrong.spec.markers_m = markers.clone();
+            let cal = calibrate_scene(&wrong, &WandConfig::default()).expect("runs");
+            assert_eq!(cal.report.verdict, Verdict::Failed, "{markers:?}");
+            assert!(
+                cal.report.reasons.iter().any(|x| x.contains("does not match the blobs")),
+                "{:?}",
+                cal.report.reasons
+            );
+        }
+    }
+
+    #[test]
+    fn wand_that_never_rotates_is_a_degenerate_wave() {
+        let (_, cal) = run(&WandSceneConfig {
+            frames: 600,
+            rotate: false,
+            ..WandSceneConfig::default()
+        });
+        assert_eq!(cal.report.verdict, Verdict::Failed);
+        assert!(
+            cal.report.reasons.iter().any(|x| x.contains("never rotated")),
+            "{:?}",
+            cal.report.reasons
+        );
+    }
+
+    #[test]
+    fn floor_take_sets_the_floor_plane() {
+        let (scene, cal) = run(&WandSceneConfig {
+            frames: 800,
+            lframe_markers_m: None,
+            floor_frames: 100,
+            ..WandSceneConfig::default()
+        });
+        assert_eq!(cal.report.gauge, "floor");
+        for (a, b) in cal.rig.cameras.iter().zip(&scene.rig.cameras) {
+            let dz = a.center_in_world().z - b.center_in_world().z;
+            assert!(dz.abs() < 0.003, "{}: height off by {dz} m", a.name);
+        }
+    }
+
+    #[test]
+    fn lframe_sets_origin_and_axes() {
+        let (_, cal) = run(&WandSceneConfig {
+            frames: 800,
+            ..WandSceneConfig::default()
+        });
+        let t = cal.report.truth.as_ref().expect("truth");
+        assert_eq!(cal.report.gauge, "lframe");
+        assert!(t.as_calibrated_rotation_error_urad < 300.0, "{t:?}");
+        assert!(t.as_calibrated_center_error_mm < 1.5, "{t:?}");
+    }
+
+    #[test]
+    fn approximate_intrinsics_are_refined() {
+        let scene = generate_wand(&WandSceneConfig {
+            approximate_intrinsics: Some(crate::synthetic::wand::IntrinsicsError {
+                focal_fraction: 0.01,
+                principal_px: 4.0,
+                zero_distortion: true,
+            }),
+            ..WandSceneConfig::default()
+        })
+        .expect("generates");
+        let config = WandConfig {
+            refine_intrinsics: true,
+            refine_distortion: true,
+            ..WandConfig::default()
+        };
+        let cal = calibrate_scene(&scene, &config).expect("calibrates");
+        let r = &cal.report;
+        assert_ne!(r.verdict, Verdict::Failed, "{:?}", r.reasons);
+        assert!(r.reprojection_rms_px.expect("rms") <= 1.1 * 0.2, "{:?}", r.reprojection_rms_px);
+        for (a, b) in cal.rig.cameras.iter().zip(&scene.rig.cameras) {
+            assert!((a.intrinsics.fx / b.intrinsics.fx - 1.0).abs() < 2e-3, "{} {:?}", a.name, a.intrinsics);
+        }
+        let t = r.truth.as_ref().expect("truth");
+        for (a, b) in cal.rig.cameras.iter().zip(&scene.rig.cameras) {
+            eprintln!("{} {:?} {:?} | {:?} {:?}", a.name, a.intrinsics, a.distortion, b.intrinsics, b.distortion);
+        }
+        eprintln!("{:?}", r.solver);
+        assert!(t.rotation_error_urad < 200.0 && t.center_error_mm < 1.0, "{t:?}");
+    }
+
+    #[test]
+    fn five_marker_wand_meets_the_targets() {
+        let (_, cal) = run(&WandSceneConfig {
+            wand_markers_m: vec![0.0, 0.08, 0.2, 0.35, 0.5],
+            spurious_fraction: 0.1,
+            ..WandSceneConfig::default()
+        });
+        assert_eq!(cal.report.verdict, Verdict::Ok, "{:?}", cal.report.reasons);
+        targets_hold(&cal, &[]);
+    }
+
+    #[test]
+    fn same_input_same_rig_any_thread_count() {
+        let scene = generate_wand(&WandSceneConfig {
+            frames: 300,
+            spurious_fraction: 0.1,
+            ..WandSceneConfig::default()
+        })
+        .expect("generates");
+        let a = calibrate_scene(&scene, &WandConfig::default()).expect("calibrates");
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+        let b = pool
+            .install(|| calibrate_scene(&scene, &WandConfig::default()))
+            .expect("calibrates");
+        assert_eq!(a.rig, b.rig);
     }
 }

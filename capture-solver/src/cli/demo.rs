@@ -30,6 +30,14 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     } else {
         Mode::Unlabelled
     };
+    let bar = super::spinner("calibrating the rig from a wand wave");
+    let t = Instant::now();
+    let (calibrated_rig, calibration_section, calibration_summary) =
+        super::calibrate::demo_stage(&scene)?;
+    let calib_secs = t.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    write_text_atomic(&out.join("rig_calibrated.json"), &calibrated_rig.to_json())?;
+
     let bar = super::spinner("reconstructing");
     let rconfig = ReconstructConfig {
         mode,
@@ -48,7 +56,7 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     let mut frames = scene.frames.iter();
     let t = Instant::now();
     let rec = reconstruct_stream(
-        &scene.rig,
+        &calibrated_rig,
         &scene.info,
         || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
         &rconfig,
@@ -71,12 +79,21 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     report.input.cameras = Some(scene.rig.cameras.len());
     report.input.markers = Some(scene.markers.len());
     report.input.rate_hz = Some(cfg.rate_hz);
+    report.calibration = calibration_section;
     report.reconstruction.rmse_mm = acc.rmse_mm;
     report.reconstruction.crlb_mm = acc.crlb_mm;
     report.reconstruction.recall = acc.recall;
     report.reconstruction.ghost_rate = acc.ghost_rate;
     report.reconstruction.mean_residual_px = rec.mean_residual_px();
     report.reconstruction.frames_per_second = Some(scene.frames.len() as f64 / rec_secs.max(1e-9));
+    let bar = super::spinner("tracking, labelling, gap filling");
+    let (_, track_lines) = super::track::demo_stage(&scene, &points, &mut report)?;
+    bar.finish_and_clear();
+    let bar = super::spinner("solving the skeleton");
+    let t = Instant::now();
+    let ik_line = super::solve::demo_stage(out, &scene, &mut report)?;
+    let ik_secs = t.elapsed().as_secs_f64();
+    bar.finish_and_clear();
     report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
     write_text_atomic(&out.join("report.json"), &report.to_json())?;
 
@@ -111,6 +128,10 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     );
     println!(
         "  {:<16} {:<58} {:>7.2}s",
+        "calibration", calibration_summary, calib_secs
+    );
+    println!(
+        "  {:<16} {:<58} {:>7.2}s",
         "reconstruction",
         format!(
             "{}: {} points, recall {} %, ghosts {} %, {:.0} frames/s",
@@ -133,21 +154,17 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
             fmt(rec.mean_residual_px(), 3)
         )
     );
-    for stage in [
-        "calibration",
-        "tracking",
-        "labelling",
-        "gap fill",
-        "ik solve",
-    ] {
-        println!(
-            "  {stage:<16} {:<58}",
-            "not yet implemented (null in report.json)"
-        );
+    for (stage, line, secs) in &track_lines {
+        match secs {
+            Some(secs) => println!("  {stage:<16} {line:<58} {secs:>7.2}s"),
+            None => println!("  {stage:<16} {line:<58}"),
+        }
     }
+    println!("  {:<16} {:<58} {:>7.2}s", "ik solve", ik_line, ik_secs);
     println!();
     println!(
-        "  outputs in {}: rig.json centroids.cst truth.json truth_*.npy points.csv report.json",
+        "  outputs in {}: rig.json centroids.cst truth.json truth_*.npy points.csv report.json \
+         skeleton.json solved.bvh solved.glb ik_frames.csv",
         out.display()
     );
     Ok(())

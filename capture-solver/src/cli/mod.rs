@@ -4,6 +4,8 @@ mod bench;
 pub mod calibrate;
 mod c3d;
 mod demo;
+pub mod solve;
+pub mod track;
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -55,6 +57,24 @@ enum Command {
         #[arg(long)]
         cameras: Option<usize>,
     },
+    /// Fits a skeleton to labelled markers; writes solved.bvh, solved.glb, ik_frames.csv.
+    Solve {
+        /// Labelled markers: `points.csv` (from `reconstruct --mode labelled`) or a `.trc`.
+        #[arg(long)]
+        markers: PathBuf,
+        /// Skeleton (skeleton.json).
+        #[arg(long)]
+        skeleton: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Frame rate of a points.csv take, Hz (a TRC carries its own).
+        #[arg(long, default_value_t = 120.0)]
+        rate_hz: f64,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
     /// Generates a synthetic capture (rig, centroids, ground truth) from a scene config.
     Synth {
         /// Scene config (JSON); a BVH path inside is relative to this file.
@@ -64,7 +84,7 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Triangulates a labelled centroid take into 3D points (`points.csv`).
+    /// Reconstructs 3D points (`points.csv`) from a centroid take, labelled or anonymous.
     Reconstruct {
         /// Camera rig (rig.json).
         #[arg(long)]
@@ -129,6 +149,8 @@ enum Command {
         #[command(subcommand)]
         command: c3d::C3dCommand,
     },
+    #[command(flatten)]
+    Track(track::TrackCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -182,6 +204,13 @@ pub fn run() -> Result<()> {
             labelled,
         } => demo::run(&out, config.as_deref(), labelled),
         Command::Synth { config, out } => synth(&config, &out),
+        Command::Solve {
+            markers,
+            skeleton,
+            out,
+            rate_hz,
+            threads,
+        } => solve::run(&markers, &skeleton, &out, rate_hz, threads),
         Command::Calibrate(args) => calibrate::run(&args),
         Command::SynthWand(args) => calibrate::synth_wand(&args),
         Command::Bench {
@@ -218,6 +247,7 @@ pub fn run() -> Result<()> {
             }
         },
         Command::C3d { command } => c3d::run(command),
+        Command::Track(command) => track::run(command),
         Command::Centroids { command } => match command {
             CentroidCommand::ImportCsv {
                 csv,

@@ -38,8 +38,15 @@
 //!
 //! The reader never panics. Truncated files, bad keys, parameter records that run past the
 //! end of the file or point backwards, unknown data types, block pointers outside the file,
-//! a data section shorter than the header promises and non-finite coordinates of a present
-//! sample are errors ([`IoError::Format`]) naming the byte offset.
+//! and a data section shorter than the header promises are errors ([`IoError::Format`])
+//! naming the byte offset. A present sample with a non-finite coordinate (NaN model
+//! outputs in some Vicon files) is read as missing and its offset listed in
+//! [`PointData::non_finite_offsets`].
+//!
+//! Where the header and the parameters disagree on the layout (`POINT:USED` vs header
+//! word 2, `ANALOG:USED` vs word 3, `POINT:FRAMES` vs the frame range) the header is used,
+//! as the data section's size confirms on every sample file; the one exception is a word 3
+//! that is not a multiple of word 10, taken to be a channel count.
 //!
 //! # Writing
 //!
@@ -381,6 +388,11 @@ pub struct PointData {
     pub frames: usize,
     /// `|POINT:SCALE|`: the unit of the stored residual byte (and of integer coordinates).
     pub scale: f64,
+    /// Byte offsets of samples read as missing because a coordinate was not finite
+    /// although the residual word said present (empty for files we write).
+    pub non_finite_offsets: Vec<usize>,
+    /// Byte offset just past the data section the header describes (0 for new data).
+    pub data_end: usize,
     /// Positions in the file's units and axes; `None` for a missing sample.
     pub positions: Vec<Option<DVec3>>,
     /// Residuals in the file's units: ≥ 0 for a present sample (0 = interpolated or
@@ -403,6 +415,8 @@ impl PointData {
             first_frame: 1,
             frames,
             scale: 0.1,
+            non_finite_offsets: Vec::new(),
+            data_end: 0,
             positions: vec![None; n],
             residuals: vec![-1.0; n],
             camera_masks: vec![0; n],
@@ -931,7 +945,16 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
             first = start;
         }
     }
-    let channels = n_analog_total.checked_div(analog_per_frame).unwrap_or(0);
+    // Header word 3 is channels × samples per frame; a few writers (MotionMonitor) store
+    // the channel count there instead, which is not a multiple of word 10: then
+    // ANALOG:USED gives the channels.
+    let channels = match n_analog_total.checked_div(analog_per_frame) {
+        Some(c) if c * analog_per_frame == n_analog_total => c,
+        Some(_) => parameters
+            .number("ANALOG", "USED")
+            .map_or(0, |u| u.max(0.0) as usize),
+        None => 0,
+    };
     if data_block == 0 && (frames > 0 && (n_points > 0 || n_analog_total > 0)) {
         return Err(r.err(16, "data start block is 0 (blocks count from 1)"));
     }
@@ -969,6 +992,7 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
     let mut residuals = Vec::with_capacity(n);
     let mut camera_masks = Vec::with_capacity(n);
     let mut analog_values = Vec::with_capacity(channels * analog_per_frame * frames);
+    let mut non_finite = Vec::new();
     let p = r.processor;
     for f in 0..frames {
         let base = data_start + f * frame_bytes;
@@ -1007,18 +1031,16 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
                 positions.push(None);
                 residuals.push(-1.0);
             } else {
-                if !xyz.iter().all(|c| c.is_finite()) {
-                    return Err(r.err(
-                        base + off,
-                        format!(
-                            "frame {}, point {pt} ({:?}): coordinate is not finite",
-                            f,
-                            labels.get(pt).map_or("", String::as_str)
-                        ),
-                    ));
+                if xyz.iter().all(|c| c.is_finite()) {
+                    positions.push(Some(DVec3::from_array(xyz)));
+                    residuals.push(f64::from(w_word & 0xff) * scale_abs);
+                } else {
+                    // NaN or infinite coordinates with a valid residual (model outputs in
+                    // some Vicon files): a missing sample, counted.
+                    positions.push(None);
+                    residuals.push(-1.0);
+                    non_finite.push(base + off);
                 }
-                positions.push(Some(DVec3::from_array(xyz)));
-                residuals.push(f64::from(w_word & 0xff) * scale_abs);
             }
         }
         let a0 = n_points * 4 * word;
@@ -1052,6 +1074,8 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
             first_frame: first,
             frames,
             scale: scale_abs,
+            non_finite_offsets: non_finite,
+            data_end: needed,
             positions,
             residuals,
             camera_masks,
@@ -1599,6 +1623,8 @@ pub fn dump_json(file: &C3dFile) -> serde_json::Value {
         "frames": p.frames,
         "units": p.units,
         "scale": p.scale,
+        "non_finite_samples": p.non_finite_offsets.len(),
+        "data_end": p.data_end,
         "positions": positions,
         "residuals": p.residuals,
         "camera_masks": p.camera_masks,

@@ -8,8 +8,10 @@
 
 pub mod axes;
 pub mod bvh;
+pub mod bvh_export;
 pub mod c3d;
 pub mod centroids;
+pub mod gltf;
 pub mod npy;
 pub mod openpose;
 pub mod points;

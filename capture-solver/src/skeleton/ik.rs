@@ -346,6 +346,10 @@ impl<'a> Solver<'a> {
                     lambda *= 10.0;
                     continue;
                 }
+                let step_max = self.step.iter().fold(0.0_f64, |a, b| a.max(b.abs()));
+                if step_max < self.config.step_tolerance {
+                    return (it + 1, Termination::StepTolerance, cost);
+                }
                 for k in 0..n {
                     trial[k] = q[k] + self.step[k];
                 }
@@ -368,6 +372,11 @@ impl<'a> Solver<'a> {
                         return (it + 1, Termination::StepTolerance, cost);
                     }
                     break;
+                }
+                // A tiny Gauss–Newton step that does not lower the cost is rounding noise at
+                // the minimum, not a reason to damp.
+                if step_max < 1e-7 && lambda < 1e-3 {
+                    return (it + 1, Termination::NoImprovement, cost);
                 }
                 lambda *= 10.0;
             }
@@ -793,15 +802,6 @@ mod tests {
         let (_, body, take, truth) = walk(4.0);
         let solved = solve_take(&body.skeleton, &take, &IkConfig::default());
         let (rmse, max) = joint_angle_errors(&body.skeleton, &solved, &truth);
-        let names = body.skeleton.dof_names();
-        for f in 0..solved.frame_count() {
-            let e = coordinate_errors(&body.skeleton, &truth[f * 49..(f + 1) * 49], solved.frame(f));
-            for (k, x) in e.iter().enumerate() {
-                if x.abs() > 1e-3 {
-                    eprintln!("frame {f} {} err {x} solved {} truth {} cold {}", names[k], solved.frame(f)[k], truth[f * 49 + k], solved.reports[f].cold_start);
-                }
-            }
-        }
         assert!(max.to_degrees() < 0.01, "max joint-angle error {} deg (rms {})", max.to_degrees(), rmse.to_degrees());
         let (rms, _) = solved.marker_rms_max_m();
         assert!(rms.expect("markers") < 1e-6);
@@ -912,28 +912,88 @@ mod tests {
         let (_, report) = solver.solve_frame(0, &positions, &[], None);
         assert_eq!(report.termination, Termination::TooFewMarkers);
     }
-}
-#[cfg(test)]
-mod debug_tests {
-    use super::*;
+
+    fn shared_data() -> std::path::PathBuf {
+        let dir = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"));
+        assert!(dir.is_dir(), "shared data absent: {} (see the project brief)", dir.display());
+        dir
+    }
+
     #[test]
-    fn debug_cold() {
-        let motion = crate::synthetic::body::procedural_walk(2.0, 120.0);
-        let markers = crate::synthetic::markers::plug_in_gait(&motion).expect("places");
-        let body = crate::skeleton::default::from_motion(&motion, &markers).expect("builds");
-        let names = body.skeleton.dof_names();
-        let config = IkConfig::default();
-        let mut solver = Solver::new(&body.skeleton, &config);
-        for f in [0usize, 120] {
-            let w = motion.world_from_joints(f);
-            let pos: Vec<Option<DVec3>> = markers.iter().map(|m| Some(w[m.joint].transform_point3(m.joint_from_marker_m))).collect();
-            let q = solver.cold_start(&pos, &[]);
-            let t = crate::skeleton::default::truth_coordinates(&body, &motion, f);
-            for k in 0..q.len() { if names[k].contains("Wrist") || names[k].contains("Elbow") { eprintln!("{f} {} cold {} truth {}", names[k], q[k], t[k]); } }
-            let (qs, r) = solver.solve_frame(f, &pos, &[], None);
-            for k in 0..q.len() { if names[k].contains("Wrist") { eprintln!("{f} {} solved {} ", names[k], qs[k]); } }
-            eprintln!("{r:?}");
+    fn cold_start_on_every_cmu_frame_flips_no_limb() {
+        let dir = shared_data().join("cmu-bvh");
+        let limbs = [
+            "LeftHip", "RightHip", "LeftKnee", "RightKnee", "LeftAnkle", "RightAnkle",
+            "LeftShoulder", "RightShoulder", "LeftElbow", "RightElbow", "LeftWrist", "RightWrist",
+            "Chest", "Chest2", "Head", "Hips",
+        ];
+        for file in ["131_01.bvh", "131_02.bvh", "131_03.bvh"] {
+            let bvh = crate::io::bvh::read_bvh(&dir.join(file)).expect("reads");
+            let motion = Motion::from_bvh(&bvh, 0.056444, 0, usize::MAX, true).expect("converts");
+            let markers = plug_in_gait(&motion).expect("places");
+            let body = from_motion(&motion, &markers).expect("builds");
+            let sk = &body.skeleton;
+            let mut positions = Vec::new();
+            for f in 0..motion.frame_count() {
+                let w = motion.world_from_joints(f);
+                positions.extend(
+                    markers
+                        .iter()
+                        .map(|m| Some(w[m.joint].transform_point3(m.joint_from_marker_m))),
+                );
+            }
+            let take = MarkerTake::measured(markers.len(), motion.rate_hz, positions);
+            let config = IkConfig {
+                always_cold: true,
+                ..IkConfig::default()
+            };
+            let solved = solve_take(sk, &take, &config);
+            let mut worst = (0.0_f64, String::new(), 0usize);
+            let mut worst_hand = (0.0_f64, String::new(), 0usize);
+            let mut w = Vec::new();
+            for f in 0..solved.frame_count() {
+                sk.forward(solved.frame(f), &mut w);
+                let truth = motion.world_from_joints(f);
+                for name in limbs {
+                    let s = sk.segment(name).expect("segment");
+                    let j = body.body_joint[s];
+                    let a = DQuat::from_mat3(&w[s].matrix3.into());
+                    let b = DQuat::from_mat3(&truth[j].matrix3.into());
+                    // A wrist's twist about the hand is not observed (one marker): compare
+                    // where the hand points.
+                    let angle = if name.ends_with("Wrist") {
+                        let fingers = sk.segments.iter().position(|x| x.parent == Some(s)).expect("hand");
+                        let bone = sk.segments[fingers].joint.offset_m;
+                        (a * bone).angle_between(b * bone)
+                    } else {
+                        a.angle_between(b)
+                    };
+                    let slot = if name.ends_with("Wrist") { &mut worst_hand } else { &mut worst };
+                    if angle > slot.0 {
+                        *slot = (angle, name.to_owned(), f);
+                    }
+                }
+            }
+            let (rms, max) = solved.marker_rms_max_m();
+            eprintln!(
+                "{file}: {} frames cold, largest segment orientation error {:.2} deg ({} at frame {}), \
+                 hand direction {:.2} deg ({} at {}), marker RMS {:.2} mm, max {:.2} mm",
+                solved.frame_count(),
+                worst.0.to_degrees(),
+                worst.1,
+                worst.2,
+                worst_hand.0.to_degrees(),
+                worst_hand.1,
+                worst_hand.2,
+                rms.expect("rms") * 1e3,
+                max.expect("max") * 1e3
+            );
+            // A flipped limb is off by far more than the skeleton's approximation of CMU's
+            // extra joints (collars, lower back, neck) explains; a hand's unseen twist moves
+            // FIN sideways, which the two-axis wrist absorbs by pointing up to ~21° off
+            // (2·atan(15 mm / 80 mm)), while a flipped hand points the other way.
+            assert!(worst.0.to_degrees() < 30.0, "{file}: {worst:?}");
+            assert!(worst_hand.0.to_degrees() < 60.0, "{file}: {worst_hand:?}");
         }
-        eprintln!("{:?}", body.skeleton.segments.iter().find(|s| s.name == "LeftWrist"));
     }
 }

@@ -9,6 +9,7 @@
 //! Conventions: SI units (metres, radians); world Z up; rotational coordinates of ball and
 //! free joints are rotation vectors (exponential map) in the parent frame; `b_from_a` names.
 
+pub mod animation;
 pub mod calibrate;
 pub mod default;
 pub mod ik;

@@ -127,7 +127,7 @@ impl Default for WandSceneConfig {
             volume_center_m: [0.0, 0.0, 1.0],
             volume_half_extent_m: [1.5, 1.5, 0.7],
             rotate: true,
-            lframe_frames: 30,
+            lframe_frames: 300,
             floor_frames: 0,
             visibility: Vec::new(),
             bump: None,

@@ -8,9 +8,11 @@
 //! measured samples, [`LabelModel::train`]) and must be *measured* over the whole gap and
 //! its reference frames, so a fill never builds on another fill.
 //!
-//! * **Rigid body** (gap ≤ `rigid_max_gap_secs`; bounded on at least one side): the 3 to
-//!   `rigid_donors` markers of least distance σ to `A` (σ ≤ `rigid_max_std_m`) measured
-//!   at the reference frame `r` (the frame next to the gap) and over the gap. For each gap
+//! * **Rigid body** (gap ≤ `rigid_max_gap_secs`; bounded on at least one side): 3 to
+//!   `rigid_donors` markers, in order of least distance σ to `A`, each rigid with `A` and
+//!   with every donor before it (σ ≤ `rigid_max_std_m` for every pair of the set), measured
+//!   at the reference frame `r` (the frame next to the gap) and over the gap, and spread
+//!   off their principal line by at least `rigid_min_spread_m` (RMS). For each gap
 //!   frame `g`, the least-squares rigid motion `g_from_r` of the donors (Kabsch: minimises
 //!   `Σ |g_from_r · d_r − d_g|²`) carries `A(r)` to `A(g)`. With references on both sides
 //!   the two estimates are blended linearly in time, so the fill meets both ends.
@@ -45,6 +47,8 @@ pub struct FillConfig {
     pub rigid_max_std_m: f64,
     /// Most donors of a rigid-body fill (at least 3 are needed).
     pub rigid_donors: usize,
+    /// Smallest RMS distance of the donors from their principal line, metres.
+    pub rigid_min_spread_m: f64,
     /// Present samples used on each side of a spline fill.
     pub spline_context_frames: usize,
 }
@@ -58,6 +62,7 @@ impl Default for FillConfig {
             spline_max_gap_secs: 0.2,
             rigid_max_std_m: 0.005,
             rigid_donors: 4,
+            rigid_min_spread_m: 0.02,
             spline_context_frames: 4,
         }
     }
@@ -79,6 +84,7 @@ impl FillConfig {
             }
         }
         positive("rigid_max_std_m", self.rigid_max_std_m)?;
+        positive("rigid_min_spread_m", self.rigid_min_spread_m)?;
         if self.rigid_donors < 3 {
             return Err(TrackError::Config {
                 field: "rigid_donors",
@@ -99,7 +105,7 @@ impl FillConfig {
             FillMethod::RigidBody => self.rigid_max_gap_secs,
             FillMethod::Pattern => self.pattern_max_gap_secs,
             FillMethod::Spline => self.spline_max_gap_secs,
-            FillMethod::Skeleton => 0.0,
+            FillMethod::Skeleton | FillMethod::Imported => 0.0,
         };
         (secs * rate_hz + 1e-9).floor() as usize
     }
@@ -144,13 +150,7 @@ pub fn fill_gaps(take: &mut MarkerTake, config: &FillConfig) -> Result<FillRepor
             if gap.len > config.max_frames(method, take.rate_hz) {
                 continue;
             }
-            let filled = match method {
-                FillMethod::RigidBody => rigid_fill(take, &stats, gap, config),
-                FillMethod::Pattern => pattern_fill(take, &stats, gap),
-                FillMethod::Spline => spline_fill(take, gap, config.spline_context_frames),
-                FillMethod::Skeleton => None,
-            };
-            if let Some(points) = filled {
+            if let Some(points) = fill_gap(take, &stats, gap, method, config) {
                 for (k, p) in points.into_iter().enumerate() {
                     take.set(gap.marker, gap.first + k, p, Provenance::Filled(method));
                 }
@@ -167,6 +167,25 @@ pub fn fill_gaps(take: &mut MarkerTake, config: &FillConfig) -> Result<FillRepor
         }
     }
     Ok(report)
+}
+
+/// The samples one method would put into `gap` (`None` when it cannot: too few donors,
+/// an unbounded side it needs, or [`FillMethod::Skeleton`] without a skeleton), ignoring
+/// the method's maximum gap. `stats` are the take's distance statistics
+/// ([`LabelModel::train`] on the take).
+pub fn fill_gap(
+    take: &MarkerTake,
+    stats: &LabelModel,
+    gap: Gap,
+    method: FillMethod,
+    config: &FillConfig,
+) -> Option<Vec<DVec3>> {
+    match method {
+        FillMethod::RigidBody => rigid_fill(take, stats, gap, config),
+        FillMethod::Pattern => pattern_fill(take, stats, gap),
+        FillMethod::Spline => spline_fill(take, gap, config.spline_context_frames),
+        FillMethod::Skeleton | FillMethod::Imported => None,
+    }
 }
 
 fn measured(take: &MarkerTake, m: usize, f: usize) -> Option<DVec3> {
@@ -204,13 +223,24 @@ fn rigid_fill(
         return None;
     }
     let frames_needed = || refs.iter().copied().chain(gap.first..gap.first + gap.len);
-    let donors: Vec<usize> = donors_by_std(stats, a)
-        .into_iter()
-        .filter(|&(_, s)| s <= config.rigid_max_std_m)
-        .map(|(j, _)| j)
-        .filter(|&j| frames_needed().all(|f| measured(take, j, f).is_some()))
-        .take(config.rigid_donors)
-        .collect();
+    // Donors must be rigid with `a` and with each other: small pairwise σ alone does not
+    // make a segment (a joint-centre marker keeps its distance to two segments).
+    let mut donors: Vec<usize> = Vec::new();
+    let mut members = vec![a];
+    for (j, s) in donors_by_std(stats, a) {
+        if s > config.rigid_max_std_m || donors.len() >= config.rigid_donors {
+            break;
+        }
+        let rigid = members.iter().all(|&k| {
+            stats
+                .pair(j, k)
+                .is_some_and(|p| p.count >= 3 && p.std_m <= config.rigid_max_std_m)
+        });
+        if rigid && frames_needed().all(|f| measured(take, j, f).is_some()) {
+            donors.push(j);
+            members.push(j);
+        }
+    }
     if donors.len() < 3 {
         return None;
     }
@@ -220,6 +250,10 @@ fn rigid_fill(
             .map(|&j| measured(take, j, f).unwrap_or_default())
             .collect()
     };
+    // Nearly collinear donors leave the rotation about their line undetermined.
+    if refs.iter().any(|&r| off_line_rms_m(&at(r)) < config.rigid_min_spread_m) {
+        return None;
+    }
     let estimates: Vec<(Vec<DVec3>, usize)> = refs
         .iter()
         .map(|&r| {
@@ -246,6 +280,21 @@ fn rigid_fill(
             .collect(),
         _ => return None,
     })
+}
+
+/// RMS distance of points from their principal line (the second singular value of the
+/// centred points over `sqrt(n)`), metres.
+fn off_line_rms_m(p: &[DVec3]) -> f64 {
+    let n = p.len().max(1) as f64;
+    let c = p.iter().copied().sum::<DVec3>() / n;
+    let mut s = Matrix3::<f64>::zeros();
+    for q in p {
+        let d = nalgebra::Vector3::new(q.x - c.x, q.y - c.y, q.z - c.z);
+        s += d * d.transpose();
+    }
+    let mut ev: Vec<f64> = s.symmetric_eigenvalues().iter().copied().collect();
+    ev.sort_by(|a, b| b.total_cmp(a));
+    (ev.get(1).copied().unwrap_or(0.0).max(0.0) / n).sqrt()
 }
 
 /// The rigid motion `(R, t)` minimising `Σ |R a_i + t − b_i|²` (Kabsch, reflection-safe).

@@ -17,19 +17,22 @@ pub enum FillMethod {
     RigidBody,
     /// Forward kinematics of a fitted skeleton.
     Skeleton,
+    /// Filled before the take reached us, by an unknown method (C3D residual 0).
+    Imported,
 }
 
 impl FillMethod {
-    /// Every method, in the order fills are tried by default.
+    /// Every method this module runs, in the order fills are tried by default.
     pub const ALL: [Self; 4] = [Self::RigidBody, Self::Pattern, Self::Spline, Self::Skeleton];
 
-    /// Short name (`spline`, `pattern`, `rigid_body`, `skeleton`).
+    /// Short name (`spline`, `pattern`, `rigid_body`, `skeleton`, `imported`).
     pub fn name(self) -> &'static str {
         match self {
             Self::Spline => "spline",
             Self::Pattern => "pattern",
             Self::RigidBody => "rigid_body",
             Self::Skeleton => "skeleton",
+            Self::Imported => "imported",
         }
     }
 }
@@ -225,6 +228,7 @@ impl MarkerTake {
                     FillMethod::Pattern => c.pattern += 1,
                     FillMethod::RigidBody => c.rigid_body += 1,
                     FillMethod::Skeleton => c.skeleton += 1,
+                    FillMethod::Imported => c.imported += 1,
                 },
             }
         }
@@ -286,6 +290,8 @@ pub struct SampleCounts {
     pub rigid_body: usize,
     /// Skeleton-filled samples.
     pub skeleton: usize,
+    /// Samples filled before import.
+    pub imported: usize,
     /// Missing samples.
     pub missing: usize,
 }
@@ -293,7 +299,7 @@ pub struct SampleCounts {
 impl SampleCounts {
     /// Filled samples of every method.
     pub fn filled(&self) -> usize {
-        self.spline + self.pattern + self.rigid_body + self.skeleton
+        self.spline + self.pattern + self.rigid_body + self.skeleton + self.imported
     }
 }
 

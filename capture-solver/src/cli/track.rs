@@ -1,0 +1,620 @@
+//! `capture-solver track | label-train | label | fill | filter | clean`, and the tracking,
+//! labelling and gap-fill stage of `demo`.
+//!
+//! Takes are read and written as C3D (`.c3d`) or OpenSim TRC (`.trc`, Y up), chosen by
+//! extension. A C3D output made from a C3D input keeps every parameter of the input.
+//! Anonymous trajectories are named `*0`, `*1`, … as motion-capture software names
+//! unlabelled trajectories.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::Subcommand;
+
+use crate::io::c3d::{self, C3dFile, C3dMarkers, SampleKind, UpAxis};
+use crate::io::report::Report;
+use crate::io::trc::{self, TrcUnits};
+use crate::io::{self as cio, write_text_atomic};
+use crate::reconstruct::labelled::PointFrame;
+use crate::reconstruct::pipeline::{Mode, ReconstructConfig};
+use crate::synthetic::{self, Scene};
+use crate::track::cloud::{labelled_take, PointCloudTake};
+use crate::track::fill::{fill_gaps, FillConfig, FillReport};
+use crate::track::filter::{butterworth, detect_spikes, FilterConfig};
+use crate::track::label::{label, LabelConfig, LabelModel};
+use crate::track::link::{link, LinkConfig, Trajectories};
+use crate::track::metrics::{score, truth_by_distance};
+use crate::track::take::{FillMethod, MarkerTake, Provenance};
+
+/// Tracking, labelling, gap-filling and filtering commands.
+#[derive(Debug, Subcommand)]
+pub enum TrackCommand {
+    /// Links the points of a take into anonymous trajectories (`*0`, `*1`, …), ignoring
+    /// its labels.
+    Track {
+        /// Input take (.c3d or .trc).
+        take: PathBuf,
+        /// Output take (.c3d or .trc).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Learns a labelling model (marker-distance statistics) from labelled takes.
+    LabelTrain {
+        /// Labelled takes (.c3d or .trc) naming the same markers.
+        #[arg(required = true)]
+        takes: Vec<PathBuf>,
+        /// Output model (JSON).
+        #[arg(long)]
+        out: PathBuf,
+        /// Use only the first this many seconds of each take.
+        #[arg(long)]
+        secs: Option<f64>,
+    },
+    /// Labels a take with a model: re-tracks its points, keeps the labels of its first
+    /// `--seed-secs` as seeds and names the rest from the model; ghosts stay unlabelled.
+    Label {
+        /// Input take (.c3d or .trc).
+        take: PathBuf,
+        /// Labelling model from `label-train`.
+        #[arg(long)]
+        model: PathBuf,
+        /// Output take (.c3d or .trc).
+        #[arg(long)]
+        out: PathBuf,
+        /// Labels found in this leading span are kept as seeds (at least the first frame).
+        #[arg(long, default_value_t = 0.0)]
+        seed_secs: f64,
+    },
+    /// Fills gaps (rigid body, pattern, spline), flagging every filled sample.
+    Fill {
+        /// Input take (.c3d or .trc).
+        take: PathBuf,
+        /// Output take (.c3d or .trc).
+        #[arg(long)]
+        out: PathBuf,
+        /// Largest gap per fill method.
+        #[command(flatten)]
+        limits: FillLimits,
+    },
+    /// Zero-lag Butterworth low-pass over runs of present samples, never across gaps.
+    Filter {
+        /// Input take (.c3d or .trc).
+        take: PathBuf,
+        /// Output take (.c3d or .trc).
+        #[arg(long)]
+        out: PathBuf,
+        /// −3 dB cut-off, Hz.
+        #[arg(long, default_value_t = 6.0)]
+        cutoff_hz: f64,
+        /// Remove samples whose acceleration exceeds this (m/s²) before filtering.
+        #[arg(long)]
+        spike_accel_m_s2: Option<f64>,
+    },
+    /// Cleans a take: (with `--model`) track and label, then fill, then filter.
+    Clean {
+        /// Input take (.c3d or .trc).
+        take: PathBuf,
+        /// Output take (.c3d or .trc).
+        #[arg(long)]
+        out: PathBuf,
+        /// Labelling model; without it the take's labels are kept.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// With `--model`: labels in this leading span are seeds.
+        #[arg(long, default_value_t = 0.0)]
+        seed_secs: f64,
+        /// −3 dB cut-off of the final filter, Hz; 0 skips filtering.
+        #[arg(long, default_value_t = 6.0)]
+        cutoff_hz: f64,
+        /// Remove samples whose acceleration exceeds this (m/s²) before filling.
+        #[arg(long)]
+        spike_accel_m_s2: Option<f64>,
+        /// Largest gap per fill method.
+        #[command(flatten)]
+        limits: FillLimits,
+    },
+}
+
+/// Largest gap per fill method.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FillLimits {
+    /// Longest gap filled by a rigid body, seconds.
+    #[arg(long, default_value_t = 1.0)]
+    rigid_max_gap_secs: f64,
+    /// Longest gap filled from a pattern donor, seconds.
+    #[arg(long, default_value_t = 0.5)]
+    pattern_max_gap_secs: f64,
+    /// Longest gap filled by a spline, seconds.
+    #[arg(long, default_value_t = 0.2)]
+    spline_max_gap_secs: f64,
+}
+
+impl FillLimits {
+    fn config(&self) -> FillConfig {
+        FillConfig {
+            rigid_max_gap_secs: self.rigid_max_gap_secs,
+            pattern_max_gap_secs: self.pattern_max_gap_secs,
+            spline_max_gap_secs: self.spline_max_gap_secs,
+            ..FillConfig::default()
+        }
+    }
+}
+
+/// Runs a command.
+pub fn run(command: TrackCommand) -> Result<()> {
+    match command {
+        TrackCommand::Track { take, out } => {
+            let (t, src) = load_take(&take)?;
+            let cloud = PointCloudTake::from_marker_take(&t, 0);
+            let (tracks, r) = link(&cloud, &LinkConfig::default())?;
+            let anon = anonymous_take(&cloud, &tracks, &t);
+            save_take(&out, &anon, src.as_ref())?;
+            println!(
+                "{} trajectories ({} ended at an ambiguity) from {} points in {} frames",
+                r.trajectories,
+                r.ambiguous_ends,
+                cloud.len(),
+                cloud.frames()
+            );
+            Ok(())
+        }
+        TrackCommand::LabelTrain { takes, out, secs } => {
+            let mut loaded = Vec::new();
+            for p in &takes {
+                let (mut t, _) = load_take(p)?;
+                if let Some(s) = secs {
+                    t = leading(&t, s);
+                }
+                loaded.push(t);
+            }
+            let refs: Vec<&MarkerTake> = loaded.iter().collect();
+            let model = LabelModel::train(&refs).with_context(|| {
+                format!(
+                    "training on {}",
+                    takes
+                        .iter()
+                        .map(|p| p.display().to_string())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })?;
+            write_text_atomic(&out, &model.to_json())?;
+            println!(
+                "model of {} markers from {} take(s) written to {}",
+                model.names.len(),
+                takes.len(),
+                out.display()
+            );
+            Ok(())
+        }
+        TrackCommand::Label {
+            take,
+            model,
+            out,
+            seed_secs,
+        } => {
+            let (t, src) = load_take(&take)?;
+            let model = load_model(&model)?;
+            let labelled = relabel(&t, &model, seed_secs)?;
+            save_take(&out, &labelled, src.as_ref())?;
+            Ok(())
+        }
+        TrackCommand::Fill { take, out, limits } => {
+            let (mut t, src) = load_take(&take)?;
+            let r = fill_gaps(&mut t, &limits.config())?;
+            print_fill(&r);
+            save_take(&out, &t, src.as_ref())
+        }
+        TrackCommand::Filter {
+            take,
+            out,
+            cutoff_hz,
+            spike_accel_m_s2,
+        } => {
+            let (mut t, src) = load_take(&take)?;
+            if let Some(a) = spike_accel_m_s2 {
+                remove_spikes(&mut t, a)?;
+            }
+            let r = butterworth(
+                &mut t,
+                &FilterConfig {
+                    cutoff_hz,
+                    ..FilterConfig::default()
+                },
+            )?;
+            println!(
+                "filtered {} runs ({} samples) at {cutoff_hz} Hz; {} runs too short",
+                r.runs_filtered, r.samples_filtered, r.runs_skipped
+            );
+            save_take(&out, &t, src.as_ref())
+        }
+        TrackCommand::Clean {
+            take,
+            out,
+            model,
+            seed_secs,
+            cutoff_hz,
+            spike_accel_m_s2,
+            limits,
+        } => {
+            let (mut t, src) = load_take(&take)?;
+            if let Some(m) = model {
+                let model = load_model(&m)?;
+                t = relabel(&t, &model, seed_secs)?;
+            }
+            if let Some(a) = spike_accel_m_s2 {
+                remove_spikes(&mut t, a)?;
+            }
+            let r = fill_gaps(&mut t, &limits.config())?;
+            print_fill(&r);
+            if cutoff_hz > 0.0 {
+                butterworth(
+                    &mut t,
+                    &FilterConfig {
+                        cutoff_hz,
+                        ..FilterConfig::default()
+                    },
+                )?;
+            }
+            save_take(&out, &t, src.as_ref())
+        }
+    }
+}
+
+fn print_fill(r: &FillReport) {
+    let per: Vec<String> = FillMethod::ALL
+        .iter()
+        .zip(r.samples_filled)
+        .filter(|(_, n)| *n > 0)
+        .map(|(m, n)| format!("{} {n}", m.name()))
+        .collect();
+    println!(
+        "{} of {} gaps filled ({} samples: {}); {} left",
+        r.gaps - r.gaps_unfilled,
+        r.gaps,
+        r.filled_samples(),
+        if per.is_empty() {
+            "-".to_owned()
+        } else {
+            per.join(", ")
+        },
+        r.gaps_unfilled
+    );
+}
+
+fn remove_spikes(t: &mut MarkerTake, accel_m_s2: f64) -> Result<()> {
+    let spikes = detect_spikes(t, accel_m_s2)?;
+    for s in &spikes {
+        t.clear(s.marker, s.frame);
+    }
+    println!("{} spikes removed (> {accel_m_s2} m/s²)", spikes.len());
+    Ok(())
+}
+
+/// The first `secs` seconds of a take.
+fn leading(t: &MarkerTake, secs: f64) -> MarkerTake {
+    let frames = ((secs * t.rate_hz).round().max(1.0) as usize).min(t.frames);
+    let mut out = MarkerTake::new(t.names.clone(), frames, t.rate_hz);
+    out.first_frame = t.first_frame;
+    for m in 0..t.markers() {
+        for f in 0..frames {
+            if let Some(p) = t.position(m, f) {
+                out.set(m, f, p, t.provenance(m, f));
+            }
+        }
+    }
+    out
+}
+
+fn load_model(path: &Path) -> Result<LabelModel> {
+    let text = cio::read_text(path)?;
+    LabelModel::from_json(&text).with_context(|| format!("{}", path.display()))
+}
+
+/// Re-tracks and labels a take: labels of the model's markers in the first
+/// `seed_secs` (at least one frame) are seeds.
+pub fn relabel(t: &MarkerTake, model: &LabelModel, seed_secs: f64) -> Result<MarkerTake> {
+    let seed_frames = ((seed_secs * t.rate_hz).round() as usize).max(1);
+    let to_model: Vec<Option<u32>> = t
+        .names
+        .iter()
+        .map(|n| model.names.iter().position(|m| m == n).map(|i| i as u32))
+        .collect();
+    let mut cloud = PointCloudTake::from_marker_take(t, seed_frames);
+    for l in &mut cloud.labels {
+        *l = l.and_then(|m| to_model.get(m as usize).copied().flatten());
+    }
+    let (tracks, lr) = link(&cloud, &LinkConfig::default())?;
+    let out = label(&cloud, &tracks, model, &LabelConfig::default())?;
+    let r = out.report;
+    println!(
+        "{} trajectories: {} seeded, {} labelled by the model, {} unlabelled, {} swaps fixed",
+        lr.trajectories, r.seeded, r.by_model, r.unlabelled, r.swaps_fixed
+    );
+    Ok(out.take)
+}
+
+/// Every trajectory as its own marker `*k`.
+fn anonymous_take(cloud: &PointCloudTake, tracks: &Trajectories, like: &MarkerTake) -> MarkerTake {
+    let names = (0..tracks.trajectories.len())
+        .map(|k| format!("*{k}"))
+        .collect();
+    let mut out = MarkerTake::new(names, cloud.frames(), cloud.rate_hz);
+    out.first_frame = like.first_frame;
+    for (k, tr) in tracks.trajectories.iter().enumerate() {
+        for (i, &p) in tr.points.iter().enumerate() {
+            let p = p as usize;
+            out.set(k, tr.first_frame + i, cloud.positions_m[p], cloud.provenance[p]);
+        }
+    }
+    out
+}
+
+/// A C3D source kept to write its parameters back.
+pub struct C3dSource {
+    file: C3dFile,
+    up: UpAxis,
+}
+
+/// Reads a take (.c3d or .trc) as a [`MarkerTake`] (metres, Z up).
+pub fn load_take(path: &Path) -> Result<(MarkerTake, Option<C3dSource>)> {
+    match extension(path).as_str() {
+        "c3d" => {
+            let file = c3d::read_c3d(path)?;
+            let up = UpAxis::from_parameters(&file.parameters).unwrap_or(UpAxis::Z);
+            let m = file
+                .markers(up)
+                .with_context(|| format!("{}", path.display()))?;
+            Ok((take_from_c3d(&m)?, Some(C3dSource { file, up })))
+        }
+        "trc" => {
+            let text = cio::read_text(path)?;
+            let t = trc::parse_trc(&text, &path.display().to_string())?;
+            Ok((take_from_c3d(&C3dMarkers::from_trc(&t))?, None))
+        }
+        other => bail!(
+            "{}: unknown take format {other:?} (expected .c3d or .trc)",
+            path.display()
+        ),
+    }
+}
+
+/// Writes a take (.c3d or .trc); a C3D output keeps the parameters of a C3D `source`.
+pub fn save_take(path: &Path, take: &MarkerTake, source: Option<&C3dSource>) -> Result<()> {
+    let m = c3d_from_take(take);
+    match extension(path).as_str() {
+        "c3d" => {
+            let file = match source {
+                Some(s) => {
+                    let mut f = s.file.clone();
+                    f.set_markers(&m, s.up)?;
+                    f
+                }
+                None => C3dFile::from_markers(&m, UpAxis::Z)?,
+            };
+            c3d::write_c3d(path, &file)?;
+        }
+        "trc" => write_text_atomic(path, &trc::write_trc(&m.to_trc(), TrcUnits::Mm))?,
+        other => bail!(
+            "{}: unknown take format {other:?} (expected .c3d or .trc)",
+            path.display()
+        ),
+    }
+    Ok(())
+}
+
+fn extension(path: &Path) -> String {
+    path.extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default()
+}
+
+/// C3D markers as a take: C3D's filled samples (residual 0) become
+/// [`FillMethod::Imported`].
+pub fn take_from_c3d(m: &C3dMarkers) -> Result<MarkerTake> {
+    let mut t = MarkerTake::new(m.labels.clone(), m.frames, m.rate_hz);
+    t.first_frame = m.first_frame;
+    for f in 0..m.frames {
+        for k in 0..m.labels.len() {
+            let Some(i) = m.index(f, k) else { continue };
+            let (Some(Some(p)), Some(kind)) = (m.positions_m.get(i), m.kinds.get(i)) else {
+                continue;
+            };
+            let prov = match *kind {
+                SampleKind::Missing => continue,
+                SampleKind::Filled => Provenance::Filled(FillMethod::Imported),
+                SampleKind::Measured {
+                    residual_m,
+                    camera_mask,
+                } => Provenance::Measured {
+                    cameras: camera_mask.count_ones() as u16,
+                    camera_mask: u64::from(camera_mask),
+                    residual_px: None,
+                    residual_m: (residual_m > 0.0).then_some(residual_m as f32),
+                },
+            };
+            t.set(k, f, *p, prov);
+        }
+    }
+    Ok(t)
+}
+
+/// A take as C3D markers: filled samples of any method are C3D filled samples.
+pub fn c3d_from_take(t: &MarkerTake) -> C3dMarkers {
+    let mut m = C3dMarkers::new(t.names.clone(), t.frames, t.rate_hz);
+    m.first_frame = t.first_frame;
+    for k in 0..t.markers() {
+        for f in 0..t.frames {
+            let Some(p) = t.position(k, f) else { continue };
+            let kind = match t.provenance(k, f) {
+                Provenance::Missing => continue,
+                Provenance::Filled(_) => SampleKind::Filled,
+                Provenance::Measured {
+                    camera_mask,
+                    residual_m,
+                    ..
+                } => SampleKind::Measured {
+                    residual_m: residual_m.map_or(0.0, f64::from),
+                    camera_mask: (camera_mask & 0x7f) as u8,
+                },
+            };
+            m.set(f, k, p, kind);
+        }
+    }
+    m
+}
+
+/// One line of the demo's summary table: stage, result, seconds.
+pub type StageLine = (String, String, Option<f64>);
+
+/// The demo's tracking → labelling → gap-fill stage on reconstructed `points` of `scene`:
+/// trajectories, labels from the first frame's true labels and a model trained on a
+/// separate labelled take of the same subject (another seed), then gap filling. Fills
+/// `report.labelling` and `report.gap_fill` against the scene's truth; returns the labelled,
+/// filled take and the summary lines.
+pub fn demo_stage(
+    scene: &Scene,
+    points: &[PointFrame],
+    report: &mut Report,
+) -> Result<(MarkerTake, Vec<StageLine>)> {
+    let rate = scene.config.rate_hz;
+    let mut cloud = PointCloudTake::from_point_frames(points, rate);
+    let truth = truth_by_distance(&cloud, |f| scene.truth_at(f), 0.01);
+    let first = cloud.frame(0).end;
+    for (i, l) in cloud.labels.iter_mut().enumerate() {
+        *l = if i < first {
+            truth.get(i).copied().flatten()
+        } else {
+            None
+        };
+    }
+    let t = Instant::now();
+    let model = training_model(scene)?;
+    let train_secs = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let (tracks, lr) = link(&cloud, &LinkConfig::default())?;
+    let track_secs = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let out = label(&cloud, &tracks, &model, &LabelConfig::default())?;
+    let label_secs = t.elapsed().as_secs_f64();
+    let s = score(&cloud, &truth, &out.point_labels);
+    report.labelling.accuracy = s.accuracy;
+    report.labelling.f1 = s.macro_f1;
+    report.labelling.swaps = Some(s.unresolved_swaps);
+    report.labelling.frames_per_second =
+        Some(cloud.frames() as f64 / (track_secs + label_secs).max(1e-9));
+    let mut take = out.take;
+    let t = Instant::now();
+    let fr = fill_gaps(&mut take, &FillConfig::default())?;
+    let fill_secs = t.elapsed().as_secs_f64();
+    let (mut sum2, mut n) = (0.0, 0usize);
+    for m in 0..take.markers() {
+        for f in 0..take.frames {
+            if let (Provenance::Filled(_), Some(p)) = (take.provenance(m, f), take.position(m, f))
+            {
+                if let Some(x) = scene.truth_at(f).get(m) {
+                    sum2 += p.distance_squared(*x);
+                    n += 1;
+                }
+            }
+        }
+    }
+    report.gap_fill.filled_samples = Some(fr.filled_samples());
+    report.gap_fill.rmse_mm = (n > 0).then(|| (sum2 / n as f64).sqrt() * 1e3);
+    let pct = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{:.3}", v * 100.0));
+    let lines = vec![
+        (
+            "tracking".to_owned(),
+            format!(
+                "{} trajectories, {} ended at an ambiguity, {:.0} frames/s",
+                lr.trajectories,
+                lr.ambiguous_ends,
+                cloud.frames() as f64 / track_secs.max(1e-9)
+            ),
+            Some(track_secs),
+        ),
+        (
+            "labelling".to_owned(),
+            format!(
+                "accuracy {} %, macro F1 {}, {} swaps, {} unlabelled trajectories",
+                pct(s.accuracy),
+                s.macro_f1.map_or("-".to_owned(), |f| format!("{f:.4}")),
+                s.unresolved_swaps,
+                out.report.unlabelled
+            ),
+            Some(label_secs),
+        ),
+        (
+            "  model".to_owned(),
+            format!(
+                "trained on a separate {} s labelled take (seed {})",
+                TRAINING_SECS,
+                scene.config.seed.wrapping_add(1)
+            ),
+            Some(train_secs),
+        ),
+        (
+            "gap fill".to_owned(),
+            format!(
+                "{} gaps, {} samples filled, RMS {} mm, {} gaps left",
+                fr.gaps,
+                fr.filled_samples(),
+                report
+                    .gap_fill
+                    .rmse_mm
+                    .map_or("-".to_owned(), |r| format!("{r:.2}")),
+                fr.gaps_unfilled
+            ),
+            Some(fill_secs),
+        ),
+    ];
+    Ok((take, lines))
+}
+
+/// Length of the demo's labelling-model training take, seconds.
+const TRAINING_SECS: f64 = 2.0;
+
+/// A labelling model from a separate labelled take of the scene's subject: the same
+/// config with the next seed, `TRAINING_SECS` long, reconstructed with its labels.
+fn training_model(scene: &Scene) -> Result<LabelModel> {
+    let cfg = synthetic::SceneConfig {
+        seed: scene.config.seed.wrapping_add(1),
+        duration_secs: TRAINING_SECS.min(scene.config.duration_secs),
+        ..scene.config.clone()
+    };
+    let bvh = None;
+    let train = match &scene.config.motion {
+        synthetic::MotionConfig::Walk => synthetic::generate(&cfg, bvh)?,
+        synthetic::MotionConfig::Bvh { .. } => {
+            // A BVH scene's motion is already resampled in `scene.motion`; train on the
+            // scene's own labelled reconstruction of its first seconds instead.
+            return model_from_scene(scene, &cfg);
+        }
+    };
+    model_from_scene(&train, &cfg)
+}
+
+fn model_from_scene(scene: &Scene, cfg: &synthetic::SceneConfig) -> Result<LabelModel> {
+    let frames = ((cfg.duration_secs * cfg.rate_hz).round() as usize).min(scene.frames.len());
+    let config = ReconstructConfig {
+        mode: Mode::Labelled,
+        ..ReconstructConfig::default()
+    }
+    .with_sigma(cfg.noise.centroid_sigma_px);
+    let mut pts = Vec::with_capacity(frames);
+    let mut it = scene.frames.iter().take(frames);
+    crate::reconstruct::pipeline::reconstruct_stream(
+        &scene.rig,
+        &scene.info,
+        || Ok::<_, std::convert::Infallible>(it.next().cloned()),
+        &config,
+        |_, p| {
+            pts.push(p);
+            Ok(())
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let take = labelled_take(&pts, scene.info.labels.clone(), cfg.rate_hz);
+    Ok(LabelModel::train(&[&take])?)
+}

@@ -1,0 +1,251 @@
+//! glTF 2.0 binary (GLB) export of an animated joint hierarchy: a skin-free tree of nodes,
+//! one per joint, and one animation with a rotation sampler per joint and a translation
+//! sampler per joint whose translation moves (the root). Times in seconds, linear
+//! interpolation, metres. glTF is Y up: every local transform is converted by
+//! [`axes::vec_yup_from_zup`] / [`axes::rot_yup_from_zup`], which conjugates the whole chain
+//! by one rotation, so world poses convert exactly as well.
+
+use std::borrow::Cow;
+
+use gltf_json as json;
+use json::validation::{Checked::Valid, USize64};
+
+use super::{axes, IoError};
+use crate::skeleton::animation::Animation;
+
+fn f32x3(v: glam::DVec3) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+struct BinBuilder {
+    bytes: Vec<u8>,
+}
+
+impl BinBuilder {
+    fn push(
+        &mut self,
+        root: &mut json::Root,
+        values: &[f32],
+        count: usize,
+        type_: json::accessor::Type,
+        min_max: Option<(f32, f32)>,
+    ) -> json::Index<json::Accessor> {
+        let offset = self.bytes.len();
+        for v in values {
+            self.bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        let view = root.push(json::buffer::View {
+            buffer: json::Index::new(0),
+            byte_length: USize64::from(values.len() * 4),
+            byte_offset: Some(USize64::from(offset)),
+            byte_stride: None,
+            name: None,
+            target: None,
+            extensions: None,
+            extras: Default::default(),
+        });
+        root.push(json::Accessor {
+            buffer_view: Some(view),
+            byte_offset: Some(USize64(0)),
+            count: USize64::from(count),
+            component_type: Valid(json::accessor::GenericComponentType(
+                json::accessor::ComponentType::F32,
+            )),
+            extensions: None,
+            extras: Default::default(),
+            type_: Valid(type_),
+            min: min_max.map(|(lo, _)| json::Value::from(vec![lo])),
+            max: min_max.map(|(_, hi)| json::Value::from(vec![hi])),
+            name: None,
+            normalized: false,
+            sparse: None,
+        })
+    }
+}
+
+/// The GLB bytes of an animation (see the module doc). An animation without frames gives
+/// the hierarchy at rest and no animation.
+pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoError> {
+    let n = anim.joints.len();
+    let frames = anim.frame_count();
+    let mut root = json::Root {
+        asset: json::Asset {
+            generator: Some(format!("capture-solver {}", env!("CARGO_PKG_VERSION"))),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let first = anim.locals(0);
+    let mut nodes: Vec<json::Node> = anim
+        .joints
+        .iter()
+        .enumerate()
+        .map(|(j, joint)| {
+            let (r, t) = first.get(j).map_or((glam::DQuat::IDENTITY, joint.offset_m), |l| {
+                let (_, r, t) = l.to_scale_rotation_translation();
+                (r, t)
+            });
+            let r = axes::rot_yup_from_zup(r);
+            json::Node {
+                name: Some(joint.name.clone()),
+                rotation: Some(json::scene::UnitQuaternion([
+                    r.x as f32, r.y as f32, r.z as f32, r.w as f32,
+                ])),
+                translation: Some(f32x3(axes::vec_yup_from_zup(t))),
+                ..Default::default()
+            }
+        })
+        .collect();
+    let mut roots = Vec::new();
+    for (j, joint) in anim.joints.iter().enumerate() {
+        match joint.parent.and_then(|p| nodes.get_mut(p)) {
+            Some(parent) => parent
+                .children
+                .get_or_insert_with(Vec::new)
+                .push(json::Index::new(j as u32)),
+            None => roots.push(json::Index::new(j as u32)),
+        }
+    }
+    // End sites become leaf nodes so that viewers draw the last bone.
+    for (j, joint) in anim.joints.iter().enumerate() {
+        if let Some(end) = joint.end_site_m {
+            let index = json::Index::new(nodes.len() as u32);
+            nodes.push(json::Node {
+                name: Some(format!("{}_end", joint.name)),
+                translation: Some(f32x3(axes::vec_yup_from_zup(end))),
+                ..Default::default()
+            });
+            if let Some(parent) = nodes.get_mut(j) {
+                parent.children.get_or_insert_with(Vec::new).push(index);
+            }
+        }
+    }
+    for node in nodes {
+        root.push(node);
+    }
+    let scene = root.push(json::Scene {
+        nodes: roots,
+        name: Some(name.to_owned()),
+        extensions: None,
+        extras: Default::default(),
+    });
+    root.scene = Some(scene);
+
+    let mut bin = BinBuilder { bytes: Vec::new() };
+    if frames > 0 {
+        let times: Vec<f32> = (0..frames).map(|f| (f as f64 / anim.rate_hz) as f32).collect();
+        let (t0, t1) = (
+            times.first().copied().unwrap_or(0.0),
+            times.last().copied().unwrap_or(0.0),
+        );
+        let input = bin.push(
+            &mut root,
+            &times,
+            frames,
+            json::accessor::Type::Scalar,
+            Some((t0, t1)),
+        );
+        let mut channels = Vec::new();
+        let mut samplers = Vec::new();
+        for j in 0..n {
+            let mut rot = Vec::with_capacity(frames * 4);
+            let mut prev: Option<glam::DQuat> = None;
+            for f in 0..frames {
+                let mut q = axes::rot_yup_from_zup(
+                    anim.local_rotations.get(f * n + j).copied().unwrap_or_default(),
+                );
+                // Keep consecutive quaternions in one hemisphere so interpolation is short.
+                if prev.is_some_and(|p| p.dot(q) < 0.0) {
+                    q = -q;
+                }
+                prev = Some(q);
+                rot.extend([q.x as f32, q.y as f32, q.z as f32, q.w as f32]);
+            }
+            let output = bin.push(&mut root, &rot, frames, json::accessor::Type::Vec4, None);
+            let sampler = json::Index::new(samplers.len() as u32);
+            samplers.push(json::animation::Sampler {
+                input,
+                interpolation: Valid(json::animation::Interpolation::Linear),
+                output,
+                extensions: None,
+                extras: Default::default(),
+            });
+            channels.push(json::animation::Channel {
+                sampler,
+                target: json::animation::Target {
+                    node: json::Index::new(j as u32),
+                    path: Valid(json::animation::Property::Rotation),
+                    extensions: None,
+                    extras: Default::default(),
+                },
+                extensions: None,
+                extras: Default::default(),
+            });
+            if anim.translation_varies(j) {
+                let t: Vec<f32> = (0..frames)
+                    .flat_map(|f| {
+                        f32x3(axes::vec_yup_from_zup(
+                            anim.local_translations_m
+                                .get(f * n + j)
+                                .copied()
+                                .unwrap_or_default(),
+                        ))
+                    })
+                    .collect();
+                let output = bin.push(&mut root, &t, frames, json::accessor::Type::Vec3, None);
+                let sampler = json::Index::new(samplers.len() as u32);
+                samplers.push(json::animation::Sampler {
+                    input,
+                    interpolation: Valid(json::animation::Interpolation::Linear),
+                    output,
+                    extensions: None,
+                    extras: Default::default(),
+                });
+                channels.push(json::animation::Channel {
+                    sampler,
+                    target: json::animation::Target {
+                        node: json::Index::new(j as u32),
+                        path: Valid(json::animation::Property::Translation),
+                        extensions: None,
+                        extras: Default::default(),
+                    },
+                    extensions: None,
+                    extras: Default::default(),
+                });
+            }
+        }
+        root.push(json::Animation {
+            name: Some(name.to_owned()),
+            channels,
+            samplers,
+            extensions: None,
+            extras: Default::default(),
+        });
+        root.push(json::Buffer {
+            byte_length: USize64::from(bin.bytes.len()),
+            name: None,
+            uri: None,
+            extensions: None,
+            extras: Default::default(),
+        });
+    }
+    let text = json::serialize::to_string(&root).map_err(|e| IoError::Format {
+        what: "glb".into(),
+        offset: 0,
+        msg: e.to_string(),
+    })?;
+    let glb = gltf::binary::Glb {
+        header: gltf::binary::Header {
+            magic: *b"glTF",
+            version: 2,
+            length: 0,
+        },
+        json: Cow::Owned(text.into_bytes()),
+        bin: (!bin.bytes.is_empty()).then_some(Cow::Owned(bin.bytes)),
+    };
+    glb.to_vec().map_err(|e| IoError::Format {
+        what: "glb".into(),
+        offset: 0,
+        msg: e.to_string(),
+    })
+}

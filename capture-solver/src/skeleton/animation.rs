@@ -1,0 +1,117 @@
+//! A joint hierarchy animated by local transforms: what exporters write, from a solved
+//! skeleton take or any other pose source.
+
+use glam::{DAffine3, DQuat, DVec3};
+
+use super::ik::SkeletonTake;
+use super::{JointModel, Skeleton};
+
+/// A joint of an [`Animation`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct AnimJoint {
+    /// Name.
+    pub name: String,
+    /// Parent index (parents come before children).
+    pub parent: Option<usize>,
+    /// Rest translation of `parent_from_joint`, metres.
+    pub offset_m: DVec3,
+    /// End point of a leaf, joint frame, metres.
+    pub end_site_m: Option<DVec3>,
+}
+
+/// Local transforms (`parent_from_joint`) of every joint over frames, Z-up world, metres.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Animation {
+    /// Hierarchy.
+    pub joints: Vec<AnimJoint>,
+    /// Frame rate, Hz.
+    pub rate_hz: f64,
+    /// Local rotations, frames × joints.
+    pub local_rotations: Vec<DQuat>,
+    /// Local translations, frames × joints (the offset for rotational joints; the root's
+    /// world position for the root).
+    pub local_translations_m: Vec<DVec3>,
+}
+
+impl Animation {
+    /// Number of frames.
+    pub fn frame_count(&self) -> usize {
+        self.local_rotations
+            .len()
+            .checked_div(self.joints.len())
+            .unwrap_or(0)
+    }
+
+    /// `parent_from_joint` of every joint at a frame (empty when out of range).
+    pub fn locals(&self, frame: usize) -> Vec<DAffine3> {
+        let n = self.joints.len();
+        let (Some(r), Some(t)) = (
+            self.local_rotations.get(frame * n..(frame + 1) * n),
+            self.local_translations_m.get(frame * n..(frame + 1) * n),
+        ) else {
+            return Vec::new();
+        };
+        r.iter()
+            .zip(t)
+            .map(|(r, t)| DAffine3::from_rotation_translation(*r, *t))
+            .collect()
+    }
+
+    /// `world_from_joint` of every joint at a frame.
+    pub fn world_from_joints(&self, frame: usize) -> Vec<DAffine3> {
+        let mut out: Vec<DAffine3> = Vec::with_capacity(self.joints.len());
+        for (j, local) in self.locals(frame).into_iter().enumerate() {
+            let w = match self.joints.get(j).and_then(|x| x.parent).and_then(|p| out.get(p)) {
+                Some(parent) => *parent * local,
+                None => local,
+            };
+            out.push(w);
+        }
+        out
+    }
+
+    /// Whether joint `j`'s local translation changes over the take.
+    pub fn translation_varies(&self, j: usize) -> bool {
+        let n = self.joints.len();
+        let Some(first) = self.local_translations_m.get(j) else {
+            return false;
+        };
+        (0..self.frame_count()).any(|f| {
+            self.local_translations_m
+                .get(f * n + j)
+                .is_some_and(|t| (*t - *first).length() > 1e-12)
+        })
+    }
+
+    /// The animation of a solved take.
+    pub fn from_solution(skeleton: &Skeleton, take: &SkeletonTake, rate_hz: f64) -> Self {
+        let joints = skeleton
+            .segments
+            .iter()
+            .map(|s| AnimJoint {
+                name: s.name.clone(),
+                parent: s.parent,
+                offset_m: s.joint.offset_m,
+                end_site_m: s.end_site_m,
+            })
+            .collect();
+        let n = skeleton.segments.len();
+        let mut local_rotations = Vec::with_capacity(take.frame_count() * n);
+        let mut local_translations_m = Vec::with_capacity(take.frame_count() * n);
+        for f in 0..take.frame_count() {
+            let q = take.frame(f);
+            for (i, s) in skeleton.segments.iter().enumerate() {
+                let local = s.joint.parent_from_child(skeleton.segment_coordinates(i, q));
+                let (_, r, t) = local.to_scale_rotation_translation();
+                local_rotations.push(r.normalize());
+                local_translations_m.push(t);
+            }
+        }
+        Self {
+            joints,
+            rate_hz,
+            local_rotations,
+            local_translations_m,
+        }
+    }
+}
