@@ -356,8 +356,8 @@ fn solve_step(
         let mut bb = b.fixed_rows_mut::<P>(c * P);
         bb -= gc[c];
     }
-    for c in 0..n {
-        for (i, free) in masks[c].iter().enumerate() {
+    for (c, mask) in masks.iter().enumerate() {
+        for (i, free) in mask.iter().enumerate() {
             if !free {
                 let k = c * P + i;
                 s.row_mut(k).fill(0.0);
@@ -444,7 +444,15 @@ fn total_cost(
                 .iter()
                 .map(|g| {
                     wand.get(g.frame).copied().flatten().map_or(0.0, |pose| {
-                        frame_cost(cameras, active, d, &obs[g.obs.clone()], points_px, &pose, delta)
+                        frame_cost(
+                            cameras,
+                            active,
+                            d,
+                            &obs[g.obs.clone()],
+                            points_px,
+                            &pose,
+                            delta,
+                        )
                     })
                 })
                 .sum()
@@ -760,17 +768,29 @@ mod tests {
             // Camera parameters: the update used by the solver matches the Jacobian.
             let x = pose.marker(dk);
             let jc: Vec<f64> = (0..P)
-                .map(|p| if p < 6 { jac.pose[(0, p)] } else if p < 10 { jac.intrinsics[(0, p - 6)] } else { jac.distortion[(0, p - 10)] })
+                .map(|p| {
+                    if p < 6 {
+                        jac.pose[(0, p)]
+                    } else if p < 10 {
+                        jac.intrinsics[(0, p - 6)]
+                    } else {
+                        jac.distortion[(0, p - 10)]
+                    }
+                })
                 .collect();
             for p in 0..P {
-                let h = if p >= 6 && p < 10 { 1e-3 } else { 1e-7 };
+                let h = if (6..10).contains(&p) { 1e-3 } else { 1e-7 };
                 let mut s = [0.0; P];
                 s[p] = h;
                 let a = update_camera(&cam, &s).project(x).unwrap();
                 s[p] = -h;
                 let b = update_camera(&cam, &s).project(x).unwrap();
                 let fd = (a.x - b.x) / (2.0 * h);
-                assert!((fd - jc[p]).abs() < 1e-4 * (1.0 + jc[p].abs()), "param {p}: {fd} vs {}", jc[p]);
+                assert!(
+                    (fd - jc[p]).abs() < 1e-4 * (1.0 + jc[p].abs()),
+                    "param {p}: {fd} vs {}",
+                    jc[p]
+                );
             }
         }
     }
@@ -792,7 +812,11 @@ mod tests {
         for f in 0..60 {
             let t = f as f64 * 0.37;
             let pose = WandPose {
-                center_m: DVec3::new(t.sin() * 0.8, (1.3 * t).cos() * 0.8, 1.0 + 0.4 * (0.7 * t).sin()),
+                center_m: DVec3::new(
+                    t.sin() * 0.8,
+                    (1.3 * t).cos() * 0.8,
+                    1.0 + 0.4 * (0.7 * t).sin(),
+                ),
                 direction: DVec3::new(t.cos(), (2.0 * t).sin(), 0.5 + (0.5 * t).cos()).normalize(),
             };
             true_wand.push(Some(pose));
@@ -809,7 +833,13 @@ mod tests {
         }
         let mut cams = truth.clone();
         for cam in cams.iter_mut().skip(1) {
-            *cam = update_camera(cam, &[0.01, -0.005, 0.008, 0.03, -0.02, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+            *cam = update_camera(
+                cam,
+                &[
+                    0.01, -0.005, 0.008, 0.03, -0.02, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                    0.0,
+                ],
+            );
         }
         let active = vec![true; 4];
         let mut wand = initial_wand_poses(&cams, &spec, &obs, &pts);

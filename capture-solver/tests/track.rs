@@ -174,4 +174,25 @@ fn print_rigid_donors() {
         v.sort_by(|x, y| x.0.total_cmp(&y.0));
         println!("{} joint {}: {:?}", take.names[a], scene.markers[a].joint, &v[..4]);
     }
+    let config = FillConfig::default();
+    let len = 60;
+    for m in 0..take.markers() {
+        let (mut s2, mut n) = (0.0, 0);
+        for first in [200, 400, 600, 800] {
+            let mut cut = take.clone();
+            for f in first..first + len {
+                cut.clear(m, f);
+            }
+            let gap = Gap { marker: m, first, len, bounded_before: true, bounded_after: true };
+            if let Some(points) = fill_gap(&cut, &stats, gap, FillMethod::RigidBody, &config) {
+                for (k, p) in points.iter().enumerate() {
+                    s2 += p.distance_squared(scene.truth_at(first + k)[m]);
+                    n += 1;
+                }
+            }
+        }
+        if n > 0 {
+            println!("{} rigid 0.5 s RMSE {:.2} mm", take.names[m], (s2 / n as f64).sqrt() * 1e3);
+        }
+    }
 }

@@ -39,10 +39,28 @@ EZC3D_REJECTS = {
     "sample_13/golfswing.c3d": "reads",
     # ezc3d: "The format is not standard": an empty group record with offset -1 (readme)
     "sample_18/bad_parameter_section.c3d": "error",
-    # ezc3d: "The format is not standard"; read with ignore_bad_formatting
-    "sample_22/BKINtechnologies.c3d": "lenient",
+    # ezc3d: "The format is not standard"; with ignore_bad_formatting it loses the labels
+    # (ours: Right_Hand, Left_Hand) and reads every coordinate as 1.0
+    "sample_22/BKINtechnologies.c3d": "reads",
     # ezc3d: "The format is not standard", and "Parameter type unrecognized" when lenient
     "sample_29/Facial-Sing.c3d": "reads",
+}
+
+#: Files ezc3d 1.7.2 reads with a different layout from the header's, misaligning every
+#: frame after the first. In each, the header's layout fills the data section to within
+#: one block (checked below); on kyowadengyo.c3d our median frame-to-frame step is 2.3 mm,
+#: ezc3d's 72 mm.
+EZC3D_MISREADS = {
+    # header: 6 analog samples per frame; ezc3d uses ANALOG:USED = 0
+    "sample_28/dynamic.C3D": "analog count",
+    "sample_28/standing.C3D": "analog count",
+    "sample_28/type1.C3D": "analog count",
+    # header: 17 samples per frame × 28 channels; ezc3d uses round(ANALOG:RATE / POINT:RATE) = 16
+    "sample_11/evart.c3d": "analog samples per frame",
+    # header: 11 points, frames 33-184; ezc3d uses POINT:USED = 12 and POINT:FRAMES = 145
+    "sample_27/kyowadengyo.c3d": "point count",
+    # header: 40 points; ezc3d uses POINT:USED = 0 and reads no points
+    "sample_20/phasespace_sample.c3d": "point count",
 }
 
 #: Positions: ints are computed in double by both readers; floats are stored exactly.
@@ -172,8 +190,9 @@ def assert_same_meta(ours: dict, ez: dict, what: str) -> None:
     """
     scale = ours["scale"]
     present = ours["residuals"] >= 0
-    np.testing.assert_array_equal(present, ez["residuals"] >= 0, err_msg=f"{what}: missing")
-    np.testing.assert_array_equal(ez["residuals"][~present], -1.0, err_msg=what)
+    # ezc3d keeps NaN coordinates of a sample whose residual says present; we read it missing
+    ez_present = (ez["residuals"] >= 0) & np.isfinite(ez["positions"]).all(axis=-1)
+    np.testing.assert_array_equal(present, ez_present, err_msg=f"{what}: missing")
     if not present.any():
         return
     our_res_byte = np.rint(ours["residuals"][present] / scale).astype(np.int64)
@@ -191,7 +210,11 @@ def test_reads_like_ezc3d(solver: CaptureSolver, tmp_path: Path, rel: str) -> No
     ez = read_ezc3d(path, tmp_path)
     if isinstance(ez, dict):
         assert rel not in EZC3D_REJECTS, f"ezc3d now reads {rel}; update EZC3D_REJECTS"
-        assert_same(our_arrays(dump(solver, path, tmp_path)), ez, rel)
+        ours = our_arrays(dump(solver, path, tmp_path))
+        if rel in EZC3D_MISREADS:
+            assert_ezc3d_misreads(ours, ez, rel)
+        else:
+            assert_same(ours, ez, rel)
         return
     assert rel in EZC3D_REJECTS, f"ezc3d rejects {rel} ({ez}), which EZC3D_REJECTS does not list"
     expected = EZC3D_REJECTS[rel]
@@ -211,6 +234,44 @@ def test_reads_like_ezc3d(solver: CaptureSolver, tmp_path: Path, rel: str) -> No
     else:
         ours = dump(solver, path, tmp_path)
         assert ours["frames"] > 0 and ours["labels"], rel
+
+
+def assert_ezc3d_misreads(ours: dict, ez: dict, rel: str) -> None:
+    """ezc3d's layout differs from the header's: our first frame still agrees with ezc3d's
+    wherever ezc3d has the same points (``test_layout_fills_the_data_section`` checks ours)."""
+    n = min(ours["positions"].shape[1], ez["positions"].shape[1])
+    if n and ez["frames"]:
+        first_ours, first_ez = ours["positions"][0, :n], ez["positions"][0, :n]
+        both = np.isfinite(first_ours).all(axis=1) & np.isfinite(first_ez).all(axis=1)
+        assert both.any(), f"{rel}: no point present in the first frame of both readings"
+        np.testing.assert_allclose(first_ours[both], first_ez[both], rtol=1e-7, atol=1e-6, err_msg=rel)
+    else:
+        assert ours["frames"] > 0 and ours["positions"].shape[1] > 0, rel
+
+
+#: Files with whole blocks after the data section the header describes (its layout still
+#: matches ezc3d's on every point of every frame).
+TRAILING_BLOCKS = {
+    "sample_34/AlbertoREAL.c3d",  # one block
+    "sample_34/Basketball.c3d",  # one block
+    "sample_35/Mega Electronics Isokinetic EMG Angle Torque Sample File.c3d",  # 20576 bytes
+}
+
+
+def test_layout_fills_the_data_section(solver: CaptureSolver, tmp_path: Path) -> None:
+    """For every file we read, the header's layout ends within one block of the file's end
+    (a wrong point or analog count, or frame range, would overrun or leave blocks unread)."""
+    bad = []
+    for rel in FILES:
+        if EZC3D_REJECTS.get(rel) == "error":
+            continue
+        d = dump(solver, SAMPLES / rel, tmp_path)
+        size = (SAMPLES / rel).stat().st_size
+        if d["data_end"] > size:
+            bad.append(f"{rel}: data ends at {d['data_end']}, file has {size} bytes")
+        elif size - d["data_end"] >= 512 and rel not in TRAILING_BLOCKS:
+            bad.append(f"{rel}: {size - d['data_end']} bytes after the data section")
+    assert not bad, "\n".join(bad)
 
 
 @pytest.mark.parametrize("rel", FILES)
@@ -235,11 +296,36 @@ def test_written_file_reads_back_in_ezc3d_and_ours(
         assert_close(ours_copy, ours_orig, f"{rel}: our copy", rtol=6e-8)
     else:
         assert copied["positions"] == original["positions"], f"{rel}: our copy changes positions"
-    assert copied["groups"] == original["groups"], f"{rel}: our copy changes the groups"
+    for group, names in original["groups"].items():
+        added = set(copied["groups"].get(group, [])) - set(names)
+        assert set(names) <= set(copied["groups"].get(group, [])), f"{rel}: {group} loses parameters"
+        assert added <= DERIVED.get(group, set()), f"{rel}: {group} gains {added}"
 
     ez_copy = read_ezc3d(out, tmp_path)
+    if rel in EZC3D_COPY_REJECTS:
+        assert isinstance(ez_copy, str), f"ezc3d now reads our copy of {rel}; update EZC3D_COPY_REJECTS"
+        assert EZC3D_COPY_REJECTS[rel] in ez_copy, ez_copy
+        return
     assert isinstance(ez_copy, dict), f"ezc3d cannot read our copy of {rel}: {ez_copy}"
     assert_same(ours_copy, ez_copy, f"ezc3d on our copy of {rel}", rtol=0.0)
+
+
+#: Parameters the writer derives from the data (module docs of io::c3d) and may add.
+DERIVED = {
+    "POINT": {"USED", "SCALE", "RATE", "DATA_START", "FRAMES", "UNITS", "LABELS", "DESCRIPTIONS"},
+    "ANALOG": {"USED", "RATE"},
+    "TRIAL": {"ACTUAL_START_FIELD", "ACTUAL_END_FIELD"},
+}
+
+#: Copies ezc3d cannot read, and why: their parameters, kept verbatim, are what ezc3d rejects.
+EZC3D_COPY_REJECTS = {
+    "sample_13/Dance.c3d": "OFFSET parameter is not an INT",
+    "sample_13/golfswing.c3d": "OFFSET parameter is not an INT",
+    # ezc3d segfaults on our Intel copy of this MIPS file (it cannot read the original)
+    "sample_06/MACsample.c3d": "crash",
+    # rejected like the original ("The format is not standard")
+    "sample_22/BKINtechnologies.c3d": "The format is not standard",
+}
 
 
 def assert_close(a: dict, b: dict, what: str, rtol: float) -> None:
@@ -298,10 +384,11 @@ def test_more_than_65535_frames_round_trip(solver: CaptureSolver, tmp_path: Path
     ours = our_arrays(dump(solver, c3d, tmp_path))
     assert ours["frames"] == frames
     np.testing.assert_allclose(ours["positions"][:, 0, :], pos[:, 0, [2, 0, 1]], atol=1e-3)
-    # ezc3d 1.7.2 reads the header's saturated frame range (at most 65535 frames) and ignores
-    # TRIAL:ACTUAL_END_FIELD; the frames it does read must agree with ours.
+    # ezc3d 1.7.2, seeing the header's saturated last frame (65535), reads frames up to the
+    # end of the file, so it also reads the zero padding of the last block as 16 missing
+    # frames (70016 in all); the first 70000 must agree with ours.
     ez = read_ezc3d(c3d, tmp_path)
     assert isinstance(ez, dict), ez
-    k = ez["frames"]
-    assert k == 65535
-    np.testing.assert_allclose(ez["positions"], ours["positions"][:k], atol=1e-9)
+    assert ez["frames"] >= frames
+    np.testing.assert_allclose(ez["positions"][:frames], ours["positions"], atol=1e-9)
+    assert np.isnan(ez["positions"][frames:]).all()

@@ -20,7 +20,7 @@ use nalgebra::Matrix3;
 
 use super::identify::{identify_wand, normalize, spec_ratios, Outcome};
 use super::{BlobFrame, WandConfig, WandSpec};
-use crate::bundle::{WandPose, WandObservation};
+use crate::bundle::{WandObservation, WandPose};
 use crate::camera::{Projector, RigidTransform};
 use crate::convert;
 
@@ -117,11 +117,7 @@ impl LFrame {
         if (arm[2] - short).length() < (arm[0] - short).length() {
             arm.reverse();
         }
-        let pos = [
-            0.0,
-            (arm[1] - arm[0]).length(),
-            (arm[2] - arm[0]).length(),
-        ];
+        let pos = [0.0, (arm[1] - arm[0]).length(), (arm[2] - arm[0]).length()];
         if pos[1] < 0.01 || pos[2] - pos[1] < 0.01 {
             return Err("long-arm markers closer than 10 mm".into());
         }
@@ -202,7 +198,10 @@ fn frame_from_axes(origin: DVec3, x: DVec3, z: DVec3) -> Option<RigidTransform> 
     })
 }
 
-fn approximate(cameras: &[(usize, Projector)], wand: &[Option<WandPose>]) -> Option<RigidTransform> {
+fn approximate(
+    cameras: &[(usize, Projector)],
+    wand: &[Option<WandPose>],
+) -> Option<RigidTransform> {
     let up: DVec3 = cameras.iter().map(|(_, p)| -p.rotation.row(1)).sum();
     let x = cameras.first().map(|(_, p)| p.rotation.row(0))?;
     let centres: Vec<DVec3> = wand.iter().flatten().map(|w| w.center_m).collect();
@@ -429,7 +428,11 @@ fn floor_gauge(
                 }
             }
         }
-        if let Some(pts) = views.iter().map(|v| triangulate(v)).collect::<Option<Vec<_>>>() {
+        if let Some(pts) = views
+            .iter()
+            .map(|v| triangulate(v))
+            .collect::<Option<Vec<_>>>()
+        {
             per_frame.push(pts);
         }
     }
@@ -510,7 +513,12 @@ mod tests {
             rotation_xyzw: DQuat::from_euler(glam::EulerRot::XYZ, 0.3, -0.2, 1.1),
             translation_m: DVec3::new(1.0, -2.0, 0.5),
         };
-        let a = [DVec3::ZERO, DVec3::X, DVec3::new(0.0, 0.7, 0.2), DVec3::new(0.3, 0.1, -0.4)];
+        let a = [
+            DVec3::ZERO,
+            DVec3::X,
+            DVec3::new(0.0, 0.7, 0.2),
+            DVec3::new(0.3, 0.1, -0.4),
+        ];
         let b: Vec<DVec3> = a.iter().map(|p| t.transform_point(*p)).collect();
         let k = kabsch(&a, &b).unwrap();
         for p in a {
@@ -520,11 +528,19 @@ mod tests {
 
     #[test]
     fn lframe_spec_finds_its_long_arm() {
-        let l = LFrame::from_spec(&[[0.0, 0.4, 0.0], [0.6, 0.0, 0.0], [0.0, 0.0, 0.0], [0.2, 0.0, 0.0]])
-            .unwrap();
+        let l = LFrame::from_spec(&[
+            [0.0, 0.4, 0.0],
+            [0.6, 0.0, 0.0],
+            [0.0, 0.0, 0.0],
+            [0.2, 0.0, 0.0],
+        ])
+        .unwrap();
         assert_eq!(l.arm_m[0], DVec3::ZERO);
         assert_eq!(l.short_m, DVec3::new(0.0, 0.4, 0.0));
         assert!((l.arm_positions_m[1] - 0.2).abs() < 1e-12);
-        assert!(LFrame::from_spec(&[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]).is_err());
+        assert!(
+            LFrame::from_spec(&[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]])
+                .is_err()
+        );
     }
 }

@@ -97,11 +97,10 @@ pub fn identify_wand(
                     (dist < line_tol && t > 0.0 && t < 1.0).then_some((i, t, dist))
                 })
                 .collect();
-            if on_line.len() + 2 >= k {
-                collinear = true;
-            } else {
+            if on_line.len() + 2 < k {
                 continue;
             }
+            collinear = true;
             let mut chosen = vec![ia];
             let mut ts = vec![0.0];
             let mut score = 0.0;
@@ -109,7 +108,9 @@ pub fn identify_wand(
             for r in &ratios[1..k - 1] {
                 let pick = on_line
                     .iter()
-                    .filter(|(i, t, _)| (t - r).abs() < config.ratio_tolerance && !chosen.contains(i))
+                    .filter(|(i, t, _)| {
+                        (t - r).abs() < config.ratio_tolerance && !chosen.contains(i)
+                    })
                     .min_by(|x, y| (x.1 - r).abs().total_cmp(&(y.1 - r).abs()));
                 let Some(&(i, t, dist)) = pick else {
                     ok = false;
@@ -173,6 +174,9 @@ pub fn normalize(projector: &Projector, blobs: &[DVec2]) -> Vec<Option<DVec2>> {
     blobs.iter().map(|b| projector.undistort(*b)).collect()
 }
 
+/// Per camera: index, outcome, the wand's centroids, blob count.
+type CameraOutcome = (usize, Outcome, Vec<DVec2>, usize);
+
 /// Identifies the wand with marker positions `markers_m` in every camera-frame.
 pub fn identify_markers(
     projectors: &[Projector],
@@ -181,7 +185,7 @@ pub fn identify_markers(
     config: &WandConfig,
 ) -> Identification {
     let ratios = spec_ratios(markers_m);
-    let per_frame: Vec<Vec<(usize, Outcome, Vec<DVec2>, usize)>> = frames
+    let per_frame: Vec<Vec<CameraOutcome>> = frames
         .par_iter()
         .map(|f| {
             projectors
@@ -292,7 +296,12 @@ mod tests {
     #[test]
     fn too_few_blobs_is_reported() {
         let ratios = spec_ratios(&[0.0, 0.15, 0.5]);
-        let out = identify_wand(&[Some(DVec2::ZERO)], 1600.0, &ratios, &WandConfig::default());
+        let out = identify_wand(
+            &[Some(DVec2::ZERO)],
+            1600.0,
+            &ratios,
+            &WandConfig::default(),
+        );
         assert_eq!(out, Outcome::TooFewBlobs);
     }
 }

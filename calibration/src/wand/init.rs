@@ -149,7 +149,9 @@ fn decompose(e: &Matrix3<f64>, pairs: &[(DVec2, DVec2)]) -> Option<(Matrix3<f64>
             let front = pairs
                 .iter()
                 .step_by(step)
-                .filter(|(a, b)| depths(&r, &t, *a, *b).is_some_and(|(la, lb)| la > 0.0 && lb > 0.0))
+                .filter(|(a, b)| {
+                    depths(&r, &t, *a, *b).is_some_and(|(la, lb)| la > 0.0 && lb > 0.0)
+                })
                 .count();
             (front, r, t)
         })
@@ -174,18 +176,22 @@ fn relative_pose(
     let corr = &data.corr;
     let n = corr.len();
     let thr = (RANSAC_THRESHOLD_PX / focal_px).powi(2);
-    let mut rng = SplitMix(seed ^ ((a as u64) << 32 | b as u64).wrapping_mul(0x2545_F491_4F6C_DD1D));
+    let mut rng =
+        SplitMix(seed ^ ((a as u64) << 32 | b as u64).wrapping_mul(0x2545_F491_4F6C_DD1D));
     let mut best: Option<(usize, Matrix3<f64>)> = None;
     for _ in 0..RANSAC_ITERATIONS {
         let mut idx = [0usize; 8];
-        for i in 0..8 {
-            idx[i] = rng.below(n);
+        for v in &mut idx {
+            *v = rng.below(n);
         }
         let sample: Vec<(DVec2, DVec2)> = idx.iter().map(|i| corr[*i]).collect();
         let Some(e) = essential_linear(&sample) else {
             continue;
         };
-        let inliers = corr.iter().filter(|(x, y)| sampson(&e, *x, *y) < thr).count();
+        let inliers = corr
+            .iter()
+            .filter(|(x, y)| sampson(&e, *x, *y) < thr)
+            .count();
         if best.as_ref().is_none_or(|(k, _)| inliers > *k) {
             best = Some((inliers, e));
         }
@@ -308,15 +314,13 @@ pub fn initial_poses(
 
     // Maximum spanning tree (Kruskal, ties broken by camera indices).
     let mut sorted = edges.clone();
-    sorted.sort_by(|x, y| y.inliers.cmp(&x.inliers).then(x.a.cmp(&y.a)).then(x.b.cmp(&y.b)));
+    sorted.sort_by(|x, y| {
+        y.inliers
+            .cmp(&x.inliers)
+            .then(x.a.cmp(&y.a))
+            .then(x.b.cmp(&y.b))
+    });
     let mut parent: Vec<usize> = (0..n).collect();
-    fn find(p: &mut [usize], mut x: usize) -> usize {
-        while p[x] != x {
-            p[x] = p[p[x]];
-            x = p[x];
-        }
-        x
-    }
     let mut tree: Vec<Edge> = Vec::new();
     for e in sorted {
         let (ra, rb) = (find(&mut parent, e.a), find(&mut parent, e.b));
@@ -331,8 +335,8 @@ pub fn initial_poses(
         unreached: Vec::new(),
     };
     if tree.is_empty() {
-        for c in 0..n {
-            out.unreached.push((c, unreached_reason(samples[c])));
+        for (c, s) in samples.iter().enumerate() {
+            out.unreached.push((c, unreached_reason(*s)));
         }
         return out;
     }
@@ -371,21 +375,29 @@ pub fn initial_poses(
             }
         }
     }
-    for c in 0..n {
+    for (c, s) in samples.iter().enumerate() {
         if out.camera_from_world[c].is_none() {
-            let reason = if samples[c] == 0 {
+            let reason = if *s == 0 {
                 unreached_reason(0)
             } else {
                 format!(
                     "not connected: shares fewer than {MIN_PAIR_FRAMES} usable wand frames with \
-                     every camera connected to the rest of the rig ({} samples)",
-                    samples[c]
+                     every camera connected to the rest of the rig ({s} samples)"
                 )
             };
             out.unreached.push((c, reason));
         }
     }
     out
+}
+
+/// Union-find root with path halving.
+fn find(p: &mut [usize], mut x: usize) -> usize {
+    while p[x] != x {
+        p[x] = p[p[x]];
+        x = p[x];
+    }
+    x
 }
 
 fn unreached_reason(samples: usize) -> String {
@@ -407,7 +419,11 @@ mod tests {
         let mut pairs = Vec::new();
         for i in 0..50 {
             let f = i as f64;
-            let p = DVec3::new((f * 0.7).sin(), (f * 1.3).cos() * 0.5, 4.0 + (f * 0.37).sin());
+            let p = DVec3::new(
+                (f * 0.7).sin(),
+                (f * 1.3).cos() * 0.5,
+                4.0 + (f * 0.37).sin(),
+            );
             let q = r * p + t;
             pairs.push((p.truncate() / p.z, q.truncate() / q.z));
         }
@@ -415,7 +431,14 @@ mod tests {
         let (re, te) = decompose(&e, &pairs).unwrap();
         let re = convert::dmat3(&re);
         let te = convert::dvec3(&te);
-        assert!((re - r).abs_diff_eq(DMat3::ZERO, 1e-9) || (re - r).to_cols_array().iter().all(|x| x.abs() < 1e-9));
-        assert!((te - t.normalize()).length() < 1e-9, "{te} vs {}", t.normalize());
+        assert!(
+            (re - r).abs_diff_eq(DMat3::ZERO, 1e-9)
+                || (re - r).to_cols_array().iter().all(|x| x.abs() < 1e-9)
+        );
+        assert!(
+            (te - t.normalize()).length() < 1e-9,
+            "{te} vs {}",
+            t.normalize()
+        );
     }
 }

@@ -174,19 +174,20 @@ impl WandSpec {
                 format!("must increase by ≥ 10 mm from marker to marker, smallest gap {min_gap} m"),
             );
         }
-        // The ends are told apart by the spacing's asymmetry only.
+        // The ends are told apart by the spacing's asymmetry only; a reversed wand must miss
+        // the spacing by more than twice the identification's ratio tolerance.
         let r = identify::spec_ratios(&self.markers_m);
         let asymmetry = r
             .iter()
             .zip(r.iter().rev())
             .map(|(a, b)| (a - (1.0 - b)).abs())
             .fold(0.0, f64::max);
-        if asymmetry < 0.2 {
+        if asymmetry < 0.15 {
             return bad(
                 "markers_m",
                 format!(
                     "the spacing must be asymmetric so the wand's ends can be told apart: \
-                     reversed, the spacing ratios move by at most {asymmetry:.3} (need ≥ 0.2)"
+                     reversed, the spacing ratios move by at most {asymmetry:.3} (need ≥ 0.15)"
                 ),
             );
         }
@@ -398,7 +399,9 @@ pub fn calibrate(
     let mut bumped: Vec<usize> = Vec::new();
     let mut wand;
     loop {
-        let ba_active: Vec<bool> = (0..n_cam).map(|c| active[c] && !bumped.contains(&c)).collect();
+        let ba_active: Vec<bool> = (0..n_cam)
+            .map(|c| active[c] && !bumped.contains(&c))
+            .collect();
         let fixed = if ba_active[root] {
             Some(root)
         } else {
@@ -429,9 +432,13 @@ pub fn calibrate(
         report.solver = SolverReport::from(&solved);
         let mut worst: Option<(usize, f64)> = None;
         for c in (0..n_cam).filter(|c| ba_active[*c]) {
-            let cam_obs: Vec<WandObservation> =
-                ba_obs.iter().copied().filter(|o| o.camera as usize == c).collect();
-            let check = report::bump_check(&cameras[c], spec, &cam_obs, &ident.points_px, &wand, config);
+            let cam_obs: Vec<WandObservation> = ba_obs
+                .iter()
+                .copied()
+                .filter(|o| o.camera as usize == c)
+                .collect();
+            let check =
+                report::bump_check(&cameras[c], spec, &cam_obs, &ident.points_px, &wand, config);
             if let Some(rep) = report.cameras.get_mut(c) {
                 rep.bump = check.as_ref().map(|(b, _)| b.clone());
             }
@@ -448,8 +455,14 @@ pub fn calibrate(
     }
     // A moved camera keeps its pose of the take's second half (its pose at the end).
     for &c in &bumped {
-        let cam_obs: Vec<WandObservation> = used.iter().copied().filter(|o| o.camera as usize == c).collect();
-        if let Some((b, pose)) = report::bump_check(&cameras[c], spec, &cam_obs, &ident.points_px, &wand, config) {
+        let cam_obs: Vec<WandObservation> = used
+            .iter()
+            .copied()
+            .filter(|o| o.camera as usize == c)
+            .collect();
+        if let Some((b, pose)) =
+            report::bump_check(&cameras[c], spec, &cam_obs, &ident.points_px, &wand, config)
+        {
             cameras[c] = pose;
             if let Some(rep) = report.cameras.get_mut(c) {
                 rep.fail(format!(
@@ -482,7 +495,7 @@ pub fn calibrate(
         .map(|c| (c, cameras[c]))
         .collect();
     let g = gauge::world_from_ba(&ba_cameras, spec, lframe, floor, &wand, config);
-    report.gauge = g.kind.clone();
+    report.gauge.clone_from(&g.kind);
     report.lframe_fit_mm = g.fit_rms_m.map(|m| m * 1e3);
     for r in g.warnings {
         report.warn(r);
@@ -532,4 +545,29 @@ pub(crate) fn tangent_basis(u: DVec3) -> (DVec3, DVec3) {
     let e1 = u.cross(a).normalize_or_zero();
     let e2 = u.cross(e1);
     (e1, e2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spec_rejects_symmetric_and_short_wands_naming_the_field() {
+        for markers in [
+            vec![0.0, 0.25, 0.5],
+            vec![0.0, 0.1, 0.25, 0.4, 0.5],
+            vec![0.0, 0.5],
+        ] {
+            let e = WandSpec::new(markers).validate().expect_err("invalid");
+            assert!(e.to_string().contains("markers_m"), "{e}");
+        }
+        assert!(WandSpec::new(vec![0.0, 0.15, 0.5]).validate().is_ok());
+        let text = WandSpec::new(vec![0.0, 0.15, 0.5]).to_json();
+        assert_eq!(
+            WandSpec::from_json(&text).expect("valid").markers_m,
+            vec![0.0, 0.15, 0.5]
+        );
+        let e = WandSpec::from_json(&text.replace("0.15", "\"x\"")).expect_err("corrupt");
+        assert!(matches!(e, WandError::Parse { .. }), "{e}");
+    }
 }

@@ -1,6 +1,8 @@
 //! The calibration report (`capture-solver/calibration-report/v1`) and the checks that fill
 //! its verdicts.
 
+use std::fmt::Write as _;
+
 use glam::{DQuat, DVec2, DVec3};
 use serde::Serialize;
 
@@ -294,13 +296,15 @@ pub(crate) fn check_identification(
             id.identified, id.enough_blobs
         );
         if id.enough_blobs * 2 < id.camera_frames {
-            why += &format!(
+            let _ = write!(
+                why,
                 "; most camera-frames have fewer than {k} blobs (median {}): does the wand have \
                  {k} markers?",
                 id.median_blobs
             );
         } else if id.collinear_mismatched * 2 > id.enough_blobs.saturating_sub(id.identified) {
-            why += &format!(
+            let _ = write!(
+                why,
                 "; {} camera-frames hold {k} collinear blobs whose spacing does not match \
                  markers_m",
                 id.collinear_mismatched
@@ -385,8 +389,10 @@ pub(crate) fn bump_check(
     let delta = nalgebra::Vector6::new(omega.x, omega.y, omega.z, dt.x, dt.y, dt.z);
     let cov = ia.try_inverse().zip(ib.try_inverse()).map(|(x, y)| x + y);
     let significance = cov
-        .and_then(|c| c.try_inverse())
-        .map_or(f64::INFINITY, |info| (delta.transpose() * info * delta)[(0, 0)]);
+        .and_then(nalgebra::Matrix::try_inverse)
+        .map_or(f64::INFINITY, |info| {
+            (delta.transpose() * info * delta)[(0, 0)]
+        });
     let rotation_mrad = omega.length() * 1e3;
     let center_mm = (pb.center_in_world() - pa.center_in_world()).length() * 1e3;
     let bumped = significance > 100.0 && (rotation_mrad > 0.1 || center_mm > 0.5);
@@ -416,28 +422,30 @@ pub(crate) fn camera_statistics(
     let d = centred_markers(spec);
     let sigma = config.expected_sigma_px.max(1e-6);
     let (mut all2, mut alln) = (0.0, 0usize);
-    for c in 0..cameras.len() {
+    for (c, camera) in cameras.iter().enumerate() {
         if !active.get(c).copied().unwrap_or(false) {
             continue;
         }
         let cam_obs: Vec<WandObservation> = obs
             .iter()
             .copied()
-            .filter(|o| o.camera as usize == c && wand.get(o.frame as usize).copied().flatten().is_some())
+            .filter(|o| {
+                o.camera as usize == c && wand.get(o.frame as usize).copied().flatten().is_some()
+            })
             .collect();
         let Some(rep) = report.cameras.get_mut(c) else {
             continue;
         };
         let split = cam_obs.len() / 2;
         let (mut s2, mut n) = ([0.0; 2], [0usize; 2]);
-        let [w, h] = cameras[c].image_size_px;
+        let [w, h] = camera.image_size_px;
         let mut grid = [false; 48];
         for (i, o) in cam_obs.iter().enumerate() {
             let Some(pose) = wand.get(o.frame as usize).copied().flatten() else {
                 continue;
             };
             let half = usize::from(i >= split);
-            if let Some(res) = bundle::observation_residuals(&cameras[c], &d, o, points_px, &pose) {
+            if let Some(res) = bundle::observation_residuals(camera, &d, o, points_px, &pose) {
                 for r in res {
                     s2[half] += r.length_squared();
                     n[half] += 2;
@@ -617,10 +625,24 @@ pub fn compare_with_truth(report: &mut CalibrationReport, rig: &CameraRig, truth
         }
     }
     // Scale from the spread of camera centres about their means.
-    let me = pairs.iter().map(|(i, _)| centre(&rig.cameras[*i])).sum::<DVec3>() / n;
-    let mt = pairs.iter().map(|(_, j)| centre(&truth.cameras[*j])).sum::<DVec3>() / n;
-    let se: f64 = pairs.iter().map(|(i, _)| (centre(&rig.cameras[*i]) - me).length()).sum();
-    let st: f64 = pairs.iter().map(|(_, j)| (centre(&truth.cameras[*j]) - mt).length()).sum();
+    let me = pairs
+        .iter()
+        .map(|(i, _)| centre(&rig.cameras[*i]))
+        .sum::<DVec3>()
+        / n;
+    let mt = pairs
+        .iter()
+        .map(|(_, j)| centre(&truth.cameras[*j]))
+        .sum::<DVec3>()
+        / n;
+    let se: f64 = pairs
+        .iter()
+        .map(|(i, _)| (centre(&rig.cameras[*i]) - me).length())
+        .sum();
+    let st: f64 = pairs
+        .iter()
+        .map(|(_, j)| (centre(&truth.cameras[*j]) - mt).length())
+        .sum();
     report.truth = Some(TruthComparison {
         alignment: "rigid",
         rotation_error_urad: (r2 / n).sqrt() * 1e6,

@@ -191,6 +191,12 @@ pub fn run(markers: &Path, skeleton_path: &Path, out: &Path, rate_hz: f64, threa
     } else {
         read_points_csv(markers)?
     };
+    if named.frames == 0 || named.names.is_empty() {
+        bail!(
+            "{}: no labelled markers (reconstruct with --mode labelled, or label the take first)",
+            markers.display()
+        );
+    }
     let rate = named.rate_hz.unwrap_or(rate_hz);
     if !(rate.is_finite() && rate > 0.0) {
         bail!("--rate-hz must be positive, got {rate}");
@@ -428,8 +434,7 @@ mod tests {
         for ch in anim_doc.channels() {
             let reader = ch.reader(|_| Some(&bin[..]));
             let node = ch.target().node().index();
-            let (t, r, _) = glam::Mat4::to_scale_rotation_translation(&local[node]);
-            let (mut t, mut r) = (t, r);
+            let (_, mut r, mut t) = local[node].to_scale_rotation_translation();
             match reader.read_outputs().expect("outputs") {
                 gltf::animation::util::ReadOutputs::Rotations(rs) => {
                     r = glam::Quat::from_array(rs.into_f32().nth(last).expect("frame"));

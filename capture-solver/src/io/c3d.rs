@@ -1009,7 +1009,10 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
                 let w = v(3);
                 // The fourth float holds the packed word as an integer value; a negative
                 // value is a missing sample whatever its integer part.
-                ([v(0), v(1), v(2)].map(f64::from), w as i32, w < 0.0)
+                // A value outside 16 bits carries no mask or residual (ezc3d reads it
+                // as mask 0, residual 0, and so do we).
+                let word = if w.abs() < 65536.0 { w as i32 } else { 0 };
+                ([v(0), v(1), v(2)].map(f64::from), word, w < 0.0)
             } else {
                 let v = |k: usize| {
                     let o = off + 2 * k;
@@ -1476,7 +1479,7 @@ pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
     out[1] = 0x50;
     put16(&mut out, 2, p.labels.len() as u16);
     put16(&mut out, 4, (a.channels * a.samples_per_frame) as u16);
-    let first = p.first_frame.clamp(1, 65535);
+    let first = p.first_frame.min(65535);
     let last = (u64::from(p.first_frame) + p.frames as u64)
         .saturating_sub(1)
         .min(65535) as u16;

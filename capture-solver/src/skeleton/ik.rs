@@ -82,6 +82,8 @@ pub struct IkConfig {
     pub step_tolerance: f64,
     /// Converged when the gradient is below this (max-norm).
     pub gradient_tolerance: f64,
+    /// Converged when an accepted step lowers the cost by less than this fraction.
+    pub cost_tolerance: f64,
     /// Fewest markers for a solve.
     pub min_markers: usize,
     /// Frames per independently solved chunk (the unit of parallelism; each chunk starts
@@ -102,6 +104,7 @@ impl Default for IkConfig {
             smoothness_weight: 0.0,
             step_tolerance: 1e-10,
             gradient_tolerance: 1e-14,
+            cost_tolerance: 1e-10,
             min_markers: 3,
             chunk_frames: 120,
             cold_restart_rms_m: 0.015,
@@ -118,6 +121,8 @@ pub enum Termination {
     StepTolerance,
     /// The gradient fell below the tolerance.
     GradientTolerance,
+    /// An accepted step lowered the cost by less than the tolerance.
+    CostTolerance,
     /// No step lowered the cost any more (at the numerical floor).
     NoImprovement,
     /// The iteration limit was reached.
@@ -361,15 +366,15 @@ impl<'a> Solver<'a> {
                         .zip(&trial)
                         .fold(0.0_f64, |a, (x, y)| a.max((x - y).abs()));
                     q.copy_from_slice(&trial);
-                    let small = new_cost >= cost * (1.0 - 1e-15);
+                    let small = new_cost >= cost * (1.0 - self.config.cost_tolerance);
                     cost = new_cost;
                     lambda = (lambda / 10.0).max(1e-12);
                     if moved < self.config.step_tolerance {
                         return (it + 1, Termination::StepTolerance, cost);
                     }
                     improved = true;
-                    if small && moved < 1e3 * self.config.step_tolerance {
-                        return (it + 1, Termination::StepTolerance, cost);
+                    if small {
+                        return (it + 1, Termination::CostTolerance, cost);
                     }
                     break;
                 }
@@ -560,40 +565,49 @@ fn canonicalise(skeleton: &Skeleton, q: &mut [f64]) {
     }
 }
 
-/// In-place Cholesky solve of `A x = b` (A symmetric positive definite, row-major n × n);
-/// `false` when A is not positive definite.
+/// In-place Cholesky solve of `A x = b` (A symmetric positive definite, row-major n × n,
+/// lower triangle used); `false` when A is not positive definite.
 fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize) -> bool {
+    if a.len() < n * n || b.len() < n {
+        return false;
+    }
+    // Reciprocal diagonal of L, kept aside so that the inner loops multiply.
+    let mut inv = [0.0_f64; 64];
+    let mut inv_heap = Vec::new();
+    let inv: &mut [f64] = if n <= 64 {
+        &mut inv[..n]
+    } else {
+        inv_heap.resize(n, 0.0);
+        &mut inv_heap
+    };
     for j in 0..n {
-        let mut d = a[j * n + j];
+        let (done, rest) = a.split_at_mut(j * n);
+        let row_j = &mut rest[..n];
         for k in 0..j {
-            d -= a[j * n + k] * a[j * n + k];
+            let row_k = &done[k * n..k * n + k];
+            let s: f64 = row_k.iter().zip(&row_j[..k]).map(|(x, y)| x * y).sum();
+            row_j[k] = (row_j[k] - s) * inv[k];
         }
+        let d = row_j[j] - row_j[..j].iter().map(|x| x * x).sum::<f64>();
         if !(d > 0.0 && d.is_finite()) {
             return false;
         }
-        let d = d.sqrt();
-        a[j * n + j] = d;
-        for i in j + 1..n {
-            let mut s = a[i * n + j];
-            for k in 0..j {
-                s -= a[i * n + k] * a[j * n + k];
-            }
-            a[i * n + j] = s / d;
-        }
+        row_j[j] = d.sqrt();
+        inv[j] = 1.0 / row_j[j];
     }
     for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= a[i * n + k] * b[k];
-        }
-        b[i] = s / a[i * n + i];
+        let row = &a[i * n..i * n + i];
+        let s: f64 = row.iter().zip(&b[..i]).map(|(x, y)| x * y).sum();
+        b[i] = (b[i] - s) * inv[i];
     }
+    // Lᵀ x = y by columns: once x_i is known, remove its share from the rows above.
     for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            s -= a[k * n + i] * b[k];
+        b[i] *= inv[i];
+        let xi = b[i];
+        let row = &a[i * n..i * n + i];
+        for (bk, l) in b[..i].iter_mut().zip(row) {
+            *bk -= l * xi;
         }
-        b[i] = s / a[i * n + i];
     }
     true
 }

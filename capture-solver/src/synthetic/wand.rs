@@ -156,7 +156,10 @@ impl WandSceneConfig {
             return bad("rate_hz", format!("must be positive, got {}", self.rate_hz));
         }
         if self.rig.cameras < 2 || self.rig.cameras > 256 {
-            return bad("rig.cameras", format!("must be 2..=256, got {}", self.rig.cameras));
+            return bad(
+                "rig.cameras",
+                format!("must be 2..=256, got {}", self.rig.cameras),
+            );
         }
         if !(self.centroid_sigma_px.is_finite() && self.centroid_sigma_px >= 0.0) {
             return bad("centroid_sigma_px", "must be ≥ 0".into());
@@ -174,7 +177,10 @@ impl WandSceneConfig {
         }
         for v in &self.visibility {
             if v.camera >= self.rig.cameras || !(0.0..=1.0).contains(&v.fraction) {
-                return bad("visibility", format!("camera {} fraction {}", v.camera, v.fraction));
+                return bad(
+                    "visibility",
+                    format!("camera {} fraction {}", v.camera, v.fraction),
+                );
             }
         }
         if let Some(b) = &self.bump {
@@ -391,7 +397,11 @@ pub fn generate_wand_for_rig(
     if rig.cameras.len() != config.rig.cameras {
         return Err(SynthError::Config {
             field: "rig.cameras",
-            what: format!("{} cameras configured, the rig has {}", config.rig.cameras, rig.cameras.len()),
+            what: format!(
+                "{} cameras configured, the rig has {}",
+                config.rig.cameras,
+                rig.cameras.len()
+            ),
         });
     }
     let spec = config.spec();
@@ -463,9 +473,15 @@ pub fn generate_wand_for_rig(
             let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
             rng.set_stream((1u64 << 33) + f as u64);
             let (start, dir) = if f < config.floor_frames / 2 {
-                (DVec3::new(0.3, 0.2, config.floor_height_m), DVec3::new(1.0, 0.3, 0.0))
+                (
+                    DVec3::new(0.3, 0.2, config.floor_height_m),
+                    DVec3::new(1.0, 0.3, 0.0),
+                )
             } else {
-                (DVec3::new(-0.4, -0.3, config.floor_height_m), DVec3::new(0.2, 1.0, 0.0))
+                (
+                    DVec3::new(-0.4, -0.3, config.floor_height_m),
+                    DVec3::new(0.2, 1.0, 0.0),
+                )
             };
             let dir = dir.normalize();
             let points: Vec<DVec3> = config
@@ -532,7 +548,10 @@ mod tests {
     #[test]
     fn same_config_same_takes_any_thread_count() {
         let a = generate_wand(&small()).expect("generates");
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .expect("pool");
         let b = pool.install(|| generate_wand(&small())).expect("generates");
         assert_eq!(a.wave, b.wave);
         assert_eq!(a.lframe, b.lframe);

@@ -12,9 +12,11 @@
 //!   `rigid_donors` markers, in order of least distance σ to `A`, each rigid with `A` and
 //!   with every donor before it (σ ≤ `rigid_max_std_m` for every pair of the set), measured
 //!   at the reference frame `r` (the frame next to the gap) and over the gap, and spread
-//!   off their principal line by at least `rigid_min_spread_m` (RMS). For each gap
-//!   frame `g`, the least-squares rigid motion `g_from_r` of the donors (Kabsch: minimises
-//!   `Σ |g_from_r · d_r − d_g|²`) carries `A(r)` to `A(g)`. With references on both sides
+//!   off their principal line by at least `rigid_min_spread_m` (RMS). `A`'s place in the
+//!   donors' configuration at `r` is averaged over up to `rigid_reference_frames` frames
+//!   on that side; for each gap frame `g` the least-squares rigid motion `g_from_r` of the
+//!   donors (Kabsch: minimises `Σ |g_from_r · d_r − d_g|²`) carries it to `A(g)`. With
+//!   references on both sides
 //!   the two estimates are blended linearly in time, so the fill meets both ends.
 //! * **Pattern** (gap ≤ `pattern_max_gap_secs`; bounded on both sides): the donor `D` of
 //!   least σ measured from the frame before to the frame after the gap;
@@ -43,12 +45,18 @@ pub struct FillConfig {
     pub pattern_max_gap_secs: f64,
     /// Longest gap filled by a spline, seconds.
     pub spline_max_gap_secs: f64,
-    /// Largest distance σ between a marker and a rigid-body donor, metres.
+    /// Largest distance σ between a marker and a rigid-body donor (and between donors),
+    /// metres. Markers on one segment vary by noise and skin motion only (σ ≲ 2 mm);
+    /// markers across a joint whose distances happen to vary little (a few mm) are not a
+    /// rigid body, and a fill from them drifts with the joint angle.
     pub rigid_max_std_m: f64,
     /// Most donors of a rigid-body fill (at least 3 are needed).
     pub rigid_donors: usize,
     /// Smallest RMS distance of the donors from their principal line, metres.
     pub rigid_min_spread_m: f64,
+    /// Frames on each side of a gap over which the marker's place among its donors is
+    /// averaged.
+    pub rigid_reference_frames: usize,
     /// Present samples used on each side of a spline fill.
     pub spline_context_frames: usize,
 }
@@ -60,9 +68,10 @@ impl Default for FillConfig {
             rigid_max_gap_secs: 1.0,
             pattern_max_gap_secs: 0.5,
             spline_max_gap_secs: 0.2,
-            rigid_max_std_m: 0.005,
+            rigid_max_std_m: 0.002,
             rigid_donors: 4,
             rigid_min_spread_m: 0.02,
+            rigid_reference_frames: 10,
             spline_context_frames: 4,
         }
     }
@@ -254,10 +263,33 @@ fn rigid_fill(
     if refs.iter().any(|&r| off_line_rms_m(&at(r)) < config.rigid_min_spread_m) {
         return None;
     }
+    // A's position in the donor configuration of the reference frame `r`, averaged over up
+    // to `rigid_reference_frames` frames on that side of the gap where A and every donor
+    // are measured (a rigid body keeps it constant; averaging cuts the reference noise).
+    let step_away = |r: usize, k: usize| -> Option<usize> {
+        if r < gap.first {
+            r.checked_sub(k)
+        } else {
+            Some(r + k).filter(|&f| f < take.frames)
+        }
+    };
     let estimates: Vec<(Vec<DVec3>, usize)> = refs
         .iter()
         .map(|&r| {
-            let (dr, ar) = (at(r), measured(take, a, r).unwrap_or_default());
+            let dr = at(r);
+            let mut sum = DVec3::ZERO;
+            let mut count = 0.0_f64;
+            for k in 0..config.rigid_reference_frames.max(1) {
+                let Some(f) = step_away(r, k) else { break };
+                let Some(af) = measured(take, a, f) else { break };
+                if donors.iter().any(|&j| measured(take, j, f).is_none()) {
+                    break;
+                }
+                let (rot, t) = kabsch(&at(f), &dr);
+                sum += rot * af + t;
+                count += 1.0;
+            }
+            let ar = sum / count.max(1.0);
             let est = (gap.first..gap.first + gap.len)
                 .map(|g| {
                     let (rot, t) = kabsch(&dr, &at(g));
