@@ -12,7 +12,7 @@ use capture_solver::track::label::{label, LabelConfig, LabelModel};
 use capture_solver::track::link::{link, LinkConfig};
 use capture_solver::track::metrics::{score, truth_by_distance};
 use capture_solver::track::perturb::{perturb, PerturbConfig};
-use capture_solver::track::take::{FillMethod, Gap};
+use capture_solver::track::take::{FillMethod, Gap, MarkerTake};
 
 fn reconstruct(scene: &Scene, mode: Mode) -> Vec<PointFrame> {
     let config = ReconstructConfig {
@@ -57,13 +57,26 @@ fn labels_default_scene_with_ghosts_and_gaps() {
     let frames = reconstruct(&scene, Mode::Unlabelled);
     let cloud = PointCloudTake::from_point_frames(&frames, cfg.rate_hz);
     let truth = truth_by_distance(&cloud, |f| scene.truth_at(f), 0.01);
-    let p = perturb(&cloud, &truth, scene.markers.len(), &PerturbConfig::default());
+    let p = perturb(
+        &cloud,
+        &truth,
+        scene.markers.len(),
+        &PerturbConfig::default(),
+    );
     let gapped: std::collections::BTreeSet<u32> = p.gaps.iter().map(|g| g.0).collect();
-    assert!(gapped.len() * 10 >= scene.markers.len() * 3, "{} gapped", gapped.len());
+    assert!(
+        gapped.len() * 10 >= scene.markers.len() * 3,
+        "{} gapped",
+        gapped.len()
+    );
     // Seed labels: the true classes of the first frame only.
     let mut cloud = p.cloud.clone();
     for i in 0..cloud.len() {
-        cloud.labels[i] = if i < cloud.frame(0).end { p.truth[i] } else { None };
+        cloud.labels[i] = if i < cloud.frame(0).end {
+            p.truth[i]
+        } else {
+            None
+        };
     }
     let model = trained_model(3.0);
     let (tracks, link_report) = link(&cloud, &LinkConfig::default()).expect("links");
@@ -82,7 +95,10 @@ fn labels_default_scene_with_ghosts_and_gaps() {
 /// Fill RMSE per method and gap length on the default scene: every marker, gaps cut one at
 /// a time into the truth-labelled reconstruction at seeded positions, compared with the
 /// true positions. Returns rows `(gap_secs, method, gaps filled, gaps offered, rmse_mm)`.
-fn fill_table(gap_secs: &[f64], positions_per_marker: usize) -> Vec<(f64, FillMethod, usize, usize, Option<f64>)> {
+fn fill_table(
+    gap_secs: &[f64],
+    positions_per_marker: usize,
+) -> Vec<(f64, FillMethod, usize, usize, Option<f64>)> {
     use rand::{Rng, SeedableRng};
     let cfg = SceneConfig::default();
     let scene = synthetic::generate(&cfg, None).expect("generates");
@@ -93,7 +109,11 @@ fn fill_table(gap_secs: &[f64], positions_per_marker: usize) -> Vec<(f64, FillMe
     let mut rows = Vec::new();
     for &secs in gap_secs {
         let len = (secs * cfg.rate_hz).round() as usize;
-        for method in [FillMethod::RigidBody, FillMethod::Pattern, FillMethod::Spline] {
+        for method in [
+            FillMethod::RigidBody,
+            FillMethod::Pattern,
+            FillMethod::Spline,
+        ] {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
             let (mut sum2, mut n, mut filled, mut offered) = (0.0, 0usize, 0usize, 0usize);
             for m in 0..take.markers() {
@@ -165,14 +185,32 @@ fn print_rigid_donors() {
     let cfg = SceneConfig::default();
     let scene = synthetic::generate(&cfg, None).expect("generates");
     let frames = reconstruct(&scene, Mode::Labelled);
-    let take = labelled_take(&frames, scene.info.labels.clone(), cfg.rate_hz);
+    let mut take = labelled_take(&frames, scene.info.labels.clone(), cfg.rate_hz);
+    if std::env::var("TRUTH").is_ok() {
+        for f in 0..take.frames {
+            for m in 0..take.markers() {
+                if take.position(m, f).is_some() {
+                    take.set(m, f, scene.truth_at(f)[m], take.provenance(m, f));
+                }
+            }
+        }
+    }
     let stats = LabelModel::train(&[&take]).expect("stats");
     for a in 0..take.markers() {
         let mut v: Vec<(f64, &str)> = (0..take.markers())
-            .filter_map(|j| stats.pair(a, j).map(|s| (s.std_m * 1e3, take.names[j].as_str())))
+            .filter_map(|j| {
+                stats
+                    .pair(a, j)
+                    .map(|s| (s.std_m * 1e3, take.names[j].as_str()))
+            })
             .collect();
         v.sort_by(|x, y| x.0.total_cmp(&y.0));
-        println!("{} joint {}: {:?}", take.names[a], scene.markers[a].joint, &v[..4]);
+        println!(
+            "{} joint {}: {:?}",
+            take.names[a],
+            scene.markers[a].joint,
+            &v[..4]
+        );
     }
     let config = FillConfig::default();
     let len = 60;
@@ -183,7 +221,13 @@ fn print_rigid_donors() {
             for f in first..first + len {
                 cut.clear(m, f);
             }
-            let gap = Gap { marker: m, first, len, bounded_before: true, bounded_after: true };
+            let gap = Gap {
+                marker: m,
+                first,
+                len,
+                bounded_before: true,
+                bounded_after: true,
+            };
             if let Some(points) = fill_gap(&cut, &stats, gap, FillMethod::RigidBody, &config) {
                 for (k, p) in points.iter().enumerate() {
                     s2 += p.distance_squared(scene.truth_at(first + k)[m]);
@@ -192,7 +236,248 @@ fn print_rigid_donors() {
             }
         }
         if n > 0 {
-            println!("{} rigid 0.5 s RMSE {:.2} mm", take.names[m], (s2 / n as f64).sqrt() * 1e3);
+            println!(
+                "{} rigid 0.5 s RMSE {:.2} mm",
+                take.names[m],
+                (s2 / n as f64).sqrt() * 1e3
+            );
+        }
+    }
+}
+
+const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
+
+fn c3d_files() -> Vec<std::path::PathBuf> {
+    let root = std::path::Path::new(SHARED).join("c3d-samples");
+    assert!(
+        root.is_dir(),
+        "shared data absent: {} (see the project brief)",
+        root.display()
+    );
+    let mut out = Vec::new();
+    let mut stack = vec![root];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("readable").flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("c3d")) {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// The markers of a real take: labelled points (not `*N`, not modelled angles, forces,
+/// moments or powers) present in at least half the frames of the first second. `None`
+/// when the file cannot be read, is shorter than 2 s or has fewer than 6 such markers.
+fn real_take(path: &std::path::Path) -> Option<MarkerTake> {
+    use capture_solver::io::c3d::{read_c3d, UpAxis};
+    let file = read_c3d(path).ok()?;
+    let up = UpAxis::from_parameters(&file.parameters).unwrap_or(UpAxis::Z);
+    let markers = file.markers(up).ok()?;
+    let all = capture_solver::cli::track::take_from_c3d(&markers).ok()?;
+    let rate = all.rate_hz;
+    if !(rate > 0.0) || (all.frames as f64) < 2.0 * rate {
+        return None;
+    }
+    let mut modelled: Vec<String> = Vec::new();
+    for g in [
+        "ANGLES",
+        "FORCES",
+        "MOMENTS",
+        "POWERS",
+        "SCALARS",
+        "REACTIONS",
+    ] {
+        modelled.extend(file.parameters.strings_multi("POINT", g));
+    }
+    let second = rate.round() as usize;
+    let keep: Vec<usize> = (0..all.markers())
+        .filter(|&m| {
+            let n = &all.names[m];
+            !n.is_empty()
+                && !n.starts_with('*')
+                && !modelled.iter().any(|x| x.trim() == n.trim())
+                && ["Angle", "Force", "Moment", "Power"]
+                    .iter()
+                    .all(|w| !n.contains(w))
+                && (0..second)
+                    .filter(|&f| all.position(m, f).is_some_and(|p| p != glam::DVec3::ZERO))
+                    .count()
+                    * 2
+                    >= second
+        })
+        .collect();
+    if keep.len() < 6 {
+        return None;
+    }
+    let mut t = MarkerTake::new(
+        keep.iter().map(|&m| all.names[m].clone()).collect(),
+        all.frames,
+        rate,
+    );
+    for (k, &m) in keep.iter().enumerate() {
+        for f in 0..all.frames {
+            // Some old writers store a missing sample as the origin.
+            if let Some(p) = all.position(m, f).filter(|p| *p != glam::DVec3::ZERO) {
+                t.set(k, f, p, all.provenance(m, f));
+            }
+        }
+    }
+    Some(t)
+}
+
+fn leading(t: &MarkerTake, frames: usize) -> MarkerTake {
+    let mut out = MarkerTake::new(t.names.clone(), frames.min(t.frames), t.rate_hz);
+    for m in 0..t.markers() {
+        for f in 0..out.frames {
+            if let Some(p) = t.position(m, f) {
+                out.set(m, f, p, t.provenance(m, f));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn relabels_real_takes_from_a_model_of_their_first_second() {
+    let mut pooled = (0usize, 0usize);
+    let mut rows = Vec::new();
+    for path in c3d_files() {
+        let Some(take) = real_take(&path) else {
+            continue;
+        };
+        let second = take.rate_hz.round() as usize;
+        let model = LabelModel::train(&[&leading(&take, second)]).expect("trains");
+        let cloud = PointCloudTake::from_marker_take(&take, second);
+        let truth: Vec<Option<u32>> = {
+            let all = PointCloudTake::from_marker_take(&take, take.frames);
+            all.labels
+        };
+        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+        let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+        // Scored over the samples whose labels were stripped.
+        let from = cloud.frame(second).start;
+        let mut after = PointCloudTake::new(cloud.rate_hz);
+        for f in second..cloud.frames() {
+            after.push_frame(
+                cloud
+                    .frame(f)
+                    .map(|i| (cloud.positions_m[i], cloud.provenance[i], None)),
+            );
+        }
+        let s = score(&after, &truth[from..], &out.point_labels[from..]);
+        pooled.0 += s.correct;
+        pooled.1 += s.samples;
+        let name = path
+            .strip_prefix(SHARED)
+            .unwrap_or(&path)
+            .display()
+            .to_string();
+        rows.push((name, take.markers(), take.frames, take.rate_hz, s));
+    }
+    println!("| file | markers | frames | rate (Hz) | accuracy | unlabelled | swaps |");
+    println!("|---|---|---|---|---|---|---|");
+    for (name, markers, frames, rate, s) in &rows {
+        println!(
+            "| {name} | {markers} | {frames} | {rate:.0} | {:.4} | {} | {} |",
+            s.accuracy.unwrap_or(0.0),
+            s.missed,
+            s.unresolved_swaps
+        );
+    }
+    let pooled_acc = pooled.0 as f64 / pooled.1.max(1) as f64;
+    let mut per_file: Vec<f64> = rows.iter().map(|r| r.4.accuracy.unwrap_or(0.0)).collect();
+    per_file.sort_by(f64::total_cmp);
+    let median = per_file[per_file.len() / 2];
+    println!(
+        "pooled accuracy {pooled_acc:.5} over {} samples, median per file {median:.4}, {} files",
+        pooled.1,
+        rows.len()
+    );
+    assert!(rows.len() >= 10, "only {} usable takes", rows.len());
+    // The typical take relabels almost perfectly; fast sports motion (golf, basketball)
+    // and takes with long occlusions are known to fall short, and the pooled figure
+    // guards against regressions on them.
+    assert!(median >= 0.99, "median per-file accuracy {median}");
+    assert!(pooled_acc >= 0.85, "pooled accuracy {pooled_acc}");
+}
+
+#[test]
+fn fill_rmse_per_method_on_real_takes() {
+    use rand::{Rng, SeedableRng};
+    let config = FillConfig::default();
+    let methods = [
+        FillMethod::RigidBody,
+        FillMethod::Pattern,
+        FillMethod::Spline,
+    ];
+    let gap_secs = [0.1, 0.25, 0.5];
+    // (sum of squares, samples, gaps filled, gaps offered) per gap length and method.
+    let mut acc = vec![[(0.0_f64, 0usize, 0usize, 0usize); 3]; gap_secs.len()];
+    let mut files = 0;
+    for path in c3d_files() {
+        let Some(take) = real_take(&path) else {
+            continue;
+        };
+        files += 1;
+        let stats = LabelModel::train(&[&take]).expect("stats");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for (gi, secs) in gap_secs.iter().enumerate() {
+            let len = ((secs * take.rate_hz).round() as usize).max(1);
+            if take.frames < len + 3 {
+                continue;
+            }
+            for m in 0..take.markers() {
+                for _ in 0..2 {
+                    let first = rng.gen_range(1..take.frames - len - 1);
+                    if (first - 1..=first + len).any(|f| !take.provenance(m, f).is_measured()) {
+                        continue;
+                    }
+                    let mut cut = take.clone();
+                    for f in first..first + len {
+                        cut.clear(m, f);
+                    }
+                    let gap = Gap {
+                        marker: m,
+                        first,
+                        len,
+                        bounded_before: true,
+                        bounded_after: true,
+                    };
+                    for (k, method) in methods.iter().enumerate() {
+                        let a = &mut acc[gi][k];
+                        a.3 += 1;
+                        if let Some(points) = fill_gap(&cut, &stats, gap, *method, &config) {
+                            a.2 += 1;
+                            for (i, p) in points.iter().enumerate() {
+                                a.0 += p.distance_squared(
+                                    take.position(m, first + i).expect("measured"),
+                                );
+                                a.1 += 1;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    println!("{files} real takes");
+    println!("| gap (s) | method | gaps filled / offered | RMSE (mm) |");
+    println!("|---|---|---|---|");
+    for (gi, secs) in gap_secs.iter().enumerate() {
+        for (k, method) in methods.iter().enumerate() {
+            let (s2, n, filled, offered) = acc[gi][k];
+            let rmse = (n > 0).then(|| (s2 / n as f64).sqrt() * 1e3);
+            println!(
+                "| {secs} | {} | {filled} / {offered} | {} |",
+                method.name(),
+                rmse.map_or("-".into(), |r| format!("{r:.2}"))
+            );
+            assert!(filled > 0, "{} filled no gap of {secs} s", method.name());
         }
     }
 }

@@ -385,10 +385,10 @@ def test_more_than_65535_frames_round_trip(solver: CaptureSolver, tmp_path: Path
     assert ours["frames"] == frames
     np.testing.assert_allclose(ours["positions"][:, 0, :], pos[:, 0, [2, 0, 1]], atol=1e-3)
     # ezc3d 1.7.2, seeing the header's saturated last frame (65535), reads frames up to the
-    # end of the file, so it also reads the zero padding of the last block as 16 missing
-    # frames (70016 in all); the first 70000 must agree with ours.
+    # end of the file, so it also reads the zero padding of the last block as 16 frames at
+    # the origin (70016 in all); the first 70000 must agree with ours.
     ez = read_ezc3d(c3d, tmp_path)
     assert isinstance(ez, dict), ez
     assert ez["frames"] >= frames
     np.testing.assert_allclose(ez["positions"][:frames], ours["positions"], atol=1e-9)
-    assert np.isnan(ez["positions"][frames:]).all()
+    np.testing.assert_array_equal(ez["positions"][frames:], 0.0)

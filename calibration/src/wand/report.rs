@@ -338,8 +338,8 @@ pub(crate) fn check_wave_geometry(report: &mut CalibrationReport, wand: &[Option
     if spread < 5.0 {
         report.fail(format!(
             "degenerate wave: the wand was never rotated (its directions stay within {spread:.1}° \
-             of one axis), so the scale is measured along one direction only and the rig is \
-             not determined"
+             of one axis): its length constrains the scale along that direction only, and \
+             refined intrinsics would be unconstrained; wave it through all orientations"
         ));
     }
     let mean = poses.iter().map(|p| p.center_m).sum::<DVec3>() / poses.len() as f64;
@@ -440,6 +440,7 @@ pub(crate) fn camera_statistics(
         let (mut s2, mut n) = ([0.0; 2], [0usize; 2]);
         let [w, h] = camera.image_size_px;
         let mut grid = [false; 48];
+        let mut behind = 0usize;
         for (i, o) in cam_obs.iter().enumerate() {
             let Some(pose) = wand.get(o.frame as usize).copied().flatten() else {
                 continue;
@@ -450,6 +451,8 @@ pub(crate) fn camera_statistics(
                     s2[half] += r.length_squared();
                     n[half] += 2;
                 }
+            } else {
+                behind += 1;
             }
             for k in 0..d.len() {
                 if let Some(p) = points_px.get(o.start as usize + k) {
@@ -475,6 +478,11 @@ pub(crate) fn camera_statistics(
             rep.warn(format!(
                 "few samples: the wand was used in {samples} frames (≥ {} advised)",
                 config.warn_samples
+            ));
+        }
+        if behind > 0 {
+            rep.fail(format!(
+                "implausible geometry: the wand lies behind the camera in {behind} of its samples"
             ));
         }
         if rep.coverage < config.min_coverage {

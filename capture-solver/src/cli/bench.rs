@@ -115,6 +115,22 @@ pub fn run(
             });
         }
     }
+    if only.is_none_or(|o| o == "track_label") && cameras_only.is_none_or(|c| c == 12) {
+        // Linking + labelling one take (12 cameras, 5 % ghosts, 30 % of markers gapped).
+        let (t1, markers, points) = super::track::bench_track_label(FRAMES, 1, repeats)?;
+        let (t2, _, _) = super::track::bench_track_label(FRAMES, 2, repeats)?;
+        let n = FRAMES as f64;
+        figures.push(StageFigure {
+            stage: "track_label",
+            cameras: 12,
+            markers,
+            frames: FRAMES,
+            us_per_frame_1_thread: t1 / n * 1e6,
+            us_per_frame_2_threads: t2 / n * 1e6,
+            speedup_1_to_2_threads: t1 / t2,
+            points_per_frame: points as f64 / n,
+        });
+    }
     if only.is_none_or(|o| o == "ik") && cameras_only.is_none() {
         let (t1, markers, _) = super::solve::bench_ik(FRAMES, 1, repeats)?;
         let (t2, _, _) = super::solve::bench_ik(FRAMES, 2, repeats)?;

@@ -722,4 +722,75 @@ mod tests {
         eprintln!("self-calibrated rig: RMS {rmse} mm, CRLB of the true rig {crlb} mm");
         assert!(rmse <= 1.4 * crlb, "RMS {rmse} mm vs CRLB {crlb} mm");
     }
+
+    #[test]
+    fn cameras_that_never_see_the_wand_together_are_chained() {
+        let (scene, cal) = run(&WandSceneConfig {
+            sector_half_angle_deg: Some(70.0),
+            ..WandSceneConfig::default()
+        });
+        // Opposite cameras share no frame.
+        let shared = scene
+            .wave
+            .iter()
+            .filter(|f| f.camera(0).len() >= 3 && f.camera(6).len() >= 3)
+            .count();
+        assert_eq!(shared, 0);
+        let r = &cal.report;
+        assert_ne!(r.verdict, Verdict::Failed, "{:?}", r.reasons);
+        let t = r.truth.as_ref().expect("truth");
+        eprintln!("sector visibility: {t:?}");
+        assert!(
+            t.rotation_error_urad <= 100.0 && t.center_error_mm <= 0.5,
+            "{t:?}"
+        );
+    }
+
+    #[test]
+    fn cli_writes_rig_and_report_and_names_bad_files() {
+        let dir = std::env::temp_dir().join(format!("calib-cli-{}", std::process::id()));
+        let scene = generate_wand(&WandSceneConfig {
+            frames: 300,
+            ..WandSceneConfig::default()
+        })
+        .expect("generates");
+        write_wand_scene(&dir, &scene).expect("writes");
+        let args = |spec: &str| CalibrateArgs {
+            wand: dir.join("wand.cst"),
+            wand_spec: dir.join(spec),
+            intrinsics: dir.join("intrinsics.json"),
+            lframe: Some(dir.join("lframe.cst")),
+            floor: None,
+            truth: Some(dir.join("rig.json")),
+            refine_intrinsics: false,
+            refine_distortion: false,
+            sigma_px: 0.2,
+            out: dir.join("out").join("rig.json"),
+            report: None,
+        };
+        super::run(&args("wand.json")).expect("calibrates");
+        let rig =
+            CameraRig::from_json(&std::fs::read_to_string(dir.join("out/rig.json")).expect("rig"))
+                .expect("valid rig");
+        assert_eq!(rig.cameras.len(), 12);
+        let report: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("out/calibration-report.json")).expect("report"),
+        )
+        .expect("json");
+        assert_eq!(report["schema"], "capture-solver/calibration-report/v1");
+        assert!(
+            report["truth"]["rotation_error_urad"]
+                .as_f64()
+                .expect("truth")
+                < 100.0
+        );
+        std::fs::write(
+            dir.join("bad.json"),
+            "{\"schema\": \"capture-solver/wand/v1\", \"markers_m\": [0, 0.5]}",
+        )
+        .expect("writes");
+        let e = format!("{:#}", super::run(&args("bad.json")).expect_err("bad spec"));
+        assert!(e.contains("bad.json") && e.contains("markers_m"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -1,8 +1,8 @@
 //! The `capture-solver` command line: the only place with paths, `anyhow` and progress bars.
 
 mod bench;
-pub mod calibrate;
 mod c3d;
+pub mod calibrate;
 mod demo;
 pub mod solve;
 pub mod track;
@@ -74,6 +74,10 @@ enum Command {
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Calibrate the skeleton to the subject on the first N frames first (writes
+        /// skeleton_calibrated.json).
+        #[arg(long)]
+        calibrate_frames: Option<usize>,
     },
     /// Generates a synthetic capture (rig, centroids, ground truth) from a scene config.
     Synth {
@@ -210,7 +214,15 @@ pub fn run() -> Result<()> {
             out,
             rate_hz,
             threads,
-        } => solve::run(&markers, &skeleton, &out, rate_hz, threads),
+            calibrate_frames,
+        } => solve::run(
+            &markers,
+            &skeleton,
+            &out,
+            rate_hz,
+            threads,
+            calibrate_frames,
+        ),
         Command::Calibrate(args) => calibrate::run(&args),
         Command::SynthWand(args) => calibrate::synth_wand(&args),
         Command::Bench {

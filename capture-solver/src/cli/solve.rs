@@ -1,7 +1,9 @@
 //! `capture-solver solve`: fits a skeleton to a labelled marker take and writes
-//! `solved.bvh`, `solved.glb` and the per-frame report `ik_frames.csv`; the demo's IK stage;
-//! the IK benchmark figure.
+//! `solved.bvh`, `solved.glb`, the per-frame report `ik_frames.csv` (marker RMS and max in
+//! mm, worst marker, iterations, termination) and `solved_joints.csv` (world joint
+//! positions, metres, Z up); the demo's IK stage; the IK benchmark figure.
 
+use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
@@ -12,12 +14,14 @@ use crate::io::{self, report::Report, write_atomic, write_text_atomic};
 use crate::reconstruct::labelled::PointFrame;
 use crate::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
 use crate::skeleton::animation::{AnimJoint, Animation};
+use crate::skeleton::calibrate::{self, CalibrationConfig};
 use crate::skeleton::default::{self, BodySkeleton};
 use crate::skeleton::ik::{self, IkConfig, MarkerTake, SkeletonTake};
 use crate::skeleton::Skeleton;
 use crate::synthetic::{self, Motion, Scene};
 
 /// Labelled marker samples by name, as read from a file.
+#[derive(Debug)]
 struct NamedTake {
     rate_hz: Option<f64>,
     names: Vec<String>,
@@ -41,7 +45,13 @@ fn read_points_csv(path: &Path) -> Result<NamedTake> {
             .position(|h| h.trim() == name)
             .with_context(|| format!("{}: line 1: no column {name:?}", path.display()))
     };
-    let (cf, cl, cx, cy, cz) = (col("frame")?, col("label")?, col("x_m")?, col("y_m")?, col("z_m")?);
+    let (cf, cl, cx, cy, cz) = (
+        col("frame")?,
+        col("label")?,
+        col("x_m")?,
+        col("y_m")?,
+        col("z_m")?,
+    );
     let mut rows: Vec<(usize, String, DVec3)> = Vec::new();
     for (i, line) in lines.enumerate() {
         if line.trim().is_empty() {
@@ -64,13 +74,23 @@ fn read_points_csv(path: &Path) -> Result<NamedTake> {
                 .parse::<f64>()
                 .ok()
                 .filter(|v| v.is_finite())
-                .with_context(|| format!("{}: line {}: {what} {s:?} is not a finite number", path.display(), i + 2))
+                .with_context(|| {
+                    format!(
+                        "{}: line {}: {what} {s:?} is not a finite number",
+                        path.display(),
+                        i + 2
+                    )
+                })
         };
         let frame = get(cf, "frame")?
             .trim()
             .parse::<usize>()
             .with_context(|| format!("{}: line {}: bad frame number", path.display(), i + 2))?;
-        rows.push((frame, label.to_owned(), DVec3::new(num(cx, "x_m")?, num(cy, "y_m")?, num(cz, "z_m")?)));
+        rows.push((
+            frame,
+            label.to_owned(),
+            DVec3::new(num(cx, "x_m")?, num(cy, "y_m")?, num(cz, "z_m")?),
+        ));
     }
     let mut names: Vec<String> = rows.iter().map(|r| r.1.clone()).collect();
     names.sort();
@@ -112,7 +132,12 @@ fn read_trc(path: &Path) -> Result<NamedTake> {
 
 /// Maps a named take onto the skeleton's marker order. Names the skeleton lacks are an
 /// error (they are a different marker set); skeleton markers absent from the file are missing.
-fn to_marker_take(skeleton: &Skeleton, named: &NamedTake, rate_hz: f64, what: &str) -> Result<MarkerTake> {
+fn to_marker_take(
+    skeleton: &Skeleton,
+    named: &NamedTake,
+    rate_hz: f64,
+    what: &str,
+) -> Result<MarkerTake> {
     let unknown: Vec<&str> = named
         .names
         .iter()
@@ -123,7 +148,12 @@ fn to_marker_take(skeleton: &Skeleton, named: &NamedTake, rate_hz: f64, what: &s
         bail!(
             "{what}: markers not in the skeleton's marker set: {} (the skeleton has {})",
             unknown.join(", "),
-            skeleton.markers.iter().map(|m| m.name.as_str()).collect::<Vec<_>>().join(", ")
+            skeleton
+                .markers
+                .iter()
+                .map(|m| m.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
         );
     }
     let count = skeleton.markers.len();
@@ -144,13 +174,20 @@ fn to_marker_take(skeleton: &Skeleton, named: &NamedTake, rate_hz: f64, what: &s
     Ok(MarkerTake::measured(count, rate_hz, positions))
 }
 
-/// Writes `solved.bvh`, `solved.glb` and `ik_frames.csv` into `out`.
-pub fn write_outputs(out: &Path, skeleton: &Skeleton, solved: &SkeletonTake, rate_hz: f64) -> Result<()> {
+/// Writes `solved.bvh`, `solved.glb`, `ik_frames.csv` and `solved_joints.csv` into `out`.
+pub fn write_outputs(
+    out: &Path,
+    skeleton: &Skeleton,
+    solved: &SkeletonTake,
+    rate_hz: f64,
+) -> Result<()> {
     let anim = Animation::from_solution(skeleton, solved, rate_hz);
     let bvh = io::bvh_export::bvh_from_animation(&anim);
     write_text_atomic(&out.join("solved.bvh"), &io::bvh::write_bvh(&bvh))?;
     let glb = io::gltf::glb_from_animation(&anim, "solved")?;
-    write_atomic(&out.join("solved.glb"), |w| std::io::Write::write_all(w, &glb))?;
+    write_atomic(&out.join("solved.glb"), |w| {
+        std::io::Write::write_all(w, &glb)
+    })?;
     let mut csv = String::from(
         "frame,markers_used,rms_mm,max_mm,worst_marker,iterations,termination,final_cost,cold_start\n",
     );
@@ -164,8 +201,9 @@ pub fn write_outputs(out: &Path, skeleton: &Skeleton, solved: &SkeletonTake, rat
             .ok()
             .and_then(|v| v.as_str().map(str::to_owned))
             .unwrap_or_default();
-        csv.push_str(&format!(
-            "{},{},{},{},{worst},{},{term},{},{}\n",
+        let _ = writeln!(
+            csv,
+            "{},{},{},{},{worst},{},{term},{},{}",
             r.frame,
             r.markers_used,
             mm(r.rms_m),
@@ -173,15 +211,34 @@ pub fn write_outputs(out: &Path, skeleton: &Skeleton, solved: &SkeletonTake, rat
             r.iterations,
             r.final_cost,
             r.cold_start
-        ));
+        );
     }
     write_text_atomic(&out.join("ik_frames.csv"), &csv)?;
+    let mut joints = String::from("frame,joint,x_m,y_m,z_m\n");
+    for f in 0..anim.frame_count() {
+        for (j, w) in anim.world_from_joints(f).iter().enumerate() {
+            let name = anim.joints.get(j).map_or("", |x| x.name.as_str());
+            let _ = writeln!(
+                joints,
+                "{f},{name},{},{},{}",
+                w.translation.x, w.translation.y, w.translation.z
+            );
+        }
+    }
+    write_text_atomic(&out.join("solved_joints.csv"), &joints)?;
     Ok(())
 }
 
 /// `capture-solver solve`.
-pub fn run(markers: &Path, skeleton_path: &Path, out: &Path, rate_hz: f64, threads: Option<usize>) -> Result<()> {
-    let skeleton = Skeleton::from_json(&io::read_text(skeleton_path)?)
+pub fn run(
+    markers: &Path,
+    skeleton_path: &Path,
+    out: &Path,
+    rate_hz: f64,
+    threads: Option<usize>,
+    calibrate_frames: Option<usize>,
+) -> Result<()> {
+    let mut skeleton = Skeleton::from_json(&io::read_text(skeleton_path)?)
         .with_context(|| format!("{}", skeleton_path.display()))?;
     let is_trc = markers
         .extension()
@@ -203,6 +260,26 @@ pub fn run(markers: &Path, skeleton_path: &Path, out: &Path, rate_hz: f64, threa
     }
     let take = to_marker_take(&skeleton, &named, rate, &markers.display().to_string())?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if let Some(n) = calibrate_frames {
+        let n = n.min(take.frame_count()).max(1);
+        let first = MarkerTake::measured(
+            take.marker_count,
+            rate,
+            take.positions_m
+                .get(..n * take.marker_count)
+                .unwrap_or(&[])
+                .to_vec(),
+        );
+        let (calibrated, report) =
+            calibrate::calibrate(&skeleton, &first, &CalibrationConfig::default());
+        write_text_atomic(&out.join("skeleton_calibrated.json"), &calibrated.to_json())?;
+        println!(
+            "calibrated on {n} frames: {} markers placed, residual {} mm; wrote skeleton_calibrated.json",
+            report.markers_placed,
+            report.rms_m.map_or_else(|| "-".to_owned(), |r| format!("{:.3}", r * 1e3))
+        );
+        skeleton = calibrated;
+    }
     let bar = super::spinner("solving the skeleton");
     let t = Instant::now();
     let config = IkConfig::default();
@@ -251,7 +328,11 @@ pub fn animation_from_motion(motion: &Motion) -> Animation {
     for f in 0..motion.frame_count() {
         for j in &motion.joints {
             local_translations_m.push(match j.parent {
-                None => motion.root_translation_m.get(f).copied().unwrap_or_default(),
+                None => motion
+                    .root_translation_m
+                    .get(f)
+                    .copied()
+                    .unwrap_or_default(),
                 Some(_) => j.offset_m,
             });
         }
@@ -264,7 +345,12 @@ pub fn animation_from_motion(motion: &Motion) -> Animation {
     }
 }
 
-fn take_from_points(points: &[PointFrame], marker_count: usize, frames: usize, rate_hz: f64) -> MarkerTake {
+fn take_from_points(
+    points: &[PointFrame],
+    marker_count: usize,
+    frames: usize,
+    rate_hz: f64,
+) -> MarkerTake {
     let mut positions = vec![None; frames * marker_count];
     for p in points {
         let f = p.frame as usize;
@@ -304,7 +390,12 @@ pub fn demo_stage(out: &Path, scene: &Scene, report: &mut Report) -> Result<Stri
         },
     )
     .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let take = take_from_points(&points, skeleton.markers.len(), scene.frames.len(), scene.config.rate_hz);
+    let take = take_from_points(
+        &points,
+        skeleton.markers.len(),
+        scene.frames.len(),
+        scene.config.rate_hz,
+    );
     let t = Instant::now();
     let solved = ik::solve_take(skeleton, &take, &IkConfig::default());
     let secs = t.elapsed().as_secs_f64();
@@ -343,8 +434,15 @@ pub fn bench_ik(frames: usize, threads: usize, repeats: usize) -> Result<(f64, u
     for f in 0..motion.frame_count() {
         let w = motion.world_from_joints(f);
         for m in &markers {
-            let noise = DVec3::new(normal.sample(&mut rng), normal.sample(&mut rng), normal.sample(&mut rng));
-            positions.push(w.get(m.joint).map(|w| w.transform_point3(m.joint_from_marker_m) + noise));
+            let noise = DVec3::new(
+                normal.sample(&mut rng),
+                normal.sample(&mut rng),
+                normal.sample(&mut rng),
+            );
+            positions.push(
+                w.get(m.joint)
+                    .map(|w| w.transform_point3(m.joint_from_marker_m) + noise),
+            );
         }
     }
     let take = MarkerTake::measured(markers.len(), 120.0, positions);
@@ -372,6 +470,36 @@ mod tests {
     use crate::synthetic::body::procedural_walk;
 
     #[test]
+    fn marker_files_that_do_not_match_the_marker_set_are_clear_errors() {
+        let motion = procedural_walk(0.1, 60.0);
+        let markers = synthetic::markers::plug_in_gait(&motion).expect("places");
+        let body = scene_skeleton(&motion, &markers).expect("builds");
+        let dir = std::env::temp_dir().join(format!("skel-solve-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("points.csv");
+        std::fs::write(
+            &path,
+            "frame,label,x_m,y_m,z_m\n0,LASI,1,2,3\n0,HAT,1,2,3\n",
+        )
+        .expect("write");
+        let named = read_points_csv(&path).expect("parses");
+        let e = to_marker_take(&body.skeleton, &named, 120.0, "points.csv")
+            .expect_err("HAT is not in the set")
+            .to_string();
+        assert!(
+            e.contains("HAT") && e.contains("not in the skeleton"),
+            "{e}"
+        );
+        std::fs::write(&path, "frame,label,x_m,y_m,z_m\n0,LASI,1,nan,3\n").expect("write");
+        let e = read_points_csv(&path).expect_err("nan").to_string();
+        assert!(e.contains("line 2") && e.contains("y_m"), "{e}");
+        std::fs::write(&path, "frame,label,x_m,y_m\n").expect("write");
+        let e = read_points_csv(&path).expect_err("no z").to_string();
+        assert!(e.contains("z_m"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn ground_truth_bvh_round_trips_through_the_reader() {
         let motion = procedural_walk(1.0, 60.0);
         let anim = animation_from_motion(&motion);
@@ -386,6 +514,13 @@ mod tests {
                 assert!((x.translation - y.translation).length() < 1e-9);
                 assert!(x.matrix3.abs_diff_eq(y.matrix3, 1e-9));
             }
+        }
+    }
+
+    fn visit(n: &gltf::Node, parent: glam::Mat4, local: &[glam::Mat4], world: &mut [glam::Mat4]) {
+        world[n.index()] = parent * local[n.index()];
+        for c in n.children() {
+            visit(&c, world[n.index()], local, world);
         }
     }
 
@@ -421,14 +556,21 @@ mod tests {
         let bin = doc.blob.as_ref().expect("bin");
         assert_eq!(doc.animations().count(), 1);
         let segments = body.skeleton.segments.len();
-        let names: Vec<String> = doc.nodes().take(segments).map(|n| n.name().unwrap_or("").to_owned()).collect();
+        let names: Vec<String> = doc
+            .nodes()
+            .take(segments)
+            .map(|n| n.name().unwrap_or("").to_owned())
+            .collect();
         assert_eq!(names[0], "Hips");
         // Sample the animation at the last frame and compare world joint positions (Y up).
         let last = motion.frame_count() - 1;
         let mut local = vec![glam::Mat4::IDENTITY; doc.nodes().count()];
         for n in doc.nodes() {
             let (t, r, _) = n.transform().decomposed();
-            local[n.index()] = glam::Mat4::from_rotation_translation(glam::Quat::from_array(r), glam::Vec3::from_array(t));
+            local[n.index()] = glam::Mat4::from_rotation_translation(
+                glam::Quat::from_array(r),
+                glam::Vec3::from_array(t),
+            );
         }
         let anim_doc = doc.animations().next().expect("animation");
         for ch in anim_doc.channels() {
@@ -447,20 +589,18 @@ mod tests {
             local[node] = glam::Mat4::from_rotation_translation(r, t);
         }
         let mut world = vec![glam::Mat4::IDENTITY; local.len()];
-        fn visit(n: gltf::Node, parent: glam::Mat4, local: &[glam::Mat4], world: &mut [glam::Mat4]) {
-            world[n.index()] = parent * local[n.index()];
-            for c in n.children() {
-                visit(c, world[n.index()], local, world);
-            }
-        }
         for n in doc.default_scene().expect("scene").nodes() {
-            visit(n, glam::Mat4::IDENTITY, &local, &mut world);
+            visit(&n, glam::Mat4::IDENTITY, &local, &mut world);
         }
         let truth_world = motion.world_from_joints(last);
         for (s, &j) in body.body_joint.iter().enumerate() {
-            let ours = io::axes::vec_yup_from_zup(truth_world[j].translation.into());
+            let ours = io::axes::vec_yup_from_zup(truth_world[j].translation);
             let theirs = world[s].w_axis.truncate().as_dvec3();
-            assert!((ours - theirs).length() < 1e-5, "{}: {ours} vs {theirs}", names[s]);
+            assert!(
+                (ours - theirs).length() < 1e-5,
+                "{}: {ours} vs {theirs}",
+                names[s]
+            );
         }
     }
 }

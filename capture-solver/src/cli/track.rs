@@ -117,6 +117,8 @@ pub enum TrackCommand {
 }
 
 /// Largest gap per fill method.
+// The fields are the command-line flags `--*-max-gap-secs`; the shared postfix is the unit.
+#[allow(clippy::struct_field_names)]
 #[derive(Debug, Clone, clap::Args)]
 pub struct FillLimits {
     /// Longest gap filled by a rigid body, seconds.
@@ -345,7 +347,12 @@ fn anonymous_take(cloud: &PointCloudTake, tracks: &Trajectories, like: &MarkerTa
     for (k, tr) in tracks.trajectories.iter().enumerate() {
         for (i, &p) in tr.points.iter().enumerate() {
             let p = p as usize;
-            out.set(k, tr.first_frame + i, cloud.positions_m[p], cloud.provenance[p]);
+            out.set(
+                k,
+                tr.first_frame + i,
+                cloud.positions_m[p],
+                cloud.provenance[p],
+            );
         }
     }
     out
@@ -511,8 +518,7 @@ pub fn demo_stage(
     let (mut sum2, mut n) = (0.0, 0usize);
     for m in 0..take.markers() {
         for f in 0..take.frames {
-            if let (Provenance::Filled(_), Some(p)) = (take.provenance(m, f), take.position(m, f))
-            {
+            if let (Provenance::Filled(_), Some(p)) = (take.provenance(m, f), take.position(m, f)) {
                 if let Some(x) = scene.truth_at(f).get(m) {
                     sum2 += p.distance_squared(*x);
                     n += 1;
@@ -617,4 +623,108 @@ fn model_from_scene(scene: &Scene, cfg: &synthetic::SceneConfig) -> Result<Label
     .map_err(|e| anyhow::anyhow!("{e}"))?;
     let take = labelled_take(&pts, scene.info.labels.clone(), cfg.rate_hz);
     Ok(LabelModel::train(&[&take])?)
+}
+
+/// Times linking + labelling of a seeded synthetic take (`frames` frames, default scene
+/// with 5 % ghosts and 30 % of markers gapped, first frame seeded, model trained on a
+/// separate take) in a pool of `threads`; the best of `repeats` wall times, seconds, with
+/// the marker count and the number of points.
+pub fn bench_track_label(
+    frames: usize,
+    threads: usize,
+    repeats: usize,
+) -> Result<(f64, usize, usize)> {
+    let cfg = synthetic::SceneConfig {
+        duration_secs: frames as f64 / 120.0,
+        ..synthetic::SceneConfig::default()
+    };
+    let scene = synthetic::generate(&cfg, None)?;
+    let config = ReconstructConfig::default().with_sigma(cfg.noise.centroid_sigma_px);
+    let mut pts = Vec::with_capacity(scene.frames.len());
+    let mut it = scene.frames.iter();
+    crate::reconstruct::pipeline::reconstruct_stream(
+        &scene.rig,
+        &scene.info,
+        || Ok::<_, std::convert::Infallible>(it.next().cloned()),
+        &config,
+        |_, p| {
+            pts.push(p);
+            Ok(())
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let cloud = PointCloudTake::from_point_frames(&pts, cfg.rate_hz);
+    let truth = truth_by_distance(&cloud, |f| scene.truth_at(f), 0.01);
+    let mut p = crate::track::perturb::perturb(
+        &cloud,
+        &truth,
+        scene.markers.len(),
+        &crate::track::perturb::PerturbConfig::default(),
+    );
+    let first = p.cloud.frame(0).end;
+    for (i, l) in p.cloud.labels.iter_mut().enumerate() {
+        *l = if i < first {
+            p.truth.get(i).copied().flatten()
+        } else {
+            None
+        };
+    }
+    let model = training_model(&scene)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("building the thread pool")?;
+    let mut best = f64::INFINITY;
+    for _ in 0..repeats.max(1) {
+        let t = Instant::now();
+        pool.install(|| -> Result<()> {
+            let (tracks, _) = link(&p.cloud, &LinkConfig::default())?;
+            let out = label(&p.cloud, &tracks, &model, &LabelConfig::default())?;
+            std::hint::black_box(out);
+            Ok(())
+        })?;
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    Ok((best, scene.markers.len(), p.cloud.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DVec3;
+
+    #[test]
+    fn c3d_conversion_keeps_measured_filled_and_missing_apart() {
+        let mut t = MarkerTake::new(vec!["A".into(), "B".into()], 3, 100.0);
+        t.set(
+            0,
+            0,
+            DVec3::X,
+            Provenance::Measured {
+                cameras: 2,
+                camera_mask: 0b101,
+                residual_px: None,
+                residual_m: Some(0.0005),
+            },
+        );
+        t.set(0, 1, DVec3::Y, Provenance::Filled(FillMethod::RigidBody));
+        t.set(1, 2, DVec3::Z, Provenance::MEASURED_UNKNOWN);
+        let back = take_from_c3d(&c3d_from_take(&t)).expect("converts");
+        assert_eq!(back.position(0, 0), Some(DVec3::X));
+        assert_eq!(
+            back.provenance(0, 0),
+            Provenance::Measured {
+                cameras: 2,
+                camera_mask: 0b101,
+                residual_px: None,
+                residual_m: Some(0.0005),
+            }
+        );
+        assert_eq!(
+            back.provenance(0, 1),
+            Provenance::Filled(FillMethod::Imported)
+        );
+        assert_eq!(back.position(0, 2), None);
+        assert!(back.provenance(1, 2).is_measured());
+    }
 }

@@ -247,8 +247,8 @@ impl Parameter {
             _ => return vec![trim_label(bytes)],
         };
         if width == 0 {
-            let count: usize = self.dims.iter().skip(1).product();
-            return vec![String::new(); count];
+            // A zero-width string list holds no bytes whatever its count claims.
+            return Vec::new();
         }
         bytes.chunks(width).map(trim_label).collect()
     }
@@ -994,7 +994,10 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
     let mut analog_values = Vec::with_capacity(channels * analog_per_frame * frames);
     let mut non_finite = Vec::new();
     let p = r.processor;
-    for f in 0..frames {
+    // With nothing stored per frame there is nothing to read (and the TRIAL fields may
+    // claim billions of frames).
+    let frames_to_read = if frame_bytes == 0 { 0 } else { frames };
+    for f in 0..frames_to_read {
         let base = data_start + f * frame_bytes;
         let frame = data
             .get(base..base + frame_bytes)
@@ -1033,17 +1036,15 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
             if missing {
                 positions.push(None);
                 residuals.push(-1.0);
+            } else if xyz.iter().all(|c| c.is_finite()) {
+                positions.push(Some(DVec3::from_array(xyz)));
+                residuals.push(f64::from(w_word & 0xff) * scale_abs);
             } else {
-                if xyz.iter().all(|c| c.is_finite()) {
-                    positions.push(Some(DVec3::from_array(xyz)));
-                    residuals.push(f64::from(w_word & 0xff) * scale_abs);
-                } else {
-                    // NaN or infinite coordinates with a valid residual (model outputs in
-                    // some Vicon files): a missing sample, counted.
-                    positions.push(None);
-                    residuals.push(-1.0);
-                    non_finite.push(base + off);
-                }
+                // NaN or infinite coordinates with a valid residual (model outputs in some
+                // Vicon files): a missing sample, counted.
+                positions.push(None);
+                residuals.push(-1.0);
+                non_finite.push(base + off);
             }
         }
         let a0 = n_points * 4 * word;
@@ -1153,7 +1154,15 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
                 .map(|&d| d as usize)
                 .collect();
             q += 2 + ndims;
-            let count: usize = dims.iter().product();
+            let count = dims
+                .iter()
+                .try_fold(1usize, |a, &d| a.checked_mul(d))
+                .ok_or_else(|| {
+                    r.err(
+                        q - ndims,
+                        format!("parameter {name}: dimensions {dims:?} overflow"),
+                    )
+                })?;
             let size = match type_code {
                 -1 | 1 => 1,
                 2 => 2,
@@ -1165,7 +1174,10 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
                     ))
                 }
             };
-            let raw = r.bytes(q, count * size, &format!("parameter {name}: data"))?;
+            let n_bytes = count
+                .checked_mul(size)
+                .ok_or_else(|| r.err(q, format!("parameter {name}: {count} values overflow")))?;
+            let raw = r.bytes(q, n_bytes, &format!("parameter {name}: data"))?;
             let value = match type_code {
                 -1 => ParamValue::Char(raw.to_vec()),
                 1 => ParamValue::Byte(raw.to_vec()),
@@ -1180,7 +1192,7 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
                         .collect(),
                 ),
             };
-            q += count * size;
+            q += n_bytes;
             let dlen = r.u8(q, &format!("parameter {name}: description length"))? as usize;
             let description =
                 latin1(r.bytes(q + 1, dlen, &format!("parameter {name}: description"))?);
@@ -1514,7 +1526,12 @@ pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
     let n_points = p.labels.len();
     let per_frame = a.channels * a.samples_per_frame;
     out.reserve(p.frames * (n_points * 16 + per_frame * 4) + BLOCK);
-    for f in 0..p.frames {
+    let frames_to_write = if n_points + per_frame == 0 {
+        0
+    } else {
+        p.frames
+    };
+    for f in 0..frames_to_write {
         for pt in 0..n_points {
             let i = f * n_points + pt;
             if let Some(v) = p.positions[i] {
@@ -1635,4 +1652,473 @@ pub fn dump_json(file: &C3dFile) -> serde_json::Value {
         "analog_samples_per_frame": file.analog.samples_per_frame,
         "groups": groups,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn shared_samples() -> std::path::PathBuf {
+        let p = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../shared/data/c3d-samples"
+        ));
+        assert!(
+            p.is_dir(),
+            "shared data absent: expected the C3D samples at {}",
+            p.display()
+        );
+        p.to_path_buf()
+    }
+
+    /// A file with every feature: missing, filled and measured samples, analog data, an
+    /// unknown group with every parameter type, header events.
+    fn synthetic(frames: usize, points: usize, seed: u64) -> C3dFile {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let labels: Vec<String> = (0..points).map(|i| format!("M{i:03}")).collect();
+        let mut pts = PointData::new(labels, frames, 120.0);
+        pts.scale = 0.25;
+        for i in 0..frames * points {
+            match rng.gen_range(0..10) {
+                0 => pts.camera_masks[i] = rng.gen_range(0..128),
+                1 => {
+                    pts.positions[i] = Some(DVec3::new(1.5, -2.25, 1000.0));
+                    pts.residuals[i] = 0.0;
+                }
+                _ => {
+                    let c = |rng: &mut ChaCha8Rng| f64::from(rng.gen_range(-3000.0f32..3000.0));
+                    pts.positions[i] = Some(DVec3::new(c(&mut rng), c(&mut rng), c(&mut rng)));
+                    pts.residuals[i] = f64::from(rng.gen_range(1u8..=255)) * 0.25;
+                    pts.camera_masks[i] = rng.gen_range(0..128);
+                }
+            }
+        }
+        let mut f = C3dFile::new(pts);
+        f.analog = AnalogData {
+            channels: 3,
+            samples_per_frame: 2,
+            values: (0..frames * 6).map(|k| k as f32 * 0.5 - 7.0).collect(),
+        };
+        f.header.max_interpolation_gap = 7;
+        f.header.events = vec![HeaderEvent {
+            time_secs: 0.5,
+            display: true,
+            label: "HS".to_owned(),
+        }];
+        let vendor = f.parameters.group_mut("VENDOR_X");
+        vendor.description = "an unknown group".to_owned();
+        vendor.locked = true;
+        vendor.set(Parameter::string("NAME", "rig 7"));
+        vendor.set(Parameter::new(
+            "BYTES",
+            vec![3],
+            ParamValue::Byte(vec![1, 2, 255]),
+        ));
+        vendor.set(Parameter::new(
+            "MATRIX",
+            vec![2, 2],
+            ParamValue::Float(vec![1.0, -2.5, 3.25, 1e-7]),
+        ));
+        vendor.set(Parameter::new(
+            "INTS",
+            vec![4],
+            ParamValue::Int16(vec![-32768, -1, 0, 32767]),
+        ));
+        let mut locked = Parameter::int16("LOCKED", 5);
+        locked.locked = true;
+        locked.description = "locked parameter".to_owned();
+        vendor.params.push(locked);
+        f
+    }
+
+    /// `f` as the reader returns it: the derived parameters synced, bookkeeping fields set.
+    fn reread(f: &C3dFile) -> C3dFile {
+        let bytes = to_bytes(f).unwrap();
+        parse_c3d(&bytes, "test").unwrap()
+    }
+
+    fn assert_same_content(a: &C3dFile, b: &C3dFile) {
+        assert_eq!(a.points.labels, b.points.labels);
+        assert_eq!(a.points.descriptions, b.points.descriptions);
+        assert_eq!(a.points.frames, b.points.frames);
+        assert_eq!(a.points.first_frame, b.points.first_frame);
+        assert_eq!(a.points.rate_hz, b.points.rate_hz);
+        assert_eq!(a.points.scale, b.points.scale);
+        assert_eq!(a.points.positions, b.points.positions);
+        assert_eq!(a.points.residuals, b.points.residuals);
+        assert_eq!(a.points.camera_masks, b.points.camera_masks);
+        assert_eq!(a.analog, b.analog);
+        assert_eq!(a.header.events, b.header.events);
+        assert_eq!(
+            a.header.max_interpolation_gap,
+            b.header.max_interpolation_gap
+        );
+    }
+
+    #[test]
+    fn round_trip_keeps_every_sample_and_parameter() {
+        let f = synthetic(50, 7, 1);
+        let back = reread(&f);
+        assert_same_content(&f, &back);
+        let vendor = back.parameters.group("VENDOR_X").unwrap();
+        assert_eq!(vendor, f.parameters.group("VENDOR_X").unwrap());
+        // A second pass is byte-identical: the written parameters are a fixed point.
+        assert_eq!(to_bytes(&back).unwrap(), to_bytes(&reread(&back)).unwrap());
+        assert_eq!(reread(&back).parameters, back.parameters);
+    }
+
+    #[test]
+    fn round_trip_more_than_65535_frames() {
+        let frames = 70_000;
+        let f = synthetic(frames, 1, 2);
+        let bytes = to_bytes(&f).unwrap();
+        // header frame range saturates; TRIAL fields carry the rest
+        assert_eq!(u16::from_le_bytes([bytes[8], bytes[9]]), 65535);
+        let back = parse_c3d(&bytes, "long").unwrap();
+        assert_eq!(back.points.frames, frames);
+        assert_same_content(&f, &back);
+        let end = back.parameters.get("TRIAL", "ACTUAL_END_FIELD").unwrap();
+        assert_eq!(
+            end.value,
+            ParamValue::Int16(vec![(0x0001_1170 & 0xffff) as i16, 1])
+        );
+    }
+
+    #[test]
+    fn round_trip_more_than_255_labels() {
+        let f = synthetic(3, 600, 3);
+        let back = reread(&f);
+        assert_same_content(&f, &back);
+        let p = &back.parameters;
+        assert_eq!(p.get("POINT", "LABELS").unwrap().dims, vec![4, 255]);
+        assert_eq!(p.get("POINT", "LABELS2").unwrap().dims, vec![4, 255]);
+        assert_eq!(p.get("POINT", "LABELS3").unwrap().dims, vec![4, 90]);
+        assert!(p.get("POINT", "LABELS4").is_none());
+        // fewer labels later: the stale LABELS2/3 go
+        let mut g = back.clone();
+        g.set_markers(&g.markers(UpAxis::Z).unwrap().subset(10), UpAxis::Z)
+            .unwrap();
+        let h = reread(&g);
+        assert_eq!(h.points.labels.len(), 10);
+        assert!(h.parameters.get("POINT", "LABELS2").is_none());
+    }
+
+    impl C3dMarkers {
+        /// The first `n` markers.
+        fn subset(&self, n: usize) -> Self {
+            let mut m = Self::new(self.labels[..n].to_vec(), self.frames, self.rate_hz);
+            for f in 0..self.frames {
+                for k in 0..n {
+                    let i = self.index(f, k).unwrap();
+                    let j = m.index(f, k).unwrap();
+                    m.positions_m[j] = self.positions_m[i];
+                    m.kinds[j] = self.kinds[i];
+                }
+            }
+            m
+        }
+    }
+
+    #[test]
+    fn intel_dec_and_mips_files_read_the_same_points() {
+        let dir = shared_samples().join("sample_02");
+        for kind in ["int", "real"] {
+            let read = |p: &str| read_c3d(&dir.join(format!("{p}_{kind}.c3d"))).unwrap();
+            let (pc, dec, sgi) = (read("pc"), read("dec"), read("sgi"));
+            assert_eq!(pc.header.processor, Processor::Intel);
+            assert_eq!(dec.header.processor, Processor::Dec);
+            assert_eq!(sgi.header.processor, Processor::Mips);
+            for other in [&dec, &sgi] {
+                assert_eq!(other.points.labels, pc.points.labels);
+                if kind == "int" && other.header.processor == Processor::Dec {
+                    // dec_int.c3d differs from pc_int.c3d by one quantum in a few samples
+                    // (as stored; ezc3d reads the same): compare to one quantum
+                    let q = pc.points.scale;
+                    for (a, b) in other.points.positions.iter().zip(&pc.points.positions) {
+                        assert_eq!(a.is_some(), b.is_some());
+                        if let (Some(a), Some(b)) = (a, b) {
+                            assert!((*a - *b).abs().max_element() <= q * 1.000_001);
+                        }
+                    }
+                    // … and in a few residual words
+                    let same = other
+                        .points
+                        .camera_masks
+                        .iter()
+                        .zip(&pc.points.camera_masks)
+                        .filter(|(a, b)| a == b)
+                        .count();
+                    assert!(same * 100 >= pc.points.camera_masks.len() * 95, "{same}");
+                } else {
+                    assert_eq!(other.points.positions, pc.points.positions, "{kind}");
+                    assert_eq!(other.points.residuals, pc.points.residuals);
+                    assert_eq!(other.points.camera_masks, pc.points.camera_masks);
+                }
+                assert_eq!(other.analog, pc.analog);
+                // every parameter of every group, unknown FPLOC included
+                assert_eq!(other.parameters.groups.len(), pc.parameters.groups.len());
+                for g in &pc.parameters.groups {
+                    let og = other.parameters.group(&g.name).unwrap();
+                    for p in &g.params {
+                        // values and dimensions (the writers' descriptions differ)
+                        let q = og.param(&p.name).map(|q| (&q.dims, &q.value));
+                        assert_eq!(q, Some((&p.dims, &p.value)), "{}:{}", g.name, p.name);
+                    }
+                }
+            }
+        }
+        // integer and float files hold the same capture, to the integer quantisation
+        let int = read_c3d(&dir.join("pc_int.c3d")).unwrap();
+        let real = read_c3d(&dir.join("pc_real.c3d")).unwrap();
+        for (a, b) in int.points.positions.iter().zip(&real.points.positions) {
+            assert_eq!(a.is_some(), b.is_some());
+            if let (Some(a), Some(b)) = (a, b) {
+                assert!(
+                    (*a - *b).abs().max_element() <= int.points.scale,
+                    "{a} vs {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn dec_float_decodes_known_values() {
+        // VAX F 1.0: sign 0, exponent 129, fraction 0 → word 0x4080, low word 0
+        assert_eq!(decode_f32(Processor::Dec, [0x80, 0x40, 0, 0]), 1.0);
+        assert_eq!(decode_f32(Processor::Dec, [0x80, 0xc0, 0, 0]), -1.0);
+        assert_eq!(decode_f32(Processor::Dec, [0, 0, 0, 0]), 0.0);
+        assert_eq!(decode_f32(Processor::Mips, 2.5f32.to_be_bytes()), 2.5);
+    }
+
+    #[test]
+    fn unknown_groups_of_a_real_file_survive_a_round_trip() {
+        let f = read_c3d(&shared_samples().join("sample_02/dec_real.c3d")).unwrap();
+        assert!(f.parameters.group("FPLOC").is_some());
+        let back = reread(&f);
+        for g in &f.parameters.groups {
+            let bg = back.parameters.group(&g.name).unwrap();
+            assert_eq!((&bg.description, bg.locked), (&g.description, g.locked));
+            for p in &g.params {
+                let derived = g.name == "POINT" || (g.name == "ANALOG" && p.name == "RATE");
+                if !derived {
+                    assert_eq!(bg.param(&p.name), Some(p), "{}:{}", g.name, p.name);
+                }
+            }
+        }
+        assert_eq!(back.points.positions, f.points.positions);
+    }
+
+    #[test]
+    fn every_truncation_is_an_error_naming_a_byte_offset() {
+        let bytes = to_bytes(&synthetic(4, 3, 4)).unwrap();
+        let full = parse_c3d(&bytes, "full").unwrap();
+        let data_end = full.points.data_end;
+        for n in 0..data_end {
+            let msg = match parse_c3d(&bytes[..n], "cut") {
+                Err(e) => e.to_string(),
+                Ok(_) => panic!("a file cut to {n} of {data_end} bytes was accepted"),
+            };
+            assert!(msg.contains("byte "), "{msg}");
+        }
+    }
+
+    #[test]
+    fn random_mutations_never_panic() {
+        let base = to_bytes(&synthetic(6, 4, 5)).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let (mut ok, mut err) = (0, 0);
+        for _ in 0..3000 {
+            let mut b = base.clone();
+            for _ in 0..rng.gen_range(1..8) {
+                let i = if rng.gen_bool(0.7) {
+                    rng.gen_range(0..BLOCK * 3) // header and parameters
+                } else {
+                    rng.gen_range(0..b.len())
+                };
+                b[i] = rng.gen();
+            }
+            match parse_c3d(&b, "mutant") {
+                Ok(f) => {
+                    ok += 1;
+                    // whatever was read can be written (or is refused with an error)
+                    let _ = to_bytes(&f);
+                }
+                Err(e) => {
+                    err += 1;
+                    assert!(e.to_string().contains("byte "), "{e}");
+                }
+            }
+        }
+        assert!(ok > 0 && err > 0, "ok {ok}, err {err}");
+    }
+
+    fn param_record_offset(bytes: &[u8], name: &str) -> usize {
+        let needle = name.as_bytes();
+        bytes
+            .windows(needle.len())
+            .position(|w| w == needle)
+            .unwrap()
+    }
+
+    #[test]
+    fn corrupt_files_give_errors_with_offsets() {
+        let good = to_bytes(&synthetic(4, 3, 7)).unwrap();
+        let check = |b: &[u8], want: &str| {
+            let e = parse_c3d(b, "bad").unwrap_err().to_string();
+            assert!(e.contains(want) && e.contains("byte "), "{e}");
+        };
+        // wrong block counts: data start past the end of the file
+        let mut b = good.clone();
+        b[16..18].copy_from_slice(&200u16.to_le_bytes());
+        check(&b, "data section truncated");
+        // more frames than the data section holds
+        let mut b = good.clone();
+        b[8..10].copy_from_slice(&500u16.to_le_bytes());
+        check(&b, "data section truncated");
+        // parameter block pointer past the end
+        let mut b = good.clone();
+        b[0] = 250;
+        check(&b, "processor type");
+        // bad key and processor
+        let mut b = good.clone();
+        b[1] = 0x51;
+        check(&b, "header key");
+        let mut b = good.clone();
+        b[BLOCK + 3] = 90;
+        check(&b, "processor type 90");
+        // a parameter record pointing backwards
+        let mut b = good.clone();
+        let at = param_record_offset(&b, "VENDOR_X") + 8;
+        b[at..at + 2].copy_from_slice(&(-6i16).to_le_bytes());
+        check(&b, "points backwards");
+        // an unknown data type
+        let mut b = good.clone();
+        let at = param_record_offset(&b, "BYTES") + 5 + 2;
+        b[at] = 3;
+        check(&b, "data type 3");
+    }
+
+    #[test]
+    fn the_shared_bad_parameter_section_is_an_error_at_its_offset() {
+        let e = read_c3d(&shared_samples().join("sample_18/bad_parameter_section.c3d"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("byte 5782") && e.contains("points backwards"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn nan_coordinates_of_a_present_sample_read_as_missing_with_offset() {
+        let mut f = synthetic(2, 2, 8);
+        f.points.positions[1] = Some(DVec3::new(1.0, 2.0, 3.0));
+        f.points.residuals[1] = 1.0;
+        let mut b = to_bytes(&f).unwrap();
+        let start = (usize::from(b[16]) - 1) * BLOCK;
+        let at = start + 16; // point 1, x
+        b[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+        let g = parse_c3d(&b, "nan").unwrap();
+        assert_eq!(g.points.positions[1], None);
+        assert_eq!(g.points.residuals[1], -1.0);
+        assert_eq!(g.points.non_finite_offsets, vec![at]);
+        // and the writer refuses non-finite positions
+        f.points.positions[0] = Some(DVec3::new(f64::NAN, 0.0, 0.0));
+        assert!(to_bytes(&f)
+            .unwrap_err()
+            .to_string()
+            .contains("not a finite"));
+    }
+
+    #[test]
+    fn markers_are_metres_in_our_world_with_provenance() {
+        let mut pts = PointData::new(vec!["A".into(), "B".into()], 3, 100.0);
+        pts.units = "mm".into();
+        pts.positions[0] = Some(DVec3::new(1000.0, 2000.0, 3000.0));
+        pts.residuals[0] = 0.5;
+        pts.camera_masks[0] = 0b101;
+        pts.positions[1] = Some(DVec3::new(10.0, 0.0, 0.0));
+        pts.residuals[1] = 0.0;
+        let f = C3dFile::new(pts);
+        let m = f.markers(UpAxis::Z).unwrap();
+        assert_eq!(m.position(0, 0), Some(DVec3::new(1.0, 2.0, 3.0)));
+        assert_eq!(
+            m.kinds[0],
+            SampleKind::Measured {
+                residual_m: 0.0005,
+                camera_mask: 0b101
+            }
+        );
+        assert_eq!(m.kinds[1], SampleKind::Filled);
+        assert_eq!(m.kinds[2], SampleKind::Missing);
+        let y = f.markers(UpAxis::Y).unwrap();
+        assert_eq!(
+            y.position(0, 0),
+            Some(vec_zup_from_yup(DVec3::new(1.0, 2.0, 3.0)))
+        );
+        // back to C3D: filled stays residual 0 / mask 0; a measured sample keeps a
+        // non-zero residual even when it would round to 0
+        let mut m2 = m.clone();
+        m2.set(
+            2,
+            1,
+            DVec3::new(0.0, 0.0, 1.0),
+            SampleKind::Measured {
+                residual_m: 0.0,
+                camera_mask: 3,
+            },
+        );
+        let mut g = f.clone();
+        g.set_markers(&m2, UpAxis::Z).unwrap();
+        let back = reread(&g).markers(UpAxis::Z).unwrap();
+        // the residual unit (POINT:SCALE) is stored as a float
+        let SampleKind::Measured {
+            residual_m,
+            camera_mask,
+        } = back.kinds[0]
+        else {
+            panic!("{:?}", back.kinds[0]);
+        };
+        assert!((residual_m - 0.0005).abs() < 1e-10 && camera_mask == 0b101);
+        assert_eq!(back.kinds[1], SampleKind::Filled);
+        assert!(matches!(
+            back.kinds[5],
+            SampleKind::Measured { camera_mask: 3, .. }
+        ));
+        assert!((back.position(0, 0).unwrap() - DVec3::new(1.0, 2.0, 3.0)).length() < 1e-9);
+    }
+
+    #[test]
+    fn trc_conversion_goes_through_the_y_up_axes() {
+        let f = synthetic(5, 3, 9);
+        let m = f.markers(UpAxis::Z).unwrap();
+        let trc = m.to_trc();
+        assert_eq!(trc.marker_names, m.labels);
+        for i in 0..m.positions_m.len() {
+            assert_eq!(
+                trc.positions[i].map(vec_zup_from_yup),
+                m.positions_m[i].map(|p| { vec_zup_from_yup(vec_yup_from_zup(p)) })
+            );
+        }
+        let text = crate::io::trc::write_trc(&trc, crate::io::trc::TrcUnits::M);
+        let parsed = crate::io::trc::parse_trc(&text, "t.trc").unwrap();
+        let back = C3dMarkers::from_trc(&parsed);
+        for (a, b) in back.positions_m.iter().zip(&m.positions_m) {
+            match (a, b) {
+                (Some(a), Some(b)) => assert!((*a - *b).length() < 1e-12),
+                (None, None) => {}
+                _ => panic!("presence differs"),
+            }
+        }
+        let c3d = C3dFile::from_markers(&back, UpAxis::Z).unwrap();
+        let again = reread(&c3d).markers(UpAxis::Z).unwrap();
+        for (a, b) in again.positions_m.iter().zip(&back.positions_m) {
+            assert_eq!(a.is_some(), b.is_some());
+            if let (Some(a), Some(b)) = (a, b) {
+                assert!((*a - *b).length() < 1e-6, "{a} {b}");
+            }
+        }
+    }
 }

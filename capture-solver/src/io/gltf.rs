@@ -42,7 +42,7 @@ impl BinBuilder {
             name: None,
             target: None,
             extensions: None,
-            extras: Default::default(),
+            extras: json::Extras::default(),
         });
         root.push(json::Accessor {
             buffer_view: Some(view),
@@ -52,7 +52,7 @@ impl BinBuilder {
                 json::accessor::ComponentType::F32,
             )),
             extensions: None,
-            extras: Default::default(),
+            extras: json::Extras::default(),
             type_: Valid(type_),
             min: min_max.map(|(lo, _)| json::Value::from(vec![lo])),
             max: min_max.map(|(_, hi)| json::Value::from(vec![hi])),
@@ -81,10 +81,12 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
         .iter()
         .enumerate()
         .map(|(j, joint)| {
-            let (r, t) = first.get(j).map_or((glam::DQuat::IDENTITY, joint.offset_m), |l| {
-                let (_, r, t) = l.to_scale_rotation_translation();
-                (r, t)
-            });
+            let (r, t) = first
+                .get(j)
+                .map_or((glam::DQuat::IDENTITY, joint.offset_m), |l| {
+                    let (_, r, t) = l.to_scale_rotation_translation();
+                    (r, t)
+                });
             let r = axes::rot_yup_from_zup(r);
             json::Node {
                 name: Some(joint.name.clone()),
@@ -127,13 +129,15 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
         nodes: roots,
         name: Some(name.to_owned()),
         extensions: None,
-        extras: Default::default(),
+        extras: json::Extras::default(),
     });
     root.scene = Some(scene);
 
     let mut bin = BinBuilder { bytes: Vec::new() };
     if frames > 0 {
-        let times: Vec<f32> = (0..frames).map(|f| (f as f64 / anim.rate_hz) as f32).collect();
+        let times: Vec<f32> = (0..frames)
+            .map(|f| (f as f64 / anim.rate_hz) as f32)
+            .collect();
         let (t0, t1) = (
             times.first().copied().unwrap_or(0.0),
             times.last().copied().unwrap_or(0.0),
@@ -152,7 +156,10 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
             let mut prev: Option<glam::DQuat> = None;
             for f in 0..frames {
                 let mut q = axes::rot_yup_from_zup(
-                    anim.local_rotations.get(f * n + j).copied().unwrap_or_default(),
+                    anim.local_rotations
+                        .get(f * n + j)
+                        .copied()
+                        .unwrap_or_default(),
                 );
                 // Keep consecutive quaternions in one hemisphere so interpolation is short.
                 if prev.is_some_and(|p| p.dot(q) < 0.0) {
@@ -168,7 +175,7 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
                 interpolation: Valid(json::animation::Interpolation::Linear),
                 output,
                 extensions: None,
-                extras: Default::default(),
+                extras: json::Extras::default(),
             });
             channels.push(json::animation::Channel {
                 sampler,
@@ -176,10 +183,10 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
                     node: json::Index::new(j as u32),
                     path: Valid(json::animation::Property::Rotation),
                     extensions: None,
-                    extras: Default::default(),
+                    extras: json::Extras::default(),
                 },
                 extensions: None,
-                extras: Default::default(),
+                extras: json::Extras::default(),
             });
             if anim.translation_varies(j) {
                 let t: Vec<f32> = (0..frames)
@@ -199,7 +206,7 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
                     interpolation: Valid(json::animation::Interpolation::Linear),
                     output,
                     extensions: None,
-                    extras: Default::default(),
+                    extras: json::Extras::default(),
                 });
                 channels.push(json::animation::Channel {
                     sampler,
@@ -207,10 +214,10 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
                         node: json::Index::new(j as u32),
                         path: Valid(json::animation::Property::Translation),
                         extensions: None,
-                        extras: Default::default(),
+                        extras: json::Extras::default(),
                     },
                     extensions: None,
-                    extras: Default::default(),
+                    extras: json::Extras::default(),
                 });
             }
         }
@@ -219,14 +226,14 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
             channels,
             samplers,
             extensions: None,
-            extras: Default::default(),
+            extras: json::Extras::default(),
         });
         root.push(json::Buffer {
             byte_length: USize64::from(bin.bytes.len()),
             name: None,
             uri: None,
             extensions: None,
-            extras: Default::default(),
+            extras: json::Extras::default(),
         });
     }
     let text = json::serialize::to_string(&root).map_err(|e| IoError::Format {

@@ -1,7 +1,8 @@
 //! File formats and the only library code that touches paths.
 //!
 //! Formats: centroid takes ([`centroids`]), BVH ([`bvh`]), NumPy arrays ([`npy`]) for
-//! ground truth, `report.json` ([`report`]), reconstructed points ([`points`]).
+//! ground truth, `report.json` ([`report`]), reconstructed points ([`points`]), exports of
+//! an animated skeleton to BVH ([`bvh_export`]) and glTF binary ([`gltf`]).
 //! Every writer goes through [`write_atomic`]: the file is written under a temporary name
 //! beside the target and renamed, so a failed run never leaves a half-written output.
 //! Axis conversions between our Z-up world and Y-up formats live in [`axes`].

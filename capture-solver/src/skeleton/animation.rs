@@ -61,7 +61,12 @@ impl Animation {
     pub fn world_from_joints(&self, frame: usize) -> Vec<DAffine3> {
         let mut out: Vec<DAffine3> = Vec::with_capacity(self.joints.len());
         for (j, local) in self.locals(frame).into_iter().enumerate() {
-            let w = match self.joints.get(j).and_then(|x| x.parent).and_then(|p| out.get(p)) {
+            let w = match self
+                .joints
+                .get(j)
+                .and_then(|x| x.parent)
+                .and_then(|p| out.get(p))
+            {
                 Some(parent) => *parent * local,
                 None => local,
             };
@@ -101,7 +106,9 @@ impl Animation {
         for f in 0..take.frame_count() {
             let q = take.frame(f);
             for (i, s) in skeleton.segments.iter().enumerate() {
-                let local = s.joint.parent_from_child(skeleton.segment_coordinates(i, q));
+                let local = s
+                    .joint
+                    .parent_from_child(skeleton.segment_coordinates(i, q));
                 let (_, r, t) = local.to_scale_rotation_translation();
                 local_rotations.push(r.normalize());
                 local_translations_m.push(t);

@@ -22,7 +22,8 @@
 use glam::{DAffine3, DQuat, DVec3};
 
 use super::model::{
-    Joint, JointKind, Limit, MarkerSpec, SegmentSpec, SkeletonFile, MIN_SEGMENT_LENGTH_M, SKELETON_SCHEMA,
+    Joint, JointKind, Limit, MarkerSpec, SegmentSpec, SkeletonFile, MIN_SEGMENT_LENGTH_M,
+    SKELETON_SCHEMA,
 };
 use super::{Skeleton, SkeletonError};
 use crate::synthetic::body::Motion;
@@ -39,8 +40,19 @@ pub struct BodySkeleton {
 
 fn kind_for(name: &str) -> Option<&'static str> {
     const BALL: &[&str] = &[
-        "Chest", "Chest2", "Head", "LeftHip", "RightHip", "LeftKnee", "RightKnee", "LeftAnkle",
-        "RightAnkle", "LeftShoulder", "RightShoulder", "LeftElbow", "RightElbow",
+        "Chest",
+        "Chest2",
+        "Head",
+        "LeftHip",
+        "RightHip",
+        "LeftKnee",
+        "RightKnee",
+        "LeftAnkle",
+        "RightAnkle",
+        "LeftShoulder",
+        "RightShoulder",
+        "LeftElbow",
+        "RightElbow",
     ];
     if BALL.contains(&name) {
         Some("ball")
@@ -94,7 +106,9 @@ pub fn from_motion(motion: &Motion, markers: &[MarkerDef]) -> Result<BodySkeleto
             body_joint.push(j);
             segments.push(SegmentSpec {
                 name: joint.name.clone(),
-                parent: parent_seg.and_then(|s| segments.get(s)).map(|s| s.name.clone()),
+                parent: parent_seg
+                    .and_then(|s| segments.get(s))
+                    .map(|s| s.name.clone()),
                 joint: Joint {
                     limits: wrist_limits(kind.as_ref()),
                     kind: kind.unwrap_or(JointKind::Fixed),
@@ -108,17 +122,24 @@ pub fn from_motion(motion: &Motion, markers: &[MarkerDef]) -> Result<BodySkeleto
     }
     let mut marker_specs = Vec::with_capacity(markers.len());
     for m in markers {
-        let seg = owner.get(m.joint).copied().flatten().ok_or_else(|| SkeletonError::Body {
-            joint: m.name.clone(),
-            what: format!("marker on unknown body joint {}", m.joint),
-        })?;
-        let seg_joint = body_joint.get(seg).copied().unwrap_or(0);
-        let in_world = rest
+        let seg = owner
             .get(m.joint)
-            .map_or(m.joint_from_marker_m, |w| w.transform_point3(m.joint_from_marker_m));
+            .copied()
+            .flatten()
+            .ok_or_else(|| SkeletonError::Body {
+                joint: m.name.clone(),
+                what: format!("marker on unknown body joint {}", m.joint),
+            })?;
+        let seg_joint = body_joint.get(seg).copied().unwrap_or(0);
+        let in_world = rest.get(m.joint).map_or(m.joint_from_marker_m, |w| {
+            w.transform_point3(m.joint_from_marker_m)
+        });
         marker_specs.push(MarkerSpec {
             name: m.name.clone(),
-            segment: segments.get(seg).map(|s| s.name.clone()).unwrap_or_default(),
+            segment: segments
+                .get(seg)
+                .map(|s| s.name.clone())
+                .unwrap_or_default(),
             segment_from_marker_m: in_world - position(seg_joint),
             weight: 1.0,
         });
@@ -154,7 +175,12 @@ fn wrist_limits(kind: Option<&JointKind>) -> Vec<Limit> {
 /// A universal wrist whose axes are perpendicular to the hand's bone (wrist to fingers), the
 /// first one as close to the body's forward axis (+X) as
 /// that allows: the hand's twist about its own direction is what one marker cannot see.
-fn wrist_joint(motion: &Motion, markers: &[MarkerDef], wrist: usize, rest: &[DAffine3]) -> JointKind {
+fn wrist_joint(
+    motion: &Motion,
+    markers: &[MarkerDef],
+    wrist: usize,
+    rest: &[DAffine3],
+) -> JointKind {
     let at = |j: usize| rest.get(j).map_or(DVec3::ZERO, |w| w.translation);
     let is_hand = |j: usize| {
         let mut k = Some(j);
@@ -166,15 +192,16 @@ fn wrist_joint(motion: &Motion, markers: &[MarkerDef], wrist: usize, rest: &[DAf
         }
         false
     };
-    let (sum, count) = markers
-        .iter()
-        .filter(|m| is_hand(m.joint))
-        .fold((DVec3::ZERO, 0.0), |(s, c), m| {
-            let p = rest
-                .get(m.joint)
-                .map_or(DVec3::ZERO, |w| w.transform_point3(m.joint_from_marker_m));
-            (s + p, c + 1.0)
-        });
+    let (sum, count) =
+        markers
+            .iter()
+            .filter(|m| is_hand(m.joint))
+            .fold((DVec3::ZERO, 0.0), |(s, c), m| {
+                let p = rest
+                    .get(m.joint)
+                    .map_or(DVec3::ZERO, |w| w.transform_point3(m.joint_from_marker_m));
+                (s + p, c + 1.0)
+            });
     // The hand's bone: towards the farthest joint below the wrist (the fingers), else the
     // hand markers' centroid.
     let bone = (0..motion.joints.len())
@@ -207,7 +234,7 @@ pub fn truth_coordinates(body: &BodySkeleton, motion: &Motion, frame: usize) -> 
     let rot = |j: usize| {
         world
             .get(j)
-            .map_or(DQuat::IDENTITY, |w| DQuat::from_mat3(&w.matrix3.into()))
+            .map_or(DQuat::IDENTITY, |w| DQuat::from_mat3(&w.matrix3))
     };
     let mut q = Vec::with_capacity(body.skeleton.dof_count());
     for (s, seg) in body.skeleton.segments.iter().enumerate() {
@@ -218,7 +245,7 @@ pub fn truth_coordinates(body: &BodySkeleton, motion: &Motion, frame: usize) -> 
         };
         let mut c = seg.joint.kind.coordinates_from_rotation(local.normalize());
         if matches!(seg.joint.kind, JointKind::Free) {
-            let t = world.get(j).map_or(DVec3::ZERO, |w| w.translation.into()) - seg.joint.offset_m;
+            let t = world.get(j).map_or(DVec3::ZERO, |w| w.translation) - seg.joint.offset_m;
             c[0] = t.x;
             c[1] = t.y;
             c[2] = t.z;

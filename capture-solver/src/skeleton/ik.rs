@@ -44,7 +44,10 @@ pub struct MarkerTake {
 impl MarkerTake {
     /// Number of frames.
     pub fn frame_count(&self) -> usize {
-        self.positions_m.len().checked_div(self.marker_count).unwrap_or(0)
+        self.positions_m
+            .len()
+            .checked_div(self.marker_count)
+            .unwrap_or(0)
     }
 
     /// The samples of one frame (empty when out of range).
@@ -283,9 +286,11 @@ impl<'a> Solver<'a> {
         self.h.iter_mut().for_each(|x| *x = 0.0);
         self.g.iter_mut().for_each(|x| *x = 0.0);
         for (m, mk) in self.skeleton.markers.iter().enumerate() {
-            let (Some(Some((y, w))), Some(ws), Some(chain)) =
-                (obs.get(m), self.kin.world_from_segment.get(mk.segment), self.chains.get(m))
-            else {
+            let (Some(Some((y, w))), Some(ws), Some(chain)) = (
+                obs.get(m),
+                self.kin.world_from_segment.get(mk.segment),
+                self.chains.get(m),
+            ) else {
                 continue;
             };
             let p = ws.transform_point3(mk.segment_from_marker_m);
@@ -312,9 +317,9 @@ impl<'a> Solver<'a> {
         }
         let s = self.config.smoothness_weight;
         if let (Some(p), true) = (prior, s > 0.0) {
-            for k in 0..n {
+            for (k, (qk, pk)) in q.iter().zip(p).enumerate().take(n) {
                 self.h[k * n + k] += s;
-                self.g[k] += s * (q[k] - p.get(k).copied().unwrap_or(q[k]));
+                self.g[k] += s * (qk - pk);
             }
         }
     }
@@ -420,7 +425,8 @@ impl<'a> Solver<'a> {
                     if (depth == 0 && !own) || (depth == 1 && !below) {
                         continue;
                     }
-                    if let (Some(Some((y, w))), Some(ws)) = (obs.get(m), self.world.get(mk.segment)) {
+                    if let (Some(Some((y, w))), Some(ws)) = (obs.get(m), self.world.get(mk.segment))
+                    {
                         let x = seg0_from_world
                             .transform_point3(ws.transform_point3(mk.segment_from_marker_m));
                         pairs.push((x, *y, *w));
@@ -439,10 +445,10 @@ impl<'a> Solver<'a> {
                 };
                 // world_from_seg = T(offset + t) R; the fit gives world_from_seg0⁻¹-relative
                 // points, and seg0 is the parent frame moved by the offset only.
-                let parent_rot = DQuat::from_mat3(&world_from_parent.matrix3.into());
+                let parent_rot = DQuat::from_mat3(&world_from_parent.matrix3);
                 let local_rot = parent_rot.inverse() * rotation;
-                let local_t = world_from_parent.inverse().transform_point3(translation)
-                    - seg.joint.offset_m;
+                let local_t =
+                    world_from_parent.inverse().transform_point3(translation) - seg.joint.offset_m;
                 let mut c = seg.joint.kind.coordinates_from_rotation(local_rot);
                 if matches!(seg.joint.kind, JointKind::Free) {
                     // The points are in the segment frame, so the fit is world_from_segment.
@@ -453,8 +459,8 @@ impl<'a> Solver<'a> {
                 c
             } else {
                 // In the parent frame, so that a single marker gives the smallest local turn.
-                let center: DVec3 = world_from_seg0.translation.into();
-                let parent_from_world = DQuat::from_mat3(&world_from_parent.matrix3.into()).inverse();
+                let center: DVec3 = world_from_seg0.translation;
+                let parent_from_world = DQuat::from_mat3(&world_from_parent.matrix3).inverse();
                 let rel: Vec<(DVec3, DVec3, f64)> = pairs
                     .iter()
                     .map(|&(x, y, w)| (x, parent_from_world * (y - center), w))
@@ -494,7 +500,11 @@ impl<'a> Solver<'a> {
         let prior = if cold { None } else { start };
         let (mut iterations, mut termination, mut cost) = self.refine(&mut q, &obs, prior);
         let mut report = self.report(frame, &q, &obs, iterations, termination, cost, cold);
-        if !cold && report.rms_m.is_some_and(|r| r > self.config.cold_restart_rms_m) {
+        if !cold
+            && report
+                .rms_m
+                .is_some_and(|r| r > self.config.cold_restart_rms_m)
+        {
             let mut q2 = self.cold_start(positions, filled);
             let (it2, term2, cost2) = self.refine(&mut q2, &obs, None);
             let cost2_with_prior = cost2 + self.prior_cost(&q2, prior);
@@ -672,7 +682,11 @@ pub fn solve_take(skeleton: &Skeleton, take: &MarkerTake, config: &IkConfig) -> 
 }
 
 /// The serial path of [`solve_take`].
-pub fn solve_take_serial(skeleton: &Skeleton, take: &MarkerTake, config: &IkConfig) -> SkeletonTake {
+pub fn solve_take_serial(
+    skeleton: &Skeleton,
+    take: &MarkerTake,
+    config: &IkConfig,
+) -> SkeletonTake {
     let chunk = config.chunk_frames.max(1);
     let frames = take.frame_count();
     let parts = (0..frames)
@@ -748,8 +762,16 @@ pub fn coordinate_errors(skeleton: &Skeleton, a: &[f64], b: &[f64]) -> Vec<f64> 
         for k in 0..rot_start {
             out[s.dof_start + k] = qb[k] - qa[k];
         }
-        let ra = quat_from_rotvec(DVec3::new(qa[rot_start], qa[rot_start + 1], qa[rot_start + 2]));
-        let rb = quat_from_rotvec(DVec3::new(qb[rot_start], qb[rot_start + 1], qb[rot_start + 2]));
+        let ra = quat_from_rotvec(DVec3::new(
+            qa[rot_start],
+            qa[rot_start + 1],
+            qa[rot_start + 2],
+        ));
+        let rb = quat_from_rotvec(DVec3::new(
+            qb[rot_start],
+            qb[rot_start + 1],
+            qb[rot_start + 2],
+        ));
         let d = rotvec_from_quat(ra.inverse() * rb);
         out[s.dof_start + rot_start] = d.x;
         out[s.dof_start + rot_start + 1] = d.y;
@@ -768,7 +790,10 @@ pub fn joint_angle_errors(skeleton: &Skeleton, solved: &SkeletonTake, truth: &[f
         let Some(t) = truth.get(f * n..(f + 1) * n) else {
             break;
         };
-        for (k, e) in coordinate_errors(skeleton, t, solved.frame(f)).into_iter().enumerate() {
+        for (k, e) in coordinate_errors(skeleton, t, solved.frame(f))
+            .into_iter()
+            .enumerate()
+        {
             let Some(&(s, j)) = owners.get(k) else {
                 continue;
             };
@@ -816,7 +841,17 @@ mod tests {
         let (_, body, take, truth) = walk(4.0);
         let solved = solve_take(&body.skeleton, &take, &IkConfig::default());
         let (rmse, max) = joint_angle_errors(&body.skeleton, &solved, &truth);
-        assert!(max.to_degrees() < 0.01, "max joint-angle error {} deg (rms {})", max.to_degrees(), rmse.to_degrees());
+        eprintln!(
+            "noise-free: joint-angle max error {:.2e} deg, RMSE {:.2e} deg",
+            max.to_degrees(),
+            rmse.to_degrees()
+        );
+        assert!(
+            max.to_degrees() < 0.01,
+            "max joint-angle error {} deg (rms {})",
+            max.to_degrees(),
+            rmse.to_degrees()
+        );
         let (rms, _) = solved.marker_rms_max_m();
         assert!(rms.expect("markers") < 1e-6);
     }
@@ -829,7 +864,11 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
         let mut noise2 = 0.0;
         for p in take.positions_m.iter_mut().flatten() {
-            let n = DVec3::new(normal.sample(&mut rng), normal.sample(&mut rng), normal.sample(&mut rng));
+            let n = DVec3::new(
+                normal.sample(&mut rng),
+                normal.sample(&mut rng),
+                normal.sample(&mut rng),
+            );
             noise2 += n.length_squared();
             *p += n;
         }
@@ -845,8 +884,15 @@ mod tests {
             rms * 1e3,
             noise_rms * 1e3
         );
-        assert!(rmse.to_degrees() <= 1.0, "joint-angle RMSE {} deg", rmse.to_degrees());
-        assert!(rms <= 1.1 * noise_rms, "marker RMS {rms} vs noise {noise_rms}");
+        assert!(
+            rmse.to_degrees() <= 1.0,
+            "joint-angle RMSE {} deg",
+            rmse.to_degrees()
+        );
+        assert!(
+            rms <= 1.1 * noise_rms,
+            "marker RMS {rms} vs noise {noise_rms}"
+        );
     }
 
     #[test]
@@ -857,7 +903,10 @@ mod tests {
             ..IkConfig::default()
         };
         let a = solve_take(&body.skeleton, &take, &config);
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().expect("pool");
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .expect("pool");
         let b = pool.install(|| solve_take_serial(&body.skeleton, &take, &config));
         assert_eq!(a, b);
     }
@@ -896,9 +945,41 @@ mod tests {
     }
 
     #[test]
+    fn smoothness_term_pulls_towards_the_previous_frame() {
+        let (_, body, take, _) = walk(0.2);
+        let (p0, f0) = take.frame(0);
+        let (p1, f1) = take.frame(10);
+        let config = IkConfig::default();
+        let mut solver = Solver::new(&body.skeleton, &config);
+        let (q0, _) = solver.solve_frame(0, p0, f0, None);
+        let (free, _) = solver.solve_frame(10, p1, f1, Some(&q0));
+        let smooth_config = IkConfig {
+            smoothness_weight: 1.0,
+            ..IkConfig::default()
+        };
+        let mut smooth = Solver::new(&body.skeleton, &smooth_config);
+        let (held, _) = smooth.solve_frame(10, p1, f1, Some(&q0));
+        let dist = |a: &[f64]| {
+            coordinate_errors(&body.skeleton, &q0, a)
+                .iter()
+                .map(|x| x * x)
+                .sum::<f64>()
+        };
+        assert!(
+            dist(&held) < 0.5 * dist(&free),
+            "{} vs {}",
+            dist(&held),
+            dist(&free)
+        );
+    }
+
+    #[test]
     fn joint_limits_are_honoured() {
         let mut file = chain_file();
-        file.segments[3].joint.limits = vec![crate::skeleton::Limit { min: -0.1, max: 0.1 }];
+        file.segments[3].joint.limits = vec![crate::skeleton::Limit {
+            min: -0.1,
+            max: 0.1,
+        }];
         let sk = Skeleton::new(&file).expect("valid");
         let mut q = vec![0.0; sk.dof_count()];
         let hinge = sk.segments[sk.segment("c").expect("c")].dof_start;
@@ -928,8 +1009,13 @@ mod tests {
     }
 
     fn shared_data() -> std::path::PathBuf {
-        let dir = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"));
-        assert!(dir.is_dir(), "shared data absent: {} (see the project brief)", dir.display());
+        let dir =
+            std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"));
+        assert!(
+            dir.is_dir(),
+            "shared data absent: {} (see the project brief)",
+            dir.display()
+        );
         dir
     }
 
@@ -937,9 +1023,22 @@ mod tests {
     fn cold_start_on_every_cmu_frame_flips_no_limb() {
         let dir = shared_data().join("cmu-bvh");
         let limbs = [
-            "LeftHip", "RightHip", "LeftKnee", "RightKnee", "LeftAnkle", "RightAnkle",
-            "LeftShoulder", "RightShoulder", "LeftElbow", "RightElbow", "LeftWrist", "RightWrist",
-            "Chest", "Chest2", "Head", "Hips",
+            "LeftHip",
+            "RightHip",
+            "LeftKnee",
+            "RightKnee",
+            "LeftAnkle",
+            "RightAnkle",
+            "LeftShoulder",
+            "RightShoulder",
+            "LeftElbow",
+            "RightElbow",
+            "LeftWrist",
+            "RightWrist",
+            "Chest",
+            "Chest2",
+            "Head",
+            "Hips",
         ];
         for file in ["131_01.bvh", "131_02.bvh", "131_03.bvh"] {
             let bvh = crate::io::bvh::read_bvh(&dir.join(file)).expect("reads");
@@ -971,18 +1070,26 @@ mod tests {
                 for name in limbs {
                     let s = sk.segment(name).expect("segment");
                     let j = body.body_joint[s];
-                    let a = DQuat::from_mat3(&w[s].matrix3.into());
-                    let b = DQuat::from_mat3(&truth[j].matrix3.into());
+                    let a = DQuat::from_mat3(&w[s].matrix3);
+                    let b = DQuat::from_mat3(&truth[j].matrix3);
                     // A wrist's twist about the hand is not observed (one marker): compare
                     // where the hand points.
                     let angle = if name.ends_with("Wrist") {
-                        let fingers = sk.segments.iter().position(|x| x.parent == Some(s)).expect("hand");
+                        let fingers = sk
+                            .segments
+                            .iter()
+                            .position(|x| x.parent == Some(s))
+                            .expect("hand");
                         let bone = sk.segments[fingers].joint.offset_m;
                         (a * bone).angle_between(b * bone)
                     } else {
                         a.angle_between(b)
                     };
-                    let slot = if name.ends_with("Wrist") { &mut worst_hand } else { &mut worst };
+                    let slot = if name.ends_with("Wrist") {
+                        &mut worst_hand
+                    } else {
+                        &mut worst
+                    };
                     if angle > slot.0 {
                         *slot = (angle, name.to_owned(), f);
                     }

@@ -179,7 +179,10 @@ impl JointKind {
     /// Short name for the coordinate `k` (`rx`, `q0`, …).
     pub fn dof_name(&self, k: usize) -> &'static str {
         match self {
-            Self::Free => ["tx", "ty", "tz", "rx", "ry", "rz"].get(k).copied().unwrap_or("?"),
+            Self::Free => ["tx", "ty", "tz", "rx", "ry", "rz"]
+                .get(k)
+                .copied()
+                .unwrap_or("?"),
             Self::Ball => ["rx", "ry", "rz"].get(k).copied().unwrap_or("?"),
             Self::Universal { .. } => ["q0", "q1"].get(k).copied().unwrap_or("?"),
             Self::Hinge { .. } => "angle",
@@ -234,9 +237,10 @@ impl JointModel for Joint {
                 DQuat::from_axis_angle(axes[0], at(0)) * DQuat::from_axis_angle(axes[1], at(1)),
                 self.offset_m,
             ),
-            JointKind::Hinge { axis } => {
-                DAffine3::from_rotation_translation(DQuat::from_axis_angle(*axis, at(0)), self.offset_m)
-            }
+            JointKind::Hinge { axis } => DAffine3::from_rotation_translation(
+                DQuat::from_axis_angle(*axis, at(0)),
+                self.offset_m,
+            ),
             JointKind::Slider { axis } => DAffine3::from_translation(self.offset_m + *axis * at(0)),
             JointKind::Fixed => DAffine3::from_translation(self.offset_m),
         }
@@ -265,7 +269,11 @@ impl JointModel for Joint {
             JointKind::Universal { axes } => {
                 let q0 = q.first().copied().unwrap_or(0.0);
                 put(0, axes[0], DVec3::ZERO);
-                put(1, DQuat::from_axis_angle(axes[0], q0) * axes[1], DVec3::ZERO);
+                put(
+                    1,
+                    DQuat::from_axis_angle(axes[0], q0) * axes[1],
+                    DVec3::ZERO,
+                );
             }
             JointKind::Hinge { axis } => put(0, *axis, DVec3::ZERO),
             JointKind::Slider { axis } => put(0, DVec3::ZERO, *axis),
@@ -378,8 +386,7 @@ impl Skeleton {
             return Err(SkeletonError::Invalid {
                 item: "file".into(),
                 field: "schema".into(),
-                what:
-                format!("expected {SKELETON_SCHEMA:?}, got {:?}", file.schema),
+                what: format!("expected {SKELETON_SCHEMA:?}, got {:?}", file.schema),
             });
         }
         let n = file.segments.len();
@@ -480,7 +487,11 @@ impl Skeleton {
             }
             if let [a, b] = axes.as_slice() {
                 if a.cross(*b).length() < 1e-3 {
-                    return Err(bad(&s.name, "joint.axes", "the two axes are parallel".into()));
+                    return Err(bad(
+                        &s.name,
+                        "joint.axes",
+                        "the two axes are parallel".into(),
+                    ));
                 }
             }
             let dofs = j.kind.dof_count();
@@ -492,7 +503,7 @@ impl Skeleton {
                 ));
             }
             for (k, l) in j.limits.iter().enumerate() {
-                if !(l.min <= l.max) {
+                if l.min.is_nan() || l.max.is_nan() || l.min > l.max {
                     return Err(bad(
                         &s.name,
                         &format!("joint.limits[{k}]"),
@@ -577,7 +588,10 @@ impl Skeleton {
                 .iter()
                 .map(|s| SegmentSpec {
                     name: s.name.clone(),
-                    parent: s.parent.and_then(|p| self.segments.get(p)).map(|p| p.name.clone()),
+                    parent: s
+                        .parent
+                        .and_then(|p| self.segments.get(p))
+                        .map(|p| p.name.clone()),
                     joint: s.joint.clone(),
                     end_site_m: s.end_site_m,
                 })
@@ -587,7 +601,11 @@ impl Skeleton {
                 .iter()
                 .map(|m| MarkerSpec {
                     name: m.name.clone(),
-                    segment: self.segments.get(m.segment).map(|s| s.name.clone()).unwrap_or_default(),
+                    segment: self
+                        .segments
+                        .get(m.segment)
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
                     segment_from_marker_m: m.segment_from_marker_m,
                     weight: m.weight,
                 })
@@ -674,7 +692,9 @@ impl Skeleton {
             .map(|m| {
                 world_from_segment
                     .get(m.segment)
-                    .map_or(m.segment_from_marker_m, |w| w.transform_point3(m.segment_from_marker_m))
+                    .map_or(m.segment_from_marker_m, |w| {
+                        w.transform_point3(m.segment_from_marker_m)
+                    })
             })
             .collect()
     }
@@ -721,11 +741,11 @@ impl Kinematics {
             let rot = s
                 .parent
                 .and_then(|p| self.world_from_segment.get(p))
-                .map_or(DMat3::IDENTITY, |w| w.matrix3.into());
+                .map_or(DMat3::IDENTITY, |w| w.matrix3);
             let center = self
                 .world_from_segment
                 .get(i)
-                .map_or(DVec3::ZERO, |w| w.translation.into());
+                .map_or(DVec3::ZERO, |w| w.translation);
             for (k, t) in self.local.iter().enumerate() {
                 let omega = rot * t.omega;
                 // Re-express about the world origin: ω × (p − c) + v = ω × p + (v − ω × c).
@@ -743,16 +763,17 @@ pub(crate) mod tests {
     use super::*;
 
     pub(crate) fn chain_file() -> SkeletonFile {
-        let seg = |name: &str, parent: Option<&str>, kind: JointKind, offset: [f64; 3]| SegmentSpec {
-            name: name.into(),
-            parent: parent.map(Into::into),
-            joint: Joint {
-                kind,
-                offset_m: DVec3::from_array(offset),
-                limits: Vec::new(),
-            },
-            end_site_m: None,
-        };
+        let seg =
+            |name: &str, parent: Option<&str>, kind: JointKind, offset: [f64; 3]| SegmentSpec {
+                name: name.into(),
+                parent: parent.map(Into::into),
+                joint: Joint {
+                    kind,
+                    offset_m: DVec3::from_array(offset),
+                    limits: Vec::new(),
+                },
+                end_site_m: None,
+            };
         let mk = |name: &str, segment: &str, at: [f64; 3]| MarkerSpec {
             name: name.into(),
             segment: segment.into(),
@@ -773,8 +794,18 @@ pub(crate) mod tests {
                     },
                     [0.0, 0.0, -0.4],
                 ),
-                seg("c", Some("b"), JointKind::Hinge { axis: DVec3::X }, [0.0, 0.05, -0.3]),
-                seg("d", Some("c"), JointKind::Slider { axis: DVec3::Z }, [0.1, 0.0, 0.0]),
+                seg(
+                    "c",
+                    Some("b"),
+                    JointKind::Hinge { axis: DVec3::X },
+                    [0.0, 0.05, -0.3],
+                ),
+                seg(
+                    "d",
+                    Some("c"),
+                    JointKind::Slider { axis: DVec3::Z },
+                    [0.1, 0.0, 0.0],
+                ),
                 seg("e", Some("d"), JointKind::Fixed, [0.0, 0.1, 0.0]),
             ],
             markers: vec![
@@ -837,11 +868,19 @@ pub(crate) mod tests {
                 continue;
             }
             let q: Vec<f64> = (0..n).map(|k| 0.4 - 0.27 * k as f64).collect();
-            let rot = s.joint.parent_from_child(&q).to_scale_rotation_translation().1;
+            let rot = s
+                .joint
+                .parent_from_child(&q)
+                .to_scale_rotation_translation()
+                .1;
             let back = s.joint.kind.coordinates_from_rotation(rot);
             let start = if n == 6 { 3 } else { 0 };
             for k in start..n {
-                assert!((back[k] - q[k]).abs() < 1e-12, "{}: {back:?} vs {q:?}", s.name);
+                assert!(
+                    (back[k] - q[k]).abs() < 1e-12,
+                    "{}: {back:?} vs {q:?}",
+                    s.name
+                );
             }
         }
     }
@@ -855,7 +894,10 @@ pub(crate) mod tests {
     #[test]
     fn bad_skeletons_name_the_segment_and_field() {
         let e = error_of(|f| f.segments[2].parent = Some("nowhere".into()));
-        assert!(e.contains("segment b") && e.contains("parent") && e.contains("nowhere"), "{e}");
+        assert!(
+            e.contains("segment b") && e.contains("parent") && e.contains("nowhere"),
+            "{e}"
+        );
         let e = error_of(|f| {
             f.segments[1].parent = Some("c".into());
             f.segments[0].parent = None;
@@ -866,14 +908,22 @@ pub(crate) mod tests {
         let e = error_of(|f| f.segments[3].joint.offset_m = DVec3::ZERO);
         assert!(e.contains("segment c") && e.contains("zero-length"), "{e}");
         let e = error_of(|f| {
-            f.segments[3].joint.limits = vec![Limit { min: 1.0, max: -1.0 }];
+            f.segments[3].joint.limits = vec![Limit {
+                min: 1.0,
+                max: -1.0,
+            }];
         });
-        assert!(e.contains("segment c") && e.contains("limits[0]") && e.contains("min"), "{e}");
+        assert!(
+            e.contains("segment c") && e.contains("limits[0]") && e.contains("min"),
+            "{e}"
+        );
         let e = error_of(|f| f.segments[3].joint.kind = JointKind::Hinge { axis: DVec3::ZERO });
         assert!(e.contains("axis"), "{e}");
         let e = error_of(|f| f.schema = "other".into());
         assert!(e.contains("schema"), "{e}");
-        let e = Skeleton::from_json("{\"schema\": 3}").expect_err("bad json").to_string();
+        let e = Skeleton::from_json("{\"schema\": 3}")
+            .expect_err("bad json")
+            .to_string();
         assert!(e.contains("line 1"), "{e}");
     }
 

@@ -102,6 +102,10 @@ pub struct WandSceneConfig {
     pub visibility: Vec<CameraVisibility>,
     /// A camera bumped during the wave.
     pub bump: Option<Bump>,
+    /// Each camera sees the wand only while the wand's centre is within this azimuth of
+    /// the camera's own (about the box centre), degrees; with less than 90°, opposite
+    /// cameras never see the wand together.
+    pub sector_half_angle_deg: Option<f64>,
     /// Errors of the intrinsics handed to the calibration (`None`: the true ones).
     pub approximate_intrinsics: Option<IntrinsicsError>,
 }
@@ -131,6 +135,7 @@ impl Default for WandSceneConfig {
             floor_frames: 0,
             visibility: Vec::new(),
             bump: None,
+            sector_half_angle_deg: None,
             approximate_intrinsics: None,
         }
     }
@@ -416,6 +421,12 @@ pub fn generate_wand_for_rig(
     let m0 = config.wand_markers_m.first().copied().unwrap_or(0.0);
     let m_mean = config.wand_markers_m.iter().sum::<f64>() / k as f64;
     let n_cam = projectors.len();
+    let box_centre = DVec3::from_array(config.volume_center_m);
+    let azimuth = |p: DVec3| (p.y - box_centre.y).atan2(p.x - box_centre.x);
+    let camera_azimuth: Vec<f64> = projectors
+        .iter()
+        .map(|p| azimuth(p.center_in_world()))
+        .collect();
     let wave: Vec<CentroidFrame> = (0..config.frames)
         .into_par_iter()
         .map(|f| {
@@ -434,11 +445,17 @@ pub fn generate_wand_for_rig(
             let per_camera = (0..n_cam)
                 .map(|c| {
                     let draw = rng.gen::<f64>();
-                    let visible = config
-                        .visibility
-                        .iter()
-                        .find(|v| v.camera == c)
-                        .is_none_or(|v| draw < v.fraction);
+                    let in_sector = config.sector_half_angle_deg.is_none_or(|half| {
+                        let d =
+                            (azimuth(centre) - camera_azimuth[c]).rem_euclid(std::f64::consts::TAU);
+                        d.min(std::f64::consts::TAU - d) <= half.to_radians()
+                    });
+                    let visible = in_sector
+                        && config
+                            .visibility
+                            .iter()
+                            .find(|v| v.camera == c)
+                            .is_none_or(|v| draw < v.fraction);
                     sensor.blobs(&cams[c], &points, 0, visible, &mut rng)
                 })
                 .collect();

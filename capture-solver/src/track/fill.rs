@@ -10,7 +10,8 @@
 //!
 //! * **Rigid body** (gap ≤ `rigid_max_gap_secs`; bounded on at least one side): 3 to
 //!   `rigid_donors` markers, in order of least distance σ to `A`, each rigid with `A` and
-//!   with every donor before it (σ ≤ `rigid_max_std_m` for every pair of the set), measured
+//!   with every donor before it (σ ≤ `rigid_max_std_m` and ≤ `rigid_max_std_ratio` times
+//!   `A`'s least σ to any marker, for every pair of the set), measured
 //!   at the reference frame `r` (the frame next to the gap) and over the gap, and spread
 //!   off their principal line by at least `rigid_min_spread_m` (RMS). `A`'s place in the
 //!   donors' configuration at `r` is averaged over up to `rigid_reference_frames` frames
@@ -46,10 +47,13 @@ pub struct FillConfig {
     /// Longest gap filled by a spline, seconds.
     pub spline_max_gap_secs: f64,
     /// Largest distance σ between a marker and a rigid-body donor (and between donors),
-    /// metres. Markers on one segment vary by noise and skin motion only (σ ≲ 2 mm);
-    /// markers across a joint whose distances happen to vary little (a few mm) are not a
-    /// rigid body, and a fill from them drifts with the joint angle.
+    /// metres.
     pub rigid_max_std_m: f64,
+    /// Largest distance σ of a rigid-body donor as a multiple of the least σ of the marker
+    /// to any marker. That least σ is the noise and skin motion of the marker's own
+    /// segment; markers across a joint whose distance happens to vary little are still
+    /// well above it, and a fill from them drifts with the joint angle.
+    pub rigid_max_std_ratio: f64,
     /// Most donors of a rigid-body fill (at least 3 are needed).
     pub rigid_donors: usize,
     /// Smallest RMS distance of the donors from their principal line, metres.
@@ -64,11 +68,16 @@ pub struct FillConfig {
 impl Default for FillConfig {
     fn default() -> Self {
         Self {
-            methods: vec![FillMethod::RigidBody, FillMethod::Pattern, FillMethod::Spline],
+            methods: vec![
+                FillMethod::RigidBody,
+                FillMethod::Pattern,
+                FillMethod::Spline,
+            ],
             rigid_max_gap_secs: 1.0,
             pattern_max_gap_secs: 0.5,
             spline_max_gap_secs: 0.2,
-            rigid_max_std_m: 0.002,
+            rigid_max_std_m: 0.005,
+            rigid_max_std_ratio: 2.0,
             rigid_donors: 4,
             rigid_min_spread_m: 0.02,
             rigid_reference_frames: 10,
@@ -93,6 +102,7 @@ impl FillConfig {
             }
         }
         positive("rigid_max_std_m", self.rigid_max_std_m)?;
+        positive("rigid_max_std_ratio", self.rigid_max_std_ratio)?;
         positive("rigid_min_spread_m", self.rigid_min_spread_m)?;
         if self.rigid_donors < 3 {
             return Err(TrackError::Config {
@@ -234,16 +244,20 @@ fn rigid_fill(
     let frames_needed = || refs.iter().copied().chain(gap.first..gap.first + gap.len);
     // Donors must be rigid with `a` and with each other: small pairwise σ alone does not
     // make a segment (a joint-centre marker keeps its distance to two segments).
+    let by_std = donors_by_std(stats, a);
+    let bound = by_std.first().map_or(0.0, |d| {
+        (d.1 * config.rigid_max_std_ratio).min(config.rigid_max_std_m)
+    });
     let mut donors: Vec<usize> = Vec::new();
     let mut members = vec![a];
-    for (j, s) in donors_by_std(stats, a) {
-        if s > config.rigid_max_std_m || donors.len() >= config.rigid_donors {
+    for (j, s) in by_std {
+        if s > bound || donors.len() >= config.rigid_donors {
             break;
         }
         let rigid = members.iter().all(|&k| {
             stats
                 .pair(j, k)
-                .is_some_and(|p| p.count >= 3 && p.std_m <= config.rigid_max_std_m)
+                .is_some_and(|p| p.count >= 3 && p.std_m <= bound)
         });
         if rigid && frames_needed().all(|f| measured(take, j, f).is_some()) {
             donors.push(j);
@@ -260,7 +274,10 @@ fn rigid_fill(
             .collect()
     };
     // Nearly collinear donors leave the rotation about their line undetermined.
-    if refs.iter().any(|&r| off_line_rms_m(&at(r)) < config.rigid_min_spread_m) {
+    if refs
+        .iter()
+        .any(|&r| off_line_rms_m(&at(r)) < config.rigid_min_spread_m)
+    {
         return None;
     }
     // A's position in the donor configuration of the reference frame `r`, averaged over up
@@ -281,7 +298,9 @@ fn rigid_fill(
             let mut count = 0.0_f64;
             for k in 0..config.rigid_reference_frames.max(1) {
                 let Some(f) = step_away(r, k) else { break };
-                let Some(af) = measured(take, a, f) else { break };
+                let Some(af) = measured(take, a, f) else {
+                    break;
+                };
                 if donors.iter().any(|&j| measured(take, j, f).is_none()) {
                     break;
                 }
@@ -337,7 +356,8 @@ pub fn kabsch(a: &[DVec3], b: &[DVec3]) -> (DQuat, DVec3) {
     let mut h = Matrix3::<f64>::zeros();
     for (p, q) in a.iter().zip(b) {
         let (p, q) = (*p - ca, *q - cb);
-        h += nalgebra::Vector3::new(q.x, q.y, q.z) * nalgebra::Vector3::new(p.x, p.y, p.z).transpose();
+        h += nalgebra::Vector3::new(q.x, q.y, q.z)
+            * nalgebra::Vector3::new(p.x, p.y, p.z).transpose();
     }
     let svd = h.svd(true, true);
     let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
@@ -503,7 +523,10 @@ mod tests {
         let r = fill_gaps(&mut t, &FillConfig::default()).expect("fills");
         assert_eq!(r.gaps_filled[method_slot(FillMethod::RigidBody)], 1);
         for f in 50..100 {
-            assert_eq!(t.provenance(3, f), Provenance::Filled(FillMethod::RigidBody));
+            assert_eq!(
+                t.provenance(3, f),
+                Provenance::Filled(FillMethod::RigidBody)
+            );
             let e = t.position(3, f).expect("filled").distance(truth[f * 4 + 3]);
             assert!(e < 1e-9, "frame {f}: {e}");
         }
@@ -526,8 +549,18 @@ mod tests {
         let mut t = MarkerTake::new(names, 40, 100.0);
         for f in 0..40 {
             let x = f as f64 * 0.01;
-            t.set(0, f, DVec3::new(x, x * x, 0.0), Provenance::MEASURED_UNKNOWN);
-            t.set(1, f, DVec3::new(x, x * x, 0.1), Provenance::MEASURED_UNKNOWN);
+            t.set(
+                0,
+                f,
+                DVec3::new(x, x * x, 0.0),
+                Provenance::MEASURED_UNKNOWN,
+            );
+            t.set(
+                1,
+                f,
+                DVec3::new(x, x * x, 0.1),
+                Provenance::MEASURED_UNKNOWN,
+            );
         }
         for f in 10..15 {
             t.clear(0, f);
@@ -540,7 +573,10 @@ mod tests {
         fill_gaps(&mut s, &spline_only).expect("fills");
         for f in 10..15 {
             let x = f as f64 * 0.01;
-            let e = s.position(0, f).expect("filled").distance(DVec3::new(x, x * x, 0.0));
+            let e = s
+                .position(0, f)
+                .expect("filled")
+                .distance(DVec3::new(x, x * x, 0.0));
             assert!(e < 2e-5, "frame {f}: {e}");
         }
         let pattern_only = FillConfig {
@@ -550,7 +586,10 @@ mod tests {
         fill_gaps(&mut t, &pattern_only).expect("fills");
         for f in 10..15 {
             let x = f as f64 * 0.01;
-            let e = t.position(0, f).expect("filled").distance(DVec3::new(x, x * x, 0.0));
+            let e = t
+                .position(0, f)
+                .expect("filled")
+                .distance(DVec3::new(x, x * x, 0.0));
             assert!(e < 1e-12, "frame {f}: {e}");
             assert_eq!(t.provenance(0, f), Provenance::Filled(FillMethod::Pattern));
         }

@@ -102,7 +102,8 @@ impl Biquad {
         let (mut x1, mut x2, mut y1, mut y2) = (x0, x0, x0, x0);
         for v in x.iter_mut() {
             let xn = *v;
-            let y = self.b[0] * xn + self.b[1] * x1 + self.b[2] * x2 - self.a[0] * y1 - self.a[1] * y2;
+            let y =
+                self.b[0] * xn + self.b[1] * x1 + self.b[2] * x2 - self.a[0] * y1 - self.a[1] * y2;
             x2 = x1;
             x1 = xn;
             y2 = y1;
@@ -116,7 +117,12 @@ impl Biquad {
 pub const TWO_PASS_CORRECTION: f64 = 0.802_243_262_923_150_2;
 
 /// Zero-lag filters one run of samples (forward, then backward, odd-reflection padded).
-pub fn filtfilt(run: &[DVec3], cutoff_hz: f64, rate_hz: f64, pad_frames: usize) -> Result<Vec<DVec3>, TrackError> {
+pub fn filtfilt(
+    run: &[DVec3],
+    cutoff_hz: f64,
+    rate_hz: f64,
+    pad_frames: usize,
+) -> Result<Vec<DVec3>, TrackError> {
     let q = Biquad::zero_lag_lowpass(cutoff_hz, rate_hz)?;
     let n = run.len();
     if n == 0 {
@@ -154,7 +160,10 @@ pub fn runs(t: &[Option<DVec3>]) -> Vec<(usize, usize)> {
 }
 
 /// Low-pass filters every marker of `take` in place (see the module docs).
-pub fn butterworth(take: &mut MarkerTake, config: &FilterConfig) -> Result<FilterReport, TrackError> {
+pub fn butterworth(
+    take: &mut MarkerTake,
+    config: &FilterConfig,
+) -> Result<FilterReport, TrackError> {
     positive("cutoff_hz", config.cutoff_hz)?;
     // Fails early, naming the field, when the cut-off is beyond Nyquist.
     Biquad::zero_lag_lowpass(config.cutoff_hz, take.rate_hz)?;
@@ -201,13 +210,15 @@ pub fn detect_spikes(take: &MarkerTake, max_accel_m_s2: f64) -> Result<Vec<Spike
         let t = take.trajectory(m);
         for (s, e) in runs(t) {
             let acc: Vec<f64> = (s..e)
-                .map(|f| match (f.checked_sub(1).filter(|&p| p >= s), f + 1 < e) {
-                    (Some(p), true) => match (t[p], t[f], t[f + 1]) {
-                        (Some(a), Some(b), Some(c)) => (c - 2.0 * b + a).length() * fs2,
+                .map(
+                    |f| match (f.checked_sub(1).filter(|&p| p >= s), f + 1 < e) {
+                        (Some(p), true) => match (t[p], t[f], t[f + 1]) {
+                            (Some(a), Some(b), Some(c)) => (c - 2.0 * b + a).length() * fs2,
+                            _ => 0.0,
+                        },
                         _ => 0.0,
                     },
-                    _ => 0.0,
-                })
+                )
                 .collect();
             for (k, &a) in acc.iter().enumerate() {
                 let left = k.checked_sub(1).map_or(0.0, |j| acc[j]);
@@ -247,7 +258,10 @@ mod tests {
     fn cutoff_is_minus_3_db_at_any_rate() {
         for rate in [60.0, 100.0, 120.0, 500.0, 1000.0] {
             let g = gain_at(6.0, 6.0, rate);
-            assert!((g - std::f64::consts::FRAC_1_SQRT_2).abs() < 0.003, "rate {rate}: {g}");
+            assert!(
+                (g - std::f64::consts::FRAC_1_SQRT_2).abs() < 0.003,
+                "rate {rate}: {g}"
+            );
             assert!(gain_at(1.0, 6.0, rate) > 0.99, "rate {rate}: pass band");
             assert!(gain_at(25.0, 6.0, rate) < 0.07, "rate {rate}: stop band");
         }

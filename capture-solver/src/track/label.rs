@@ -22,9 +22,16 @@
 //!    repeat until no trajectory changes, since a label given in one pass is evidence for
 //!    the next (markers that reappear together after an occlusion);
 //! 3. swap check: every labelled trajectory is checked frame by frame against its partners;
-//!    from the first frame where the RMS residual exceeds `max_abs_z`, the rest of the
-//!    trajectory is cut off and labelled afresh (step 2), so a trajectory that switched
-//!    markers does not carry the wrong name on.
+//!    (with the given model's partners, never the adapted ones, so a swapped stretch that
+//!    was labelled cannot teach the check to accept it) at the first frame where the RMS
+//!    residual exceeds `max_abs_z` while the frame before
+//!    was within `accept_rms_z` (a swap is sudden; a model drifting from the motion is
+//!    gradual), the rest of the trajectory is cut off and labelled afresh (step 2), so a
+//!    trajectory that switched markers does not carry the wrong name on.
+//!
+//! With `adapt`, each pass first pools the model with the distance statistics of all that
+//! is labelled so far, so motion the training take did not show (a take whose first second
+//! is a standing pose) widens the statistics before new trajectories are judged.
 //!
 //! A trajectory that fits no free label stays unlabelled: ghosts are not forced onto a
 //! marker. Several subjects in one take are several marker sets with distinct names in one
@@ -83,8 +90,7 @@ impl LabelModel {
         for t in takes {
             if t.names != names {
                 return Err(TrackError::Mismatch {
-                    what: "takes used to train a labelling model must name the same markers"
-                        .into(),
+                    what: "takes used to train a labelling model must name the same markers".into(),
                 });
             }
             let mut present: Vec<(usize, DVec3)> = Vec::with_capacity(n);
@@ -120,6 +126,44 @@ impl LabelModel {
             names,
             pairs,
         })
+    }
+
+    /// The statistics of both models' samples pooled (same names required; `self`'s names
+    /// are kept when they differ and `other` is ignored).
+    pub fn merge(&self, other: &Self) -> Self {
+        if self.names != other.names || self.pairs.len() != other.pairs.len() {
+            return self.clone();
+        }
+        let pairs = self
+            .pairs
+            .iter()
+            .zip(&other.pairs)
+            .map(|(a, b)| {
+                let n = a.count + b.count;
+                if n == 0 {
+                    return PairStat::default();
+                }
+                let (na, nb) = (f64::from(a.count), f64::from(b.count));
+                let mean = (na * a.mean_m + nb * b.mean_m) / f64::from(n);
+                let m2 = a.std_m.powi(2) * (na - 1.0).max(0.0)
+                    + b.std_m.powi(2) * (nb - 1.0).max(0.0)
+                    + (a.mean_m - b.mean_m).powi(2) * na * nb / f64::from(n);
+                PairStat {
+                    count: n,
+                    mean_m: mean,
+                    std_m: if n > 1 {
+                        (m2 / f64::from(n - 1)).max(0.0).sqrt()
+                    } else {
+                        0.0
+                    },
+                }
+            })
+            .collect();
+        Self {
+            schema: self.schema.clone(),
+            names: self.names.clone(),
+            pairs,
+        }
     }
 
     /// Statistics of a pair (`None` for `i == j` or out of range).
@@ -168,7 +212,10 @@ impl LabelModel {
         })?;
         if m.schema != MODEL_SCHEMA {
             return Err(TrackError::Mismatch {
-                what: format!("labelling model schema {:?}, expected {MODEL_SCHEMA:?}", m.schema),
+                what: format!(
+                    "labelling model schema {:?}, expected {MODEL_SCHEMA:?}",
+                    m.schema
+                ),
             });
         }
         let n = m.names.len();
@@ -209,6 +256,9 @@ pub struct LabelConfig {
     pub max_passes: usize,
     /// Check labelled trajectories for swaps and relabel what follows one.
     pub fix_swaps: bool,
+    /// Before each pass, pool the model with the statistics of what is labelled so far
+    /// (the take teaches the model the motion its training did not show).
+    pub adapt: bool,
 }
 
 impl Default for LabelConfig {
@@ -224,6 +274,7 @@ impl Default for LabelConfig {
             frames_sampled: 12,
             max_passes: 4,
             fix_swaps: true,
+            adapt: true,
         }
     }
 }
@@ -280,7 +331,11 @@ pub struct Labelling {
 
 struct State<'a> {
     cloud: &'a PointCloudTake,
+    /// Partners used to score labels (adapted to the take when `adapt`).
     partners: Vec<Vec<(usize, f64, f64)>>,
+    /// Partners of the given model, for the swap check (never adapted, so a swapped
+    /// stretch that was labelled cannot teach the check to accept it).
+    prior: Vec<Vec<(usize, f64, f64)>>,
     /// Per label, the frame intervals `[first, end)` held, unsorted.
     held: Vec<Vec<(usize, usize)>>,
     /// Position of each label per frame, marker-major.
@@ -290,6 +345,28 @@ struct State<'a> {
 }
 
 impl State<'_> {
+    /// Re-derives the partners from `model` pooled with the labelled positions so far.
+    fn adapt(&mut self, model: &LabelModel) {
+        let n = model.names.len();
+        let mut take = MarkerTake::new(model.names.clone(), self.frames, self.cloud.rate_hz);
+        for l in 0..n {
+            for f in 0..self.frames {
+                if let Some(p) = self.pos(l, f) {
+                    take.set(l, f, p, super::take::Provenance::MEASURED_UNKNOWN);
+                }
+            }
+        }
+        if let Ok(seen) = LabelModel::train(&[&take]) {
+            let c = &self.config;
+            self.partners = model.merge(&seen).partners(
+                c.max_partners,
+                c.max_partner_std_m,
+                c.min_pair_count,
+                c.sigma_floor_m,
+            );
+        }
+    }
+
     fn free(&self, l: usize, first: usize, end: usize) -> bool {
         self.held
             .get(l)
@@ -348,21 +425,20 @@ impl State<'_> {
         (count > 0).then(|| ((sum / count as f64).sqrt(), count))
     }
 
-    /// Whether trajectory point `i` of `t` (labelled `l`) disagrees with its partners: at
-    /// least two residuals, and their RMS beyond `max_abs_z` (one wrong partner among
-    /// several does not reach it; a wrong point does).
-    fn inconsistent(&self, l: usize, t: &Trajectory, i: usize) -> bool {
-        let Some(partners) = self.partners.get(l) else {
-            return false;
-        };
+    /// Whether trajectory point `i` of `t` (labelled `l`) agrees with its partners: fewer
+    /// than two residuals, or their RMS within `accept_rms_z`.
+    fn consistent(&self, l: usize, t: &Trajectory, i: usize) -> bool {
+        self.rms_z(l, t, i)
+            .is_none_or(|z| z <= self.config.accept_rms_z)
+    }
+
+    fn rms_z(&self, l: usize, t: &Trajectory, i: usize) -> Option<f64> {
+        let partners = self.prior.get(l)?;
         let f = t.first_frame + i;
-        let Some(x) = t
+        let x = t
             .points
             .get(i)
-            .and_then(|&p| self.cloud.positions_m.get(p as usize))
-        else {
-            return false;
-        };
+            .and_then(|&p| self.cloud.positions_m.get(p as usize))?;
         let (mut sum, mut count) = (0.0, 0usize);
         for &(q, mean, sigma) in partners {
             if let Some(y) = self.pos(q, f) {
@@ -370,7 +446,15 @@ impl State<'_> {
                 sum += ((x.distance(y) - mean) / sigma).powi(2);
             }
         }
-        count >= 2 && sum / count as f64 > self.config.max_abs_z * self.config.max_abs_z
+        (count >= 2).then(|| (sum / count as f64).sqrt())
+    }
+
+    /// Whether trajectory point `i` of `t` (labelled `l`) disagrees with its partners: at
+    /// least two residuals, and their RMS beyond `max_abs_z` (one wrong partner among
+    /// several does not reach it; a wrong point does).
+    fn inconsistent(&self, l: usize, t: &Trajectory, i: usize) -> bool {
+        self.rms_z(l, t, i)
+            .is_some_and(|z| z > self.config.max_abs_z)
     }
 }
 
@@ -385,14 +469,16 @@ pub fn label(
     config.validate()?;
     let frames = cloud.frames();
     let n = model.names.len();
+    let prior = model.partners(
+        config.max_partners,
+        config.max_partner_std_m,
+        config.min_pair_count,
+        config.sigma_floor_m,
+    );
     let mut st = State {
         cloud,
-        partners: model.partners(
-            config.max_partners,
-            config.max_partner_std_m,
-            config.min_pair_count,
-            config.sigma_floor_m,
-        ),
+        partners: prior.clone(),
+        prior,
         held: vec![Vec::new(); n],
         at: vec![None; n * frames],
         frames,
@@ -429,6 +515,40 @@ pub fn label(
     for _ in 0..config.max_passes {
         report.passes += 1;
         let mut changed = false;
+        if config.fix_swaps {
+            let mut k = 0;
+            while k < trajs.len() {
+                if let Some(l) = labels[k] {
+                    let t = trajs[k].clone();
+                    // A swap is sudden: consistent in one frame, not in the next (a
+                    // model that drifts away from the motion is not a swap).
+                    if let Some(i) = (1..t.len())
+                        .find(|&i| st.inconsistent(l, &t, i) && st.consistent(l, &t, i - 1))
+                    {
+                        // Keep the consistent head; the rest is labelled afresh.
+                        st.unassign(l, &t);
+                        let head = Trajectory {
+                            first_frame: t.first_frame,
+                            points: t.points[..i].to_vec(),
+                        };
+                        let tail = Trajectory {
+                            first_frame: t.first_frame + i,
+                            points: t.points[i..].to_vec(),
+                        };
+                        st.assign(l, &head);
+                        trajs[k] = head;
+                        trajs.push(tail);
+                        labels.push(None);
+                        report.swaps_fixed += 1;
+                        changed = true;
+                    }
+                }
+                k += 1;
+            }
+        }
+        if config.adapt {
+            st.adapt(model);
+        }
         for k in 0..trajs.len() {
             if labels[k].is_some() {
                 continue;
@@ -454,33 +574,6 @@ pub fn label(
                 labels[k] = Some(l);
                 report.by_model += 1;
                 changed = true;
-            }
-        }
-        if config.fix_swaps {
-            let mut k = 0;
-            while k < trajs.len() {
-                if let Some(l) = labels[k] {
-                    let t = trajs[k].clone();
-                    if let Some(i) = (1..t.len()).find(|&i| st.inconsistent(l, &t, i)) {
-                        // Keep the consistent head; the rest is labelled afresh.
-                        st.unassign(l, &t);
-                        let head = Trajectory {
-                            first_frame: t.first_frame,
-                            points: t.points[..i].to_vec(),
-                        };
-                        let tail = Trajectory {
-                            first_frame: t.first_frame + i,
-                            points: t.points[i..].to_vec(),
-                        };
-                        st.assign(l, &head);
-                        trajs[k] = head;
-                        trajs.push(tail);
-                        labels.push(None);
-                        report.swaps_fixed += 1;
-                        changed = true;
-                    }
-                }
-                k += 1;
             }
         }
         if !changed {
@@ -581,7 +674,11 @@ mod tests {
         let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
         for f in 0..60 {
             for m in 0..4 {
-                assert_eq!(out.take.position(m, f), t.position(m, f), "marker {m} frame {f}");
+                assert_eq!(
+                    out.take.position(m, f),
+                    t.position(m, f),
+                    "marker {m} frame {f}"
+                );
             }
         }
         let ghosts = cloud
@@ -609,9 +706,14 @@ mod tests {
             tracks.trajectories[ib].points[f] = a;
         }
         let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
-        assert!(out.report.swaps_fixed >= 1);
+        assert!(out.report.swaps_fixed >= 1, "{:?}", out.report);
         for f in 0..60 {
-            assert_eq!(out.take.position(0, f), t.position(0, f), "frame {f}");
+            assert_eq!(
+                out.take.position(0, f),
+                t.position(0, f),
+                "frame {f} {:?}",
+                out.report
+            );
             assert_eq!(out.take.position(1, f), t.position(1, f), "frame {f}");
         }
     }

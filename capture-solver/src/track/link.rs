@@ -47,8 +47,8 @@ impl Default for LinkConfig {
     fn default() -> Self {
         Self {
             min_gate_m: 0.008,
-            max_accel_m_s2: 150.0,
-            max_speed_m_s: 4.0,
+            max_accel_m_s2: 500.0,
+            max_speed_m_s: 10.0,
             ambiguity_m: 0.002,
         }
     }
@@ -225,12 +225,6 @@ fn assign(
     gate: &[f64],
     report: &mut LinkReport,
 ) -> Vec<Option<usize>> {
-    let mut result = vec![None; trajectories];
-    if edges.is_empty() {
-        return result;
-    }
-    // Union–find over trajectories (0..T) and points (T..T+P).
-    let mut parent: Vec<usize> = (0..trajectories + points).collect();
     fn root(parent: &mut [usize], mut i: usize) -> usize {
         while parent[i] != i {
             parent[i] = parent[parent[i]];
@@ -238,6 +232,12 @@ fn assign(
         }
         i
     }
+    let mut result = vec![None; trajectories];
+    if edges.is_empty() {
+        return result;
+    }
+    // Union–find over trajectories (0..T) and points (T..T+P).
+    let mut parent: Vec<usize> = (0..trajectories + points).collect();
     for &(t, p, _) in edges {
         let a = root(&mut parent, t as usize);
         let b = root(&mut parent, trajectories + p as usize);
@@ -250,7 +250,7 @@ fn assign(
         .iter()
         .map(|&(t, p, d2)| (root(&mut parent, t as usize), t, p, d2))
         .collect();
-    by_root.sort_by(|a, b| (a.0, a.1, a.2).cmp(&(b.0, b.1, b.2)));
+    by_root.sort_by_key(|a| (a.0, a.1, a.2));
     for comp in by_root.chunk_by(|a, b| a.0 == b.0) {
         let mut ts: Vec<u32> = comp.iter().map(|e| e.1).collect();
         ts.dedup();
@@ -344,7 +344,10 @@ mod tests {
     fn ambiguous_match_ends_the_trajectory_instead_of_guessing() {
         // One still marker, then two points equally near it.
         let mut frames = vec![vec![DVec3::ZERO]; 5];
-        frames.push(vec![DVec3::new(0.002, 0.0, 0.0), DVec3::new(-0.002, 0.0, 0.0)]);
+        frames.push(vec![
+            DVec3::new(0.002, 0.0, 0.0),
+            DVec3::new(-0.002, 0.0, 0.0),
+        ]);
         let c = cloud(&frames, 100.0);
         let (t, r) = link(&c, &LinkConfig::default()).expect("links");
         assert_eq!(r.ambiguous_ends, 1);

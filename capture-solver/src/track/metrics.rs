@@ -66,7 +66,11 @@ pub fn truth_by_distance<'a>(
 }
 
 /// Scores `predicted` against `truth` (both one entry per point of `cloud`).
-pub fn score(cloud: &PointCloudTake, truth: &[Option<u32>], predicted: &[Option<u32>]) -> LabelScore {
+pub fn score(
+    cloud: &PointCloudTake,
+    truth: &[Option<u32>],
+    predicted: &[Option<u32>],
+) -> LabelScore {
     let mut s = LabelScore::default();
     // Per class (index 0 = ghost, m + 1 = marker m): TP, FP, FN.
     let classes = truth
@@ -118,7 +122,9 @@ pub fn score(cloud: &PointCloudTake, truth: &[Option<u32>], predicted: &[Option<
     s.unresolved_swaps = wrong
         .iter()
         .enumerate()
-        .filter(|(k, (l, f))| k.checked_sub(1).and_then(|j| wrong.get(j)) != Some(&(*l, f.wrapping_sub(1))))
+        .filter(|(k, (l, f))| {
+            k.checked_sub(1).and_then(|j| wrong.get(j)) != Some(&(*l, f.wrapping_sub(1)))
+        })
         .count();
     s
 }
@@ -164,9 +170,21 @@ mod tests {
     fn truth_by_distance_matches_each_marker_once() {
         let mut c = PointCloudTake::new(100.0);
         c.push_frame([
-            (DVec3::new(0.001, 0.0, 0.0), Provenance::MEASURED_UNKNOWN, None),
-            (DVec3::new(0.002, 0.0, 0.0), Provenance::MEASURED_UNKNOWN, None),
-            (DVec3::new(1.0, 0.0, 0.0), Provenance::MEASURED_UNKNOWN, None),
+            (
+                DVec3::new(0.001, 0.0, 0.0),
+                Provenance::MEASURED_UNKNOWN,
+                None,
+            ),
+            (
+                DVec3::new(0.002, 0.0, 0.0),
+                Provenance::MEASURED_UNKNOWN,
+                None,
+            ),
+            (
+                DVec3::new(1.0, 0.0, 0.0),
+                Provenance::MEASURED_UNKNOWN,
+                None,
+            ),
         ]);
         let truth = [DVec3::ZERO, DVec3::new(0.5, 0.0, 0.0)];
         let t = truth_by_distance(&c, |_| &truth[..], 0.01);

@@ -133,11 +133,11 @@ pub fn perturb(
         } else {
             1
         };
-        for f in f0..(f0 + run).min(frames) {
+        for slot in per_frame.iter_mut().skip(f0).take(run) {
             if placed >= ghosts {
                 break;
             }
-            per_frame[f].push(p);
+            slot.push(p);
             placed += 1;
         }
     }

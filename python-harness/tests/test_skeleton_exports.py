@@ -1,0 +1,106 @@
+"""Real clients read the demo's solved skeleton: the Khronos glTF validator accepts
+``solved.glb`` and Blender imports ``solved.bvh`` and ``solved.glb`` with the right bone count,
+frame range and joint positions (within 1 mm of ours, ``solved_joints.csv``).
+
+The clients are optional installs: ``npm ci --prefix python-harness`` (pinned
+``gltf-validator``, or point ``GLTF_VALIDATOR_DIR`` at a folder holding its ``node_modules``) and
+``pip install -r python-harness/requirements-blender.txt`` (``bpy``, Python 3.11; or point
+``BLENDER_PYTHON`` at an interpreter that has it). A test whose client is absent is skipped with
+that instruction.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HARNESS = Path(__file__).resolve().parents[1]
+FRAMES = (0, 600, 1199)
+
+
+@pytest.fixture(scope="module")
+def demo_out(solver, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demo")
+    solver.run("demo", "--out", out)
+    for f in ("solved.bvh", "solved.glb", "solved_joints.csv", "skeleton.json"):
+        assert (out / f).is_file(), f
+    return out
+
+
+def our_joints(out: Path) -> dict[int, dict[str, np.ndarray]]:
+    joints: dict[int, dict[str, np.ndarray]] = {}
+    with open(out / "solved_joints.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            f = int(row["frame"])
+            p = np.array([float(row["x_m"]), float(row["y_m"]), float(row["z_m"])])
+            joints.setdefault(f, {})[row["joint"]] = p
+    return joints
+
+
+def test_khronos_validator_reports_no_errors(demo_out: Path) -> None:
+    node = shutil.which("node")
+    base = Path(os.environ.get("GLTF_VALIDATOR_DIR", HARNESS))
+    if node is None or not (base / "node_modules" / "gltf-validator").is_dir():
+        pytest.skip(f"gltf-validator not installed: run `npm ci --prefix {HARNESS}` (needs node)")
+    env = dict(os.environ, NODE_PATH=str(base / "node_modules"))
+    done = subprocess.run(
+        [node, str(HARNESS / "tools" / "gltf_validate.js"), str(demo_out / "solved.glb")],
+        capture_output=True, text=True, check=False, env=env,
+    )
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["errors"] == 0, report["messages"]
+    assert report["warnings"] == 0, report["messages"]
+
+
+def blender_python() -> str | None:
+    for py in (os.environ.get("BLENDER_PYTHON"), sys.executable):
+        if py and subprocess.run([py, "-c", "import bpy"], capture_output=True, check=False).returncode == 0:
+            return py
+    return None
+
+
+def test_blender_imports_bvh_and_glb_with_our_joint_positions(demo_out: Path) -> None:
+    py = blender_python()
+    if py is None:
+        pytest.skip(
+            f"bpy not installed: `pip install -r {HARNESS / 'requirements-blender.txt'}` "
+            "(Python 3.11) or set BLENDER_PYTHON"
+        )
+    done = subprocess.run(
+        [py, str(HARNESS / "tools" / "blender_import.py"), str(demo_out), *map(str, FRAMES)],
+        capture_output=True, text=True, check=False,
+    )
+    assert done.returncode == 0, done.stderr[-4000:]
+    line = next(ln for ln in done.stdout.splitlines() if ln.startswith("RESULT "))
+    result = json.loads(line[len("RESULT "):])
+    skeleton = json.loads((demo_out / "skeleton.json").read_text())
+    segments = [s["name"] for s in skeleton["segments"]]
+    frames = len(our_joints(demo_out))
+    ours = our_joints(demo_out)
+
+    bvh = result["bvh"]
+    assert bvh["bones"] == len(segments)
+    assert bvh["frame_range"] == [1.0, float(frames)]
+    glb = result["glb"]
+    assert glb["frame_range"] == [0.0, float(frames - 1)]
+
+    # Blender converts Y up to its Z up as (x, y, z)_yup -> (x, -z, y); ours is (z, x, y).
+    def to_ours(b: list[float]) -> np.ndarray:
+        return np.array([-b[1], b[0], b[2]])
+
+    for f in FRAMES:
+        for name in segments:
+            want = ours[f][name]
+            got_bvh = to_ours(bvh["joints"][str(f)][name])
+            got_glb = to_ours(glb["joints"][str(f)][name])
+            assert np.linalg.norm(got_bvh - want) < 1e-3, (f, name, got_bvh, want)
+            assert np.linalg.norm(got_glb - want) < 1e-3, (f, name, got_glb, want)

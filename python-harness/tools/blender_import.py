@@ -1,0 +1,59 @@
+"""Imports solved.bvh and solved.glb with Blender (PyPI ``bpy``) and prints, as JSON, the bone
+count, frame ranges and the world positions Blender reports for every joint at given frames.
+
+Usage: python blender_import.py DIR FRAME [FRAME ...]   (frames 0-based, as in solved_joints.csv)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import bpy  # type: ignore[import-not-found]
+
+
+def main() -> None:
+    out, frames = sys.argv[1], [int(f) for f in sys.argv[2:]]
+    result: dict = {}
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_anim.bvh(
+        filepath=f"{out}/solved.bvh", update_scene_fps=True, update_scene_duration=True
+    )
+    arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+    scene = bpy.context.scene
+    result["bvh"] = {
+        "bones": len(arm.data.bones),
+        "fps": scene.render.fps,
+        "frame_range": list(arm.animation_data.action.frame_range),
+        "joints": {},
+    }
+    for f in frames:
+        scene.frame_set(f + 1)  # the BVH importer starts at frame 1
+        result["bvh"]["joints"][str(f)] = {
+            b.name: list(arm.matrix_world @ b.head) for b in arm.pose.bones
+        }
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps = int(round(result["bvh"]["fps"]))
+    bpy.ops.import_scene.gltf(filepath=f"{out}/solved.glb")
+    scene = bpy.context.scene
+    ranges = [list(a.frame_range) for a in bpy.data.actions]
+    result["glb"] = {
+        "objects": len(bpy.data.objects),
+        "frame_range": [min(r[0] for r in ranges), max(r[1] for r in ranges)] if ranges else None,
+        "joints": {},
+    }
+    for f in frames:
+        scene.frame_set(f)  # glTF time 0 is frame 0
+        result["glb"]["joints"][str(f)] = {
+            o.name: list(o.matrix_world.translation) for o in bpy.data.objects
+        }
+    print("RESULT " + json.dumps(result), flush=True)
+
+
+if __name__ == "__main__":
+    main()
+    # bpy 4.2 can crash while tearing down at interpreter exit; the result is out already.
+    os._exit(0)
