@@ -179,72 +179,6 @@ fn fill_rmse_per_method_and_gap_length() {
     assert!(spline.windows(2).all(|w| w[0] < w[1]), "{spline:?}");
 }
 
-#[test]
-#[ignore = "diagnostic"]
-fn print_rigid_donors() {
-    let cfg = SceneConfig::default();
-    let scene = synthetic::generate(&cfg, None).expect("generates");
-    let frames = reconstruct(&scene, Mode::Labelled);
-    let mut take = labelled_take(&frames, scene.info.labels.clone(), cfg.rate_hz);
-    if std::env::var("TRUTH").is_ok() {
-        for f in 0..take.frames {
-            for m in 0..take.markers() {
-                if take.position(m, f).is_some() {
-                    take.set(m, f, scene.truth_at(f)[m], take.provenance(m, f));
-                }
-            }
-        }
-    }
-    let stats = LabelModel::train(&[&take]).expect("stats");
-    for a in 0..take.markers() {
-        let mut v: Vec<(f64, &str)> = (0..take.markers())
-            .filter_map(|j| {
-                stats
-                    .pair(a, j)
-                    .map(|s| (s.std_m * 1e3, take.names[j].as_str()))
-            })
-            .collect();
-        v.sort_by(|x, y| x.0.total_cmp(&y.0));
-        println!(
-            "{} joint {}: {:?}",
-            take.names[a],
-            scene.markers[a].joint,
-            &v[..4]
-        );
-    }
-    let config = FillConfig::default();
-    let len = 60;
-    for m in 0..take.markers() {
-        let (mut s2, mut n) = (0.0, 0);
-        for first in [200, 400, 600, 800] {
-            let mut cut = take.clone();
-            for f in first..first + len {
-                cut.clear(m, f);
-            }
-            let gap = Gap {
-                marker: m,
-                first,
-                len,
-                bounded_before: true,
-                bounded_after: true,
-            };
-            if let Some(points) = fill_gap(&cut, &stats, gap, FillMethod::RigidBody, &config) {
-                for (k, p) in points.iter().enumerate() {
-                    s2 += p.distance_squared(scene.truth_at(first + k)[m]);
-                    n += 1;
-                }
-            }
-        }
-        if n > 0 {
-            println!(
-                "{} rigid 0.5 s RMSE {:.2} mm",
-                take.names[m],
-                (s2 / n as f64).sqrt() * 1e3
-            );
-        }
-    }
-}
-
 const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
 
 fn c3d_files() -> Vec<std::path::PathBuf> {
@@ -280,7 +214,7 @@ fn real_take(path: &std::path::Path) -> Option<MarkerTake> {
     let markers = file.markers(up).ok()?;
     let all = capture_solver::cli::track::take_from_c3d(&markers).ok()?;
     let rate = all.rate_hz;
-    if !(rate > 0.0) || (all.frames as f64) < 2.0 * rate {
+    if rate.is_nan() || rate <= 0.0 || (all.frames as f64) < 2.0 * rate {
         return None;
     }
     let mut modelled: Vec<String> = Vec::new();

@@ -2,10 +2,10 @@
 ``solved.glb`` and Blender imports ``solved.bvh`` and ``solved.glb`` with the right bone count,
 frame range and joint positions (within 1 mm of ours, ``solved_joints.csv``).
 
-The clients are optional installs: ``npm ci --prefix python-harness`` (pinned
+`tests/run.sh` installs both clients: ``npm ci --prefix python-harness`` (pinned
 ``gltf-validator``, or point ``GLTF_VALIDATOR_DIR`` at a folder holding its ``node_modules``) and
 ``pip install -r python-harness/requirements-blender.txt`` (``bpy``, Python 3.11; or point
-``BLENDER_PYTHON`` at an interpreter that has it). A test whose client is absent is skipped with
+``BLENDER_PYTHON`` at an interpreter that has it). A test whose client is absent fails with
 that instruction.
 """
 
@@ -49,7 +49,7 @@ def test_khronos_validator_reports_no_errors(demo_out: Path) -> None:
     node = shutil.which("node")
     base = Path(os.environ.get("GLTF_VALIDATOR_DIR", HARNESS))
     if node is None or not (base / "node_modules" / "gltf-validator").is_dir():
-        pytest.skip(f"gltf-validator not installed: run `npm ci --prefix {HARNESS}` (needs node)")
+        pytest.fail(f"gltf-validator not installed: run `npm ci --prefix {HARNESS}` (needs node)")
     env = dict(os.environ, NODE_PATH=str(base / "node_modules"))
     done = subprocess.run(
         [node, str(HARNESS / "tools" / "gltf_validate.js"), str(demo_out / "solved.glb")],
@@ -71,7 +71,7 @@ def blender_python() -> str | None:
 def test_blender_imports_bvh_and_glb_with_our_joint_positions(demo_out: Path) -> None:
     py = blender_python()
     if py is None:
-        pytest.skip(
+        pytest.fail(
             f"bpy not installed: `pip install -r {HARNESS / 'requirements-blender.txt'}` "
             "(Python 3.11) or set BLENDER_PYTHON"
         )
