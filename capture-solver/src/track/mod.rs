@@ -17,7 +17,8 @@
 //!    never across a gap; [`filter::detect_spikes`] flags acceleration spikes.
 //!
 //! [`metrics`] scores labelling against ground truth (accuracy, macro F1 with the ghost
-//! class, unresolved swaps).
+//! class, unresolved swaps); [`perturb`] adds seeded scheduled gaps and 3D ghosts to a
+//! cloud with known classes, to measure the above.
 //!
 //! ## Conventions
 //! Metres and seconds inside, world Z up. Gates and limits carry their unit in their name
