@@ -115,9 +115,9 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
         cfg.duration_secs
     );
     println!();
-    println!("  {:<16} {:<58} {:>8}", "stage", "result", "time");
+    println!("  {:<16} {:<74} {:>8}", "stage", "result", "time");
     println!(
-        "  {:<16} {:<58} {:>7.2}s",
+        "  {:<16} {:<74} {:>7.2}s",
         "synthesis",
         format!(
             "{centroids} centroids, {:.1} % ghosts, σ = {} px",
@@ -127,11 +127,11 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
         synth_secs
     );
     println!(
-        "  {:<16} {:<58} {:>7.2}s",
+        "  {:<16} {:<74} {:>7.2}s",
         "calibration", calibration_summary, calib_secs
     );
     println!(
-        "  {:<16} {:<58} {:>7.2}s",
+        "  {:<16} {:<74} {:>7.2}s",
         "reconstruction",
         format!(
             "{}: {} points, recall {} %, ghosts {} %, {:.0} frames/s",
@@ -144,7 +144,7 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
         rec_secs
     );
     println!(
-        "  {:<16} {:<58}",
+        "  {:<16} {:<74}",
         "  accuracy",
         format!(
             "RMS {} mm, CRLB {} mm, ratio {}, residual {} px",
@@ -156,11 +156,11 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     );
     for (stage, line, secs) in &track_lines {
         match secs {
-            Some(secs) => println!("  {stage:<16} {line:<58} {secs:>7.2}s"),
-            None => println!("  {stage:<16} {line:<58}"),
+            Some(secs) => println!("  {stage:<16} {line:<74} {secs:>7.2}s"),
+            None => println!("  {stage:<16} {line:<74}"),
         }
     }
-    println!("  {:<16} {:<58} {:>7.2}s", "ik solve", ik_line, ik_secs);
+    println!("  {:<16} {:<74} {:>7.2}s", "ik solve", ik_line, ik_secs);
     println!();
     println!(
         "  outputs in {}: rig.json centroids.cst truth.json truth_*.npy points.csv report.json \

@@ -610,7 +610,8 @@ pub fn metres_per_unit(units: &str) -> Option<f64> {
         "mm" | "" => Some(0.001),
         "cm" => Some(0.01),
         "dm" => Some(0.1),
-        "m" => Some(1.0),
+        // "mete": sample_15's POINT:UNITS, "meters" cut to its 4-character dimension
+        "m" | "mete" | "meter" | "meters" | "metre" | "metres" => Some(1.0),
         "in" | "inch" | "inches" => Some(0.0254),
         _ => None,
     }
@@ -1993,6 +1994,12 @@ mod tests {
         let at = param_record_offset(&b, "VENDOR_X") + 8;
         b[at..at + 2].copy_from_slice(&(-6i16).to_le_bytes());
         check(&b, "points backwards");
+        // dimensions whose product overflows (found by the fuzzer)
+        let mut b = good.clone();
+        let at = param_record_offset(&b, "BYTES") + 5 + 3;
+        b[at] = 20;
+        b[at + 1..at + 21].fill(255);
+        check(&b, "overflow");
         // an unknown data type
         let mut b = good.clone();
         let at = param_record_offset(&b, "BYTES") + 5 + 2;
