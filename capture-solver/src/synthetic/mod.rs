@@ -438,23 +438,47 @@ impl FrameContext<'_> {
         if noise.merge_blobs {
             out = merge_overlapping(out);
         }
-        if noise.ghost_fraction > 0.0 {
-            let mean = noise.ghost_fraction / (1.0 - noise.ghost_fraction) * out.len() as f64;
-            let count = Poisson::new(mean.max(1e-9)).map_or(0.0, |d| d.sample(rng)) as usize;
-            let [w, h] = proj.image_size_px;
-            for _ in 0..count {
-                out.push(Centroid {
-                    x_px: rng.gen_range(0.0..w - 1.0),
-                    y_px: rng.gen_range(0.0..h - 1.0),
-                    radius_px: Some(rng.gen_range(1.0..4.0)),
-                    label: None,
-                });
-            }
-        }
-        // Cameras report blobs in raster order, not by marker.
-        out.sort_by(|a, b| a.y_px.total_cmp(&b.y_px).then(a.x_px.total_cmp(&b.x_px)));
+        let real = out.len();
+        add_spurious_blobs(
+            &mut out,
+            noise.ghost_fraction,
+            real,
+            proj.image_size_px,
+            rng,
+        );
+        sort_raster(&mut out);
         out
     }
+}
+
+/// Appends spurious blobs (reflections) so that they are on average `fraction` of all blobs
+/// when `real` genuine blobs were seen: a Poisson count, uniform positions, radii 1–4 px.
+pub(crate) fn add_spurious_blobs(
+    out: &mut Vec<Centroid>,
+    fraction: f64,
+    real: usize,
+    image_size_px: [f64; 2],
+    rng: &mut ChaCha8Rng,
+) {
+    if fraction <= 0.0 {
+        return;
+    }
+    let mean = fraction / (1.0 - fraction) * real as f64;
+    let count = Poisson::new(mean.max(1e-9)).map_or(0.0, |d| d.sample(rng)) as usize;
+    let [w, h] = image_size_px;
+    for _ in 0..count {
+        out.push(Centroid {
+            x_px: rng.gen_range(0.0..w - 1.0),
+            y_px: rng.gen_range(0.0..h - 1.0),
+            radius_px: Some(rng.gen_range(1.0..4.0)),
+            label: None,
+        });
+    }
+}
+
+/// Sorts blobs in raster order, as cameras report them (not by marker).
+pub(crate) fn sort_raster(out: &mut [Centroid]) {
+    out.sort_by(|a, b| a.y_px.total_cmp(&b.y_px).then(a.x_px.total_cmp(&b.x_px)));
 }
 
 /// Merges centroids whose blobs overlap into one unlabelled centroid at their

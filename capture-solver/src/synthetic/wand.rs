@@ -20,7 +20,7 @@ use calibration::{Camera, CameraRig, NotVisible, Projector, RigidTransform};
 use glam::{DQuat, DVec2, DVec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal, Poisson};
+use rand_distr::{Distribution, Normal};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -354,21 +354,14 @@ impl Sensor<'_> {
                 });
             }
         }
-        let f = self.config.spurious_fraction;
-        if f > 0.0 {
-            let mean = f / (1.0 - f) * points.len() as f64;
-            let count = Poisson::new(mean.max(1e-9)).map_or(0.0, |d| d.sample(rng)) as usize;
-            let [w, h] = proj.image_size_px;
-            for _ in 0..count {
-                merged.push(Centroid {
-                    x_px: rng.gen_range(0.0..w - 1.0),
-                    y_px: rng.gen_range(0.0..h - 1.0),
-                    radius_px: Some(rng.gen_range(1.0..4.0)),
-                    label: None,
-                });
-            }
-        }
-        merged.sort_by(|a, b| a.y_px.total_cmp(&b.y_px).then(a.x_px.total_cmp(&b.x_px)));
+        super::add_spurious_blobs(
+            &mut merged,
+            self.config.spurious_fraction,
+            points.len(),
+            proj.image_size_px,
+            rng,
+        );
+        super::sort_raster(&mut merged);
         merged
     }
 }
