@@ -199,23 +199,16 @@ mod tests {
     use super::*;
     use std::path::PathBuf;
 
-    fn qualisys_toml() -> Option<String> {
+    fn qualisys_toml() -> String {
         let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
             .join("../../shared/data/pose2sim-demo/S00_Calibration/Calib_qualisys.toml");
-        match std::fs::read_to_string(&path) {
-            Ok(t) => Some(t),
-            Err(e) => {
-                eprintln!("shared data absent ({}: {e}): skipping", path.display());
-                None
-            }
-        }
+        std::fs::read_to_string(&path)
+            .unwrap_or_else(|e| panic!("shared data is absent ({}: {e})", path.display()))
     }
 
     #[test]
     fn loads_and_round_trips_the_qualisys_calibration() {
-        let Some(text) = qualisys_toml() else {
-            return;
-        };
+        let text = qualisys_toml();
         let rig = rig_from_pose2sim_toml(&text).expect("loads");
         assert_eq!(rig.cameras.len(), 4);
         assert_eq!(rig.cameras[0].name, "cam_01");
@@ -242,9 +235,7 @@ mod tests {
 
     #[test]
     fn malformed_toml_names_line_and_field() {
-        let Some(text) = qualisys_toml() else {
-            return;
-        };
+        let text = qualisys_toml();
         let e = rig_from_pose2sim_toml(&text.replacen("matrix = [", "matrix = ", 1))
             .expect_err("broken");
         assert!(matches!(e, RigError::Parse { line: 4, .. }), "{e}");

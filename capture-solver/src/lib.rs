@@ -5,4 +5,6 @@ pub mod reconstruct;
 pub mod skeleton;
 pub mod synthetic;
 pub mod take;
+#[cfg(test)]
+mod test_support;
 pub mod track;

@@ -1221,18 +1221,8 @@ Frame Time: .0083333\n\
 0.5 1.5 2.5 -10 -20 -30 -1 -2\n-3 -4\n\
 -0.000000 .5 1e-3 90 0 0 0 90 0 45\n";
 
-    fn cmu_dir() -> Option<PathBuf> {
-        let candidates = [
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/cmu-bvh"),
-            PathBuf::from("/work/shared/data/cmu-bvh"),
-        ];
-        let found = candidates
-            .into_iter()
-            .find(|d| d.join("131_01.bvh").is_file());
-        if found.is_none() {
-            eprintln!("shared data absent: skipping (no cmu-bvh directory found)");
-        }
-        found
+    fn cmu_dir() -> PathBuf {
+        crate::test_support::shared_data("cmu-bvh")
     }
 
     fn parse_line(text: &str) -> (usize, String) {
@@ -1327,7 +1317,7 @@ Frame Time: .0083333\n\
 
     #[test]
     fn cmu_files_parse() {
-        let Some(dir) = cmu_dir() else { return };
+        let dir = cmu_dir();
         for (file, frames, frame_time) in [
             ("131_01.bvh", 994, 0.008_333_3),
             ("131_02.bvh", 1247, 0.008_333_3),
@@ -1375,7 +1365,7 @@ Frame Time: .0083333\n\
 
     #[test]
     fn cmu_scaled_forward_kinematics() {
-        let Some(dir) = cmu_dir() else { return };
+        let dir = cmu_dir();
         let bvh = read_bvh(&dir.join("scaled_131_01.bvh")).unwrap();
         let toe = bvh.joint_index("LeftToe").unwrap();
         let mut sum = DVec3::ZERO;
@@ -1423,7 +1413,7 @@ Frame Time: .0083333\n\
     #[test]
     fn cmu_scaled_matches_original() {
         // The scaled file is the same motion with lengths × (1/0.45) × 2.54 / 100.
-        let Some(dir) = cmu_dir() else { return };
+        let dir = cmu_dir();
         let a = read_bvh(&dir.join("131_01.bvh")).unwrap();
         let b = read_bvh(&dir.join("scaled_131_01.bvh")).unwrap();
         let scale = 2.54 / 100.0 / 0.45;
@@ -1493,7 +1483,7 @@ Frame Time: .0083333\n\
 
     #[test]
     fn write_round_trip_cmu() {
-        let Some(dir) = cmu_dir() else { return };
+        let dir = cmu_dir();
         for file in [
             "131_01.bvh",
             "131_02.bvh",
@@ -1643,7 +1633,7 @@ MOTION\nFrames: 2\nFrame Time: 0.5\n10\n20\n";
 
     #[test]
     fn set_local_on_cmu_joints_reproduces_frames() {
-        let Some(dir) = cmu_dir() else { return };
+        let dir = cmu_dir();
         let bvh = read_bvh(&dir.join("131_03.bvh")).unwrap();
         let mut copy = bvh.clone();
         for frame in (0..bvh.frame_count).step_by(101) {
@@ -1700,7 +1690,7 @@ MOTION\nFrames: 2\nFrame Time: 0.5\n10\n20\n";
 
     #[test]
     fn truncated_cmu_text_is_an_error_with_a_line() {
-        let Some(dir) = cmu_dir() else { return };
+        let dir = cmu_dir();
         let text = std::fs::read_to_string(dir.join("131_01.bvh")).unwrap();
         let motion_at = text.find("MOTION").unwrap();
         let frames_at = text.find("Frames:").unwrap();
@@ -1950,7 +1940,7 @@ MOTION\nFrames: 2\nFrame Time: 0.5\n10\n20\n";
 
     #[test]
     fn cmu_prefixes_never_panic() {
-        let Some(dir) = cmu_dir() else { return };
+        let dir = cmu_dir();
         let text = std::fs::read_to_string(dir.join("131_01.bvh")).unwrap();
         let hierarchy_end = text.find("MOTION").unwrap() + 200;
         for len in (0..hierarchy_end).step_by(97) {

@@ -1662,16 +1662,7 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     fn shared_samples() -> std::path::PathBuf {
-        let p = Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/data/c3d-samples"
-        ));
-        assert!(
-            p.is_dir(),
-            "shared data absent: expected the C3D samples at {}",
-            p.display()
-        );
-        p.to_path_buf()
+        crate::test_support::shared_data("c3d-samples")
     }
 
     /// A file with every feature: missing, filled and measured samples, analog data, an

@@ -269,15 +269,7 @@ mod tests {
     use std::path::PathBuf;
 
     fn shared(rel: &str) -> PathBuf {
-        let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"));
-        assert!(
-            root.is_dir(),
-            "shared data is absent: {} is needed for this test",
-            root.display()
-        );
-        let p = root.join(rel);
-        assert!(p.exists(), "shared data is absent: {}", p.display());
-        p
+        crate::test_support::shared_data(rel)
     }
 
     const TRIAL: &str = "pose2sim-demo/S00_P00_SingleParticipant/S00_P00_T01_BalancingTrial";
@@ -469,16 +461,7 @@ mod pose2sim_checks {
     const REPROJ_THRESHOLD_PX: f64 = 15.0;
 
     fn demo(rel: &str) -> PathBuf {
-        let root = PathBuf::from(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/data/pose2sim-demo"
-        ));
-        assert!(
-            root.is_dir(),
-            "shared data is absent: {} is needed for this test",
-            root.display()
-        );
-        root.join(rel)
+        crate::test_support::shared_data(&format!("pose2sim-demo/{rel}"))
     }
 
     type AxisMap = fn(DVec3) -> DVec3;

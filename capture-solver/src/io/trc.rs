@@ -505,15 +505,7 @@ mod tests {
     use std::path::PathBuf;
 
     fn shared(rel: &str) -> PathBuf {
-        let root = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"));
-        assert!(
-            root.is_dir(),
-            "shared data is absent: {} is needed for this test",
-            root.display()
-        );
-        let p = root.join(rel);
-        assert!(p.is_file(), "shared data file is absent: {}", p.display());
-        p
+        crate::test_support::shared_data(rel)
     }
 
     fn read(rel: &str) -> (String, Trc) {

@@ -1008,20 +1008,9 @@ mod tests {
         assert_eq!(report.termination, Termination::TooFewMarkers);
     }
 
-    fn shared_data() -> std::path::PathBuf {
-        let dir =
-            std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data"));
-        assert!(
-            dir.is_dir(),
-            "shared data absent: {} (see the project brief)",
-            dir.display()
-        );
-        dir
-    }
-
     #[test]
     fn cold_start_on_every_cmu_frame_flips_no_limb() {
-        let dir = shared_data().join("cmu-bvh");
+        let dir = crate::test_support::shared_data("cmu-bvh");
         let limbs = [
             "LeftHip",
             "RightHip",
