@@ -27,6 +27,31 @@ struct StageFigure {
     points_per_frame: f64,
 }
 
+impl StageFigure {
+    /// A figure from the best wall times with one and two threads, seconds, and the points
+    /// (or observations) handled in all `frames`.
+    fn from_times(
+        stage: &'static str,
+        cameras: usize,
+        markers: usize,
+        frames: usize,
+        (t1, t2): (f64, f64),
+        points: usize,
+    ) -> Self {
+        let n = frames as f64;
+        Self {
+            stage,
+            cameras,
+            markers,
+            frames,
+            us_per_frame_1_thread: t1 / n * 1e6,
+            us_per_frame_2_threads: t2 / n * 1e6,
+            speedup_1_to_2_threads: t1 / t2,
+            points_per_frame: points as f64 / n,
+        }
+    }
+}
+
 #[derive(Debug, Serialize)]
 struct BenchReport {
     schema: &'static str,
@@ -102,65 +127,53 @@ pub fn run(
             }
             let (t1, points) = time_reconstruct(&scene, mode, 1, repeats)?;
             let (t2, _) = time_reconstruct(&scene, mode, 2, repeats)?;
-            let n = scene.frames.len() as f64;
-            figures.push(StageFigure {
+            figures.push(StageFigure::from_times(
                 stage,
                 cameras,
-                markers: scene.markers.len(),
-                frames: scene.frames.len(),
-                us_per_frame_1_thread: t1 / n * 1e6,
-                us_per_frame_2_threads: t2 / n * 1e6,
-                speedup_1_to_2_threads: t1 / t2,
-                points_per_frame: points as f64 / n,
-            });
+                scene.markers.len(),
+                scene.frames.len(),
+                (t1, t2),
+                points,
+            ));
         }
     }
     if only.is_none_or(|o| o == "track_label") && cameras_only.is_none_or(|c| c == 12) {
         // Linking + labelling one take (12 cameras, 5 % ghosts, 30 % of markers gapped).
         let (t1, markers, points) = super::track::bench_track_label(FRAMES, 1, repeats)?;
         let (t2, _, _) = super::track::bench_track_label(FRAMES, 2, repeats)?;
-        let n = FRAMES as f64;
-        figures.push(StageFigure {
-            stage: "track_label",
-            cameras: 12,
+        figures.push(StageFigure::from_times(
+            "track_label",
+            12,
             markers,
-            frames: FRAMES,
-            us_per_frame_1_thread: t1 / n * 1e6,
-            us_per_frame_2_threads: t2 / n * 1e6,
-            speedup_1_to_2_threads: t1 / t2,
-            points_per_frame: points as f64 / n,
-        });
+            FRAMES,
+            (t1, t2),
+            points,
+        ));
     }
     if only.is_none_or(|o| o == "ik") && cameras_only.is_none() {
         let (t1, markers, _) = super::solve::bench_ik(FRAMES, 1, repeats)?;
         let (t2, _, _) = super::solve::bench_ik(FRAMES, 2, repeats)?;
-        let n = FRAMES as f64;
-        figures.push(StageFigure {
-            stage: "ik",
-            cameras: 0,
+        figures.push(StageFigure::from_times(
+            "ik",
+            0,
             markers,
-            frames: FRAMES,
-            us_per_frame_1_thread: t1 / n * 1e6,
-            us_per_frame_2_threads: t2 / n * 1e6,
-            speedup_1_to_2_threads: t1 / t2,
-            points_per_frame: markers as f64,
-        });
+            FRAMES,
+            (t1, t2),
+            markers * FRAMES,
+        ));
     }
     if only.is_none_or(|o| o == "calibrate") && cameras_only.is_none_or(|c| c == 12) {
         // Full wand calibration of 12 cameras from 2000 frames; per frame = total / frames.
         let (t1, frames, observations) = super::calibrate::bench_calibration(1, repeats)?;
         let (t2, _, _) = super::calibrate::bench_calibration(2, repeats)?;
-        let n = frames as f64;
-        figures.push(StageFigure {
-            stage: "calibrate",
-            cameras: 12,
-            markers: 3,
+        figures.push(StageFigure::from_times(
+            "calibrate",
+            12,
+            3,
             frames,
-            us_per_frame_1_thread: t1 / n * 1e6,
-            us_per_frame_2_threads: t2 / n * 1e6,
-            speedup_1_to_2_threads: t1 / t2,
-            points_per_frame: observations as f64 / n,
-        });
+            (t1, t2),
+            observations,
+        ));
     }
     let report = BenchReport {
         schema: "capture-solver/bench/v1",
