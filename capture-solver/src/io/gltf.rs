@@ -13,6 +13,37 @@ use json::validation::{Checked::Valid, USize64};
 use super::{axes, IoError};
 use crate::skeleton::animation::Animation;
 
+/// Appends a linearly interpolated sampler from `input` (times) to `output` (values) and the
+/// channel that drives `property` of node `node` with it.
+fn add_linear_channel(
+    samplers: &mut Vec<json::animation::Sampler>,
+    channels: &mut Vec<json::animation::Channel>,
+    input: json::Index<json::Accessor>,
+    output: json::Index<json::Accessor>,
+    node: usize,
+    property: json::animation::Property,
+) {
+    let sampler = json::Index::new(samplers.len() as u32);
+    samplers.push(json::animation::Sampler {
+        input,
+        interpolation: Valid(json::animation::Interpolation::Linear),
+        output,
+        extensions: None,
+        extras: json::Extras::default(),
+    });
+    channels.push(json::animation::Channel {
+        sampler,
+        target: json::animation::Target {
+            node: json::Index::new(node as u32),
+            path: Valid(property),
+            extensions: None,
+            extras: json::Extras::default(),
+        },
+        extensions: None,
+        extras: json::Extras::default(),
+    });
+}
+
 fn f32x3(v: glam::DVec3) -> [f32; 3] {
     [v.x as f32, v.y as f32, v.z as f32]
 }
@@ -169,25 +200,14 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
                 rot.extend([q.x as f32, q.y as f32, q.z as f32, q.w as f32]);
             }
             let output = bin.push(&mut root, &rot, frames, json::accessor::Type::Vec4, None);
-            let sampler = json::Index::new(samplers.len() as u32);
-            samplers.push(json::animation::Sampler {
+            add_linear_channel(
+                &mut samplers,
+                &mut channels,
                 input,
-                interpolation: Valid(json::animation::Interpolation::Linear),
                 output,
-                extensions: None,
-                extras: json::Extras::default(),
-            });
-            channels.push(json::animation::Channel {
-                sampler,
-                target: json::animation::Target {
-                    node: json::Index::new(j as u32),
-                    path: Valid(json::animation::Property::Rotation),
-                    extensions: None,
-                    extras: json::Extras::default(),
-                },
-                extensions: None,
-                extras: json::Extras::default(),
-            });
+                j,
+                json::animation::Property::Rotation,
+            );
             if anim.translation_varies(j) {
                 let t: Vec<f32> = (0..frames)
                     .flat_map(|f| {
@@ -200,25 +220,14 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
                     })
                     .collect();
                 let output = bin.push(&mut root, &t, frames, json::accessor::Type::Vec3, None);
-                let sampler = json::Index::new(samplers.len() as u32);
-                samplers.push(json::animation::Sampler {
+                add_linear_channel(
+                    &mut samplers,
+                    &mut channels,
                     input,
-                    interpolation: Valid(json::animation::Interpolation::Linear),
                     output,
-                    extensions: None,
-                    extras: json::Extras::default(),
-                });
-                channels.push(json::animation::Channel {
-                    sampler,
-                    target: json::animation::Target {
-                        node: json::Index::new(j as u32),
-                        path: Valid(json::animation::Property::Translation),
-                        extensions: None,
-                        extras: json::Extras::default(),
-                    },
-                    extensions: None,
-                    extras: json::Extras::default(),
-                });
+                    j,
+                    json::animation::Property::Translation,
+                );
             }
         }
         root.push(json::Animation {
