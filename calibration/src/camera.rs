@@ -370,6 +370,17 @@ impl Projector {
     /// vectors). `None` when the point is on or behind the image plane.
     #[inline]
     pub fn project_with_point_gradients(&self, p_in_world: DVec3) -> Option<(DVec2, DVec3, DVec3)> {
+        self.project_with_point_gradients_in_camera(p_in_world)
+            .map(|(px, ju, jv, _)| (px, ju, jv))
+    }
+
+    /// [`Projector::project_with_point_gradients`] that also returns the point in the
+    /// camera frame.
+    #[inline]
+    pub fn project_with_point_gradients_in_camera(
+        &self,
+        p_in_world: DVec3,
+    ) -> Option<(DVec2, DVec3, DVec3, DVec3)> {
         let p = self.to_camera(p_in_world);
         if p.z <= 0.0 || !p.z.is_finite() {
             return None;
@@ -386,6 +397,7 @@ impl Projector {
             px,
             row(fx * dd[(0, 0)], fx * dd[(0, 1)]),
             row(fy * dd[(1, 0)], fy * dd[(1, 1)]),
+            p,
         ))
     }
 

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::triangulate::{
-    triangulate_robust, Observation, Rejection, Triangulated, TriangulationConfig,
+    triangulate_robust_with, Observation, Rejection, Triangulated, TriangulationConfig, Workspace,
 };
 use super::ReconstructError;
 use crate::take::{CentroidFrame, TakeInfo};
@@ -83,6 +83,23 @@ impl PointFrame {
             frame,
             obs_start: vec![0],
             ..Self::default()
+        }
+    }
+
+    /// An empty frame with room for `points` points and `observations` observations.
+    pub fn with_capacity(frame: u32, points: usize, observations: usize) -> Self {
+        let mut obs_start = Vec::with_capacity(points + 1);
+        obs_start.push(0);
+        Self {
+            frame,
+            labels: Vec::with_capacity(points),
+            positions_m: Vec::with_capacity(points),
+            obs_start,
+            obs_camera: Vec::with_capacity(observations),
+            obs_centroid: Vec::with_capacity(observations),
+            obs_residual_px: Vec::with_capacity(observations),
+            covariance_m2: Vec::with_capacity(points),
+            residual_3d_m: Vec::with_capacity(points),
         }
     }
 
@@ -199,16 +216,72 @@ pub fn camera_map(rig: &CameraRig, info: &TakeInfo) -> Result<Vec<usize>, Recons
         .collect()
 }
 
+/// Reconstructs consecutive frames, reusing one set of buffers.
+pub fn reconstruct_chunk(
+    projectors: &[Projector],
+    camera_of: &[usize],
+    frames: &[CentroidFrame],
+    config: &TriangulationConfig,
+) -> (Vec<PointFrame>, LabelledReport) {
+    let mut buffers = FrameBuffers::default();
+    let mut points = Vec::with_capacity(frames.len());
+    let mut report = LabelledReport::default();
+    for f in frames {
+        let (p, r) = reconstruct_frame_with(projectors, camera_of, f, config, &mut buffers);
+        points.push(p);
+        report = report.merge(r);
+    }
+    (points, report)
+}
+
+/// Buffers of [`reconstruct_frame_with`], kept from frame to frame.
+#[derive(Debug, Clone, Default)]
+pub struct FrameBuffers {
+    all: Vec<(u32, Observation, (usize, usize))>,
+    start: Vec<usize>,
+    slot: Vec<usize>,
+    obs: Vec<Observation>,
+    idx: Vec<(usize, usize)>,
+    workspace: Workspace,
+    triangulated: Triangulated,
+}
+
 /// Reconstructs one frame: every label seen by enough cameras becomes one point, robustly
-/// triangulated (see [`triangulate_robust`]).
+/// triangulated (see [`super::triangulate::triangulate_robust`]).
 pub fn reconstruct_frame(
     projectors: &[Projector],
     camera_of: &[usize],
     frame: &CentroidFrame,
     config: &TriangulationConfig,
 ) -> (PointFrame, LabelledReport) {
+    reconstruct_frame_with(
+        projectors,
+        camera_of,
+        frame,
+        config,
+        &mut FrameBuffers::default(),
+    )
+}
+
+/// [`reconstruct_frame`] with buffers kept by the caller.
+pub fn reconstruct_frame_with(
+    projectors: &[Projector],
+    camera_of: &[usize],
+    frame: &CentroidFrame,
+    config: &TriangulationConfig,
+    buffers: &mut FrameBuffers,
+) -> (PointFrame, LabelledReport) {
+    let FrameBuffers {
+        all,
+        start,
+        slot,
+        obs,
+        idx,
+        workspace,
+        triangulated: t,
+    } = buffers;
     // (label, observation, (take camera, index in its list)), sorted by label then camera.
-    let mut all: Vec<(u32, Observation, (usize, usize))> = Vec::new();
+    all.clear();
     let mut report = LabelledReport {
         frames: 1,
         ..LabelledReport::default()
@@ -237,34 +310,35 @@ pub fn reconstruct_frame(
     // Cameras are visited in order, so a stable sort by label keeps each group in camera
     // order; labels are small integers, so sort by counting.
     let max_label = all.iter().map(|a| a.0 as usize).max().map_or(0, |m| m + 1);
-    let mut start = vec![0_usize; max_label + 1];
-    for a in &all {
+    start.clear();
+    start.resize(max_label + 1, 0);
+    for a in all.iter() {
         start[a.0 as usize + 1] += 1;
     }
     for i in 1..start.len() {
         start[i] += start[i - 1];
     }
-    let mut sorted = all.clone();
-    for a in &all {
-        sorted[start[a.0 as usize]] = *a;
+    let groups = start.windows(2).filter(|w| w[1] > w[0]).count();
+    slot.clear();
+    slot.resize(all.len(), 0);
+    for (k, a) in all.iter().enumerate() {
+        slot[start[a.0 as usize]] = k;
         start[a.0 as usize] += 1;
     }
-    let all = sorted;
-    let mut out = PointFrame::new(frame.frame);
-    let mut obs: Vec<Observation> = Vec::new();
-    let mut idx: Vec<(usize, usize)> = Vec::new();
-    for group in all.chunk_by(|a, b| a.0 == b.0) {
+    let mut out = PointFrame::with_capacity(frame.frame, groups, all.len());
+    for group in slot.chunk_by(|&a, &b| all[a].0 == all[b].0) {
         obs.clear();
         idx.clear();
-        obs.extend(group.iter().map(|g| g.1));
-        idx.extend(group.iter().map(|g| g.2));
-        match triangulate_robust(projectors, &obs, config) {
-            Ok(t) => {
+        obs.extend(group.iter().map(|&k| all[k].1));
+        idx.extend(group.iter().map(|&k| all[k].2));
+        let label = all[group[0]].0;
+        match triangulate_robust_with(projectors, obs, config, workspace, t) {
+            Ok(()) => {
                 report.points += 1;
                 report.residual_sum_px +=
                     t.residuals_px.iter().sum::<f64>() / t.residuals_px.len() as f64;
                 report.outlier_views += obs.len() - t.inliers.len();
-                out.push(Some(group[0].0), &t, &idx);
+                out.push(Some(label), t, idx);
             }
             Err(why) => *report.rejected.entry(why).or_default() += 1,
         }

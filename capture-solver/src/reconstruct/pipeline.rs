@@ -34,6 +34,10 @@ pub struct ReconstructConfig {
     pub unlabelled: UnlabelledConfig,
     /// Frames held in memory at once (rounded up to whole chunks).
     pub batch_frames: usize,
+    /// Labelled mode: frames one worker reconstructs in order, each point starting from
+    /// its label's prediction from the frames before (see
+    /// [`labelled::reconstruct_chunk`]).
+    pub labelled_chunk_frames: usize,
     /// Run batches in parallel (the serial path exists to check they agree).
     pub parallel: bool,
 }
@@ -45,6 +49,7 @@ impl Default for ReconstructConfig {
             triangulation: TriangulationConfig::default(),
             unlabelled: UnlabelledConfig::default(),
             batch_frames: 1024,
+            labelled_chunk_frames: 64,
             parallel: true,
         }
     }
@@ -120,7 +125,7 @@ pub fn reconstruct_stream<E>(
         .collect();
     let geo = RigGeometry::new(projectors.clone());
     let chunk = match config.mode {
-        Mode::Labelled => 1,
+        Mode::Labelled => config.labelled_chunk_frames.max(1),
         Mode::Unlabelled => config.unlabelled.chunk_frames,
     };
     let batch = config.batch_frames.max(1).div_ceil(chunk) * chunk;
@@ -143,18 +148,12 @@ pub fn reconstruct_stream<E>(
             |c: &[CentroidFrame]| -> (Vec<PointFrame>, LabelledReport, UnlabelledReport) {
                 match config.mode {
                     Mode::Labelled => {
-                        let mut pts = Vec::with_capacity(c.len());
-                        let mut r = LabelledReport::default();
-                        for f in c {
-                            let (p, fr) = labelled::reconstruct_frame(
-                                &projectors,
-                                &camera_of,
-                                f,
-                                &config.triangulation,
-                            );
-                            pts.push(p);
-                            r = r.merge(fr);
-                        }
+                        let (pts, r) = labelled::reconstruct_chunk(
+                            &projectors,
+                            &camera_of,
+                            c,
+                            &config.triangulation,
+                        );
                         (pts, r, UnlabelledReport::default())
                     }
                     Mode::Unlabelled => {

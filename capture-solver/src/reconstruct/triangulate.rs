@@ -43,16 +43,18 @@ pub fn triangulate_dlt(projectors: &[Projector], obs: &[Observation]) -> Result<
     dlt(projectors, obs, true)
 }
 
-/// DLT with centroids undistorted exactly, or (`exact = false`) by two fixed-point steps,
-/// which is enough for a start that Gauss–Newton refines.
+/// DLT with centroids undistorted exactly, or (`exact = false`) by one fixed-point step,
+/// which is enough for a start that Gauss–Newton refines; `check_front` rejects a point
+/// behind a camera.
 fn dlt(projectors: &[Projector], obs: &[Observation], exact: bool) -> Result<DVec3, Rejection> {
-    dlt_of(projectors, obs.iter(), exact)
+    dlt_of(projectors, obs.iter(), exact, true)
 }
 
 fn dlt_of<'a>(
     projectors: &[Projector],
     obs: impl Iterator<Item = &'a Observation> + Clone,
     exact: bool,
+    check_front: bool,
 ) -> Result<DVec3, Rejection> {
     if obs.clone().take(2).count() < 2 {
         return Err(Rejection::TooFewViews);
@@ -63,10 +65,18 @@ fn dlt_of<'a>(
         let Some(p) = projectors.get(o.camera) else {
             return Err(Rejection::TooFewViews);
         };
-        let xy = if exact {
-            p.undistort(o.px)
+        // The weight only evens out the views, so the start takes it from the distorted
+        // coordinates, off the chain of the undistortion's division.
+        let (xy, w) = if exact {
+            let xy = p.undistort(o.px);
+            (xy, xy.map_or(0.0, |v| 1.0 / (1.0 + v.length_squared())))
         } else {
-            Some(p.undistort_approx(o.px, 2)).filter(|v| v.is_finite())
+            let i = p.intrinsics;
+            let distorted = DVec2::new((o.px.x - i.cx) / i.fx, (o.px.y - i.cy) / i.fy);
+            (
+                Some(p.undistort_approx(o.px, 1)).filter(|v| v.is_finite()),
+                1.0 / (1.0 + distorted.length_squared()),
+            )
         };
         let Some(xy) = xy else {
             return Err(Rejection::Undistortable);
@@ -74,7 +84,6 @@ fn dlt_of<'a>(
         let r = p.rotation.transpose(); // rows of R are columns of Rᵀ
         let (r1, r2, r3) = (r.x_axis, r.y_axis, r.z_axis);
         let t = p.translation;
-        let w = 1.0 / (1.0 + xy.x * xy.x + xy.y * xy.y);
         for (a, b) in [
             (xy.x * r3 - r1, t.x - xy.x * t.z),
             (xy.y * r3 - r2, t.y - xy.y * t.z),
@@ -88,10 +97,12 @@ fn dlt_of<'a>(
     let Some(point) = ata.solve(atb, 1e-12) else {
         return Err(Rejection::Degenerate);
     };
-    for o in obs {
-        if let Some(p) = projectors.get(o.camera) {
-            if p.to_camera(point).z <= 0.0 {
-                return Err(Rejection::BehindCamera);
+    if check_front {
+        for o in obs {
+            if let Some(p) = projectors.get(o.camera) {
+                if p.to_camera(point).z <= 0.0 {
+                    return Err(Rejection::BehindCamera);
+                }
             }
         }
     }
@@ -221,7 +232,7 @@ impl TriangulationConfig {
 }
 
 /// A robustly triangulated point.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Triangulated {
     /// Position, metres, world.
     pub point: DVec3,
@@ -241,9 +252,10 @@ pub struct Triangulated {
 
 /// Gauss–Newton refinement of `x0` on the reprojection error through the full camera model:
 /// minimises `Σ_c ‖π_c(X) − u_c‖²` over the observations `obs[i]` for `i` in `use_obs`.
-/// A step that raises the cost is halved (up to 8 times). Stops when a step is below
-/// 1e-9 m. Returns the point, `JᵀJ` at it and the iterations, or `None` when the normal
-/// matrix is singular or the point falls behind a camera.
+/// A step longer than 1 cm that raises the cost is halved (up to 8 times). Stops after a step
+/// under 1 mm. Returns the point, `JᵀJ` at the last
+/// linearization and the iterations, or `None` when the normal matrix is singular or the
+/// point falls behind a camera.
 pub fn refine_gauss_newton(
     projectors: &[Projector],
     obs: &[Observation],
@@ -251,6 +263,46 @@ pub fn refine_gauss_newton(
     x0: DVec3,
     max_iterations: usize,
 ) -> Option<(DVec3, Matrix3<f64>, usize)> {
+    gauss_newton(
+        projectors,
+        obs,
+        use_obs,
+        x0,
+        max_iterations,
+        &mut Vec::new(),
+    )
+    .map(|g| (g.point, g.jtj.to_matrix(), g.iterations))
+}
+
+/// One view linearized at a Gauss–Newton iterate: residual `π(x) − u`, its gradients and
+/// the point in the camera frame.
+#[derive(Debug, Clone, Copy)]
+struct Linearized {
+    camera: usize,
+    residual: DVec2,
+    ju: DVec3,
+    jv: DVec3,
+    point_in_camera: DVec3,
+}
+
+/// The outcome of [`gauss_newton`].
+struct GaussNewton {
+    point: DVec3,
+    jtj: Sym3,
+    iterations: usize,
+    /// The last step, when it was taken whole from the linearization kept in `lin` (so the
+    /// residuals at `point` follow from it to second order in the step).
+    last_step: Option<DVec3>,
+}
+
+fn gauss_newton(
+    projectors: &[Projector],
+    obs: &[Observation],
+    use_obs: &[usize],
+    x0: DVec3,
+    max_iterations: usize,
+    lin: &mut Vec<Linearized>,
+) -> Option<GaussNewton> {
     let cost_at = |x: DVec3| -> Option<f64> {
         let mut c = 0.0;
         for &i in use_obs {
@@ -266,30 +318,46 @@ pub fn refine_gauss_newton(
         jtj = Sym3::default();
         let mut jtr = DVec3::ZERO;
         let mut cost = 0.0;
+        lin.clear();
         for &i in use_obs {
             let o = obs.get(i)?;
-            let (px, ju, jv) = projectors.get(o.camera)?.project_with_point_gradients(x)?;
+            let p = projectors.get(o.camera)?;
+            let (px, ju, jv, pc) = p.project_with_point_gradients_in_camera(x)?;
             let r = px - o.px;
             cost += r.length_squared();
             jtj.add_outer(ju, 1.0);
             jtj.add_outer(jv, 1.0);
             jtr += ju * r.x + jv * r.y;
+            lin.push(Linearized {
+                camera: o.camera,
+                residual: r,
+                ju,
+                jv,
+                point_in_camera: pc,
+            });
         }
         let delta = jtj.solve(-jtr, 1e-15)?;
         let mut step = delta;
+        let mut whole = true;
         // Near the solution the Gauss–Newton step is trusted as it is; a large step (a poor
         // start) is halved until the cost does not rise.
         if step.length() > STEP_CHECK_M {
             let mut accepted = false;
-            for _ in 0..8 {
+            for k in 0..8 {
                 if cost_at(x + step).is_some_and(|c| c <= cost) {
                     accepted = true;
+                    whole = k == 0;
                     break;
                 }
                 step *= 0.5;
             }
             if !accepted {
-                return Some((x, jtj.to_matrix(), iteration));
+                return Some(GaussNewton {
+                    point: x,
+                    jtj,
+                    iterations: iteration,
+                    last_step: None,
+                });
             }
         }
         x += step;
@@ -298,10 +366,20 @@ pub fn refine_gauss_newton(
         // projection's curvature: after a step under 1 mm at a depth of 1 m or more the error
         // left is below 1e-6 m, two orders below the centroid-noise error of a marker.
         if step.length() < STEP_TOLERANCE_M {
-            return Some((x, jtj.to_matrix(), iteration));
+            return Some(GaussNewton {
+                point: x,
+                jtj,
+                iterations: iteration,
+                last_step: whole.then_some(step),
+            });
         }
     }
-    Some((x, jtj.to_matrix(), max_iterations))
+    Some(GaussNewton {
+        point: x,
+        jtj,
+        iterations: max_iterations,
+        last_step: None,
+    })
 }
 
 /// Gauss–Newton stops after a step shorter than this: the error left is then below 1e-6 m,
@@ -317,33 +395,82 @@ fn residual(projectors: &[Projector], o: &Observation, x: DVec3) -> f64 {
         .map_or(f64::INFINITY, |px| (px - o.px).length())
 }
 
-/// Whether some pair of rays from the cameras of `use_obs` to `x` meets at an angle of at
-/// least `min_angle_rad` (compared through cosines: no trigonometry per pair).
-fn rays_diverge(
+/// One view evaluated at a point: its reprojection residual (infinite when the point is on
+/// or behind that camera) and the point in that camera's frame.
+#[derive(Debug, Clone, Copy, Default)]
+struct ViewAt {
+    residual_px: f64,
+    camera: usize,
+    point_in_camera: DVec3,
+}
+
+/// Reusable buffers for [`triangulate_robust_with`]: a reconstruction loop keeps one per
+/// thread so that triangulating a point allocates nothing.
+#[derive(Debug, Clone, Default)]
+pub struct Workspace {
+    views: Vec<ViewAt>,
+    lin: Vec<Linearized>,
+}
+
+/// Evaluates the views `use_obs` of `obs` at `x` into `views` (one camera transform per
+/// view gives the residual and the depth).
+fn evaluate_views(
     projectors: &[Projector],
     obs: &[Observation],
     use_obs: &[usize],
     x: DVec3,
-    min_angle_rad: f64,
-) -> bool {
-    let max_cos = min_angle_rad.cos();
-    let mut dirs: [DVec3; 64] = [DVec3::ZERO; 64];
-    let mut n = 0;
-    for &i in use_obs {
-        if let Some(d) = obs
+    views: &mut Vec<ViewAt>,
+) {
+    views.clear();
+    views.extend(use_obs.iter().map(|&i| {
+        let Some((o, p)) = obs
             .get(i)
-            .and_then(|o| projectors.get(o.camera))
-            .and_then(|p| (x - p.center_in_world()).try_normalize())
-        {
-            if n < dirs.len() {
-                dirs[n] = d;
-                n += 1;
-            }
+            .and_then(|o| projectors.get(o.camera).map(|p| (o, p)))
+        else {
+            return ViewAt {
+                residual_px: f64::INFINITY,
+                camera: usize::MAX,
+                point_in_camera: DVec3::NAN,
+            };
+        };
+        let pc = p.to_camera(x);
+        let residual_px = if pc.z > 0.0 && pc.z.is_finite() {
+            (p.pixel_from_normalized(DVec2::new(pc.x / pc.z, pc.y / pc.z)) - o.px).length()
+        } else {
+            f64::INFINITY
+        };
+        ViewAt {
+            residual_px,
+            camera: o.camera,
+            point_in_camera: pc,
         }
-    }
+    }));
+}
+
+/// Whether some pair of the views' rays meets at an angle of at least `min_angle_rad`
+/// (compared through cosines: no trigonometry per pair). Rays are formed as needed: in a
+/// rig that surrounds the volume the first pair usually settles it.
+fn rays_diverge(projectors: &[Projector], views: &[ViewAt], min_angle_rad: f64) -> bool {
+    let max_cos = min_angle_rad.cos();
+    let mut dirs = [None::<DVec3>; 64];
+    // The ray from the camera centre to the point in world axes: x − c = Rᵀ (R x + t).
+    let ray = |v: &ViewAt| -> Option<DVec3> {
+        let r = projectors.get(v.camera)?.rotation;
+        let pc = v.point_in_camera;
+        DVec3::new(r.x_axis.dot(pc), r.y_axis.dot(pc), r.z_axis.dot(pc)).try_normalize()
+    };
+    let n = views.len().min(dirs.len());
     for a in 0..n {
+        let Some(da) = dirs[a].or_else(|| ray(&views[a])) else {
+            continue;
+        };
+        dirs[a] = Some(da);
         for b in a + 1..n {
-            if dirs[a].dot(dirs[b]) <= max_cos {
+            let Some(db) = dirs[b].or_else(|| ray(&views[b])) else {
+                continue;
+            };
+            dirs[b] = Some(db);
+            if da.dot(db) <= max_cos {
                 return true;
             }
         }
@@ -358,17 +485,68 @@ fn fit(
     x0: Option<DVec3>,
     config: &TriangulationConfig,
 ) -> Result<(DVec3, Matrix3<f64>, usize), Rejection> {
+    fit_with(projectors, obs, use_obs, x0, config, &mut Vec::new())
+        .map(|g| (g.point, g.jtj.to_matrix(), g.iterations))
+}
+
+/// DLT (unless a start is given), then Gauss–Newton; the last linearization is left in `lin`.
+fn fit_with(
+    projectors: &[Projector],
+    obs: &[Observation],
+    use_obs: &[usize],
+    x0: Option<DVec3>,
+    config: &TriangulationConfig,
+    lin: &mut Vec<Linearized>,
+) -> Result<GaussNewton, Rejection> {
     let x0 = if let Some(x) = x0 {
         x
     } else {
+        // The start is not checked against the cameras here: Gauss–Newton fails on a point
+        // behind a camera, and the reason is then told apart below.
         dlt_of(
             projectors,
             use_obs.iter().filter_map(|&i| obs.get(i)),
             false,
+            false,
         )?
     };
-    refine_gauss_newton(projectors, obs, use_obs, x0, config.max_iterations)
-        .ok_or(Rejection::Degenerate)
+    gauss_newton(projectors, obs, use_obs, x0, config.max_iterations, lin).ok_or_else(|| {
+        let behind = use_obs.iter().filter_map(|&i| obs.get(i)).any(|o| {
+            projectors
+                .get(o.camera)
+                .is_some_and(|p| p.to_camera(x0).z <= 0.0)
+        });
+        if behind {
+            Rejection::BehindCamera
+        } else {
+            Rejection::Degenerate
+        }
+    })
+}
+
+/// The views at `x0 + step` from their linearization at `x0`: the point in each camera
+/// frame exactly (it is affine in the point), the residual `r + J·step` to second order in
+/// the step. For steps under 1 mm (the only ones taken here) at a depth over 1 m with a
+/// focal length `f` the second-order term is below `f·(1 mm / 1 m)² ≈ 1e-6 f` pixels —
+/// about 1e-3 px for a 1000 px lens, and typically 1e-5 px (steps of 0.1–0.3 mm).
+fn views_from_linearization(
+    projectors: &[Projector],
+    lin: &[Linearized],
+    step: DVec3,
+    views: &mut Vec<ViewAt>,
+) {
+    views.clear();
+    views.extend(lin.iter().map(|l| {
+        let moved = projectors
+            .get(l.camera)
+            .map_or(DVec3::NAN, |p| p.rotation * step);
+        let r = l.residual + DVec2::new(l.ju.dot(step), l.jv.dot(step));
+        ViewAt {
+            residual_px: r.length(),
+            camera: l.camera,
+            point_in_camera: l.point_in_camera + moved,
+        }
+    }));
 }
 
 /// Robust triangulation: DLT, then Gauss–Newton on the reprojection error (the maximum
@@ -385,24 +563,44 @@ pub fn triangulate_robust(
     obs: &[Observation],
     config: &TriangulationConfig,
 ) -> Result<Triangulated, Rejection> {
+    let mut out = Triangulated::default();
+    triangulate_robust_with(projectors, obs, config, &mut Workspace::default(), &mut out)?;
+    Ok(out)
+}
+
+/// [`triangulate_robust`] writing into `out` and reusing the buffers of `out` and
+/// `workspace` (the hot loop of labelled reconstruction). On `Err`, `out` is unspecified.
+pub fn triangulate_robust_with(
+    projectors: &[Projector],
+    obs: &[Observation],
+    config: &TriangulationConfig,
+    workspace: &mut Workspace,
+    out: &mut Triangulated,
+) -> Result<(), Rejection> {
     if obs.len() < config.min_cameras.max(2) {
         return Err(Rejection::TooFewViews);
     }
-    let mut inliers: Vec<usize> = (0..obs.len()).collect();
-    let (mut x, mut jtj, mut iterations) = fit(projectors, obs, &inliers, None, config)?;
-    let mut res: Vec<f64> = Vec::with_capacity(obs.len());
-    // Whether `res` holds the residuals of `inliers` at `x`.
-    let mut residuals_fresh = false;
+    let Workspace { views, lin } = workspace;
+    let inliers = &mut out.inliers;
+    inliers.clear();
+    inliers.extend(0..obs.len());
+    let g = fit_with(projectors, obs, inliers, None, config, lin)?;
+    let (mut x, mut jtj, mut iterations) = (g.point, g.jtj.to_matrix(), g.iterations);
+    let mut last_step = g.last_step;
+    // Whether `views` holds the views of `inliers` at `x`.
+    let mut views_fresh = false;
     loop {
-        res.clear();
-        res.extend(inliers.iter().map(|&i| residual(projectors, &obs[i], x)));
-        let (worst, worst_res) = res
+        match last_step {
+            Some(step) => views_from_linearization(projectors, lin, step, views),
+            None => evaluate_views(projectors, obs, inliers, x, views),
+        }
+        let (worst, worst_res) = views
             .iter()
-            .copied()
+            .map(|v| v.residual_px)
             .enumerate()
             .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
         if worst_res <= config.gate_px {
-            residuals_fresh = true;
+            views_fresh = true;
             break;
         }
         if inliers.len() <= config.min_cameras.max(2) {
@@ -410,12 +608,14 @@ pub fn triangulate_robust(
             x = px;
             jtj = pj;
             iterations = pi;
-            inliers = pin;
+            *inliers = pin;
             break;
         }
         inliers.remove(worst);
-        (x, jtj, iterations) = fit(projectors, obs, &inliers, Some(x), config)
-            .or_else(|_| fit(projectors, obs, &inliers, None, config))?;
+        let g = fit_with(projectors, obs, inliers, Some(x), config, lin)
+            .or_else(|_| fit_with(projectors, obs, inliers, None, config, lin))?;
+        (x, jtj, iterations) = (g.point, g.jtj.to_matrix(), g.iterations);
+        last_step = g.last_step;
     }
     // Take back views that agree with the final point.
     if inliers.len() < obs.len() {
@@ -423,10 +623,10 @@ pub fn triangulate_robust(
             .filter(|i| !inliers.contains(i) && residual(projectors, &obs[*i], x) <= config.gate_px)
             .collect();
         if !back.is_empty() {
-            residuals_fresh = false;
+            views_fresh = false;
             inliers.extend(back);
             inliers.sort_unstable();
-            let refit = fit(projectors, obs, &inliers, Some(x), config)?;
+            let refit = fit(projectors, obs, inliers, Some(x), config)?;
             (x, jtj, iterations) = refit;
             inliers.retain(|&i| residual(projectors, &obs[i], x) <= config.gate_px);
             if inliers.len() < config.min_cameras.max(2) {
@@ -434,49 +634,33 @@ pub fn triangulate_robust(
             }
         }
     }
-    for &i in &inliers {
-        if projectors
-            .get(obs[i].camera)
-            .is_none_or(|p| p.to_camera(x).z <= 0.0)
-        {
-            return Err(Rejection::BehindCamera);
-        }
+    if !views_fresh {
+        evaluate_views(projectors, obs, inliers, x, views);
     }
-    if !rays_diverge(
-        projectors,
-        obs,
-        &inliers,
-        x,
-        config.min_ray_angle_deg.to_radians(),
-    ) {
+    if views
+        .iter()
+        .any(|v| v.point_in_camera.z.is_nan() || v.point_in_camera.z <= 0.0)
+    {
+        return Err(Rejection::BehindCamera);
+    }
+    if !rays_diverge(projectors, views, config.min_ray_angle_deg.to_radians()) {
         return Err(Rejection::SmallRayAngle);
     }
-    let covariance_m2 =
+    out.covariance_m2 =
         jtj.try_inverse().ok_or(Rejection::Degenerate)? * config.centroid_sigma_px.powi(2);
-    let residuals_px = if residuals_fresh {
-        res
-    } else {
-        inliers
-            .iter()
-            .map(|&i| residual(projectors, &obs[i], x))
-            .collect()
-    };
+    out.residuals_px.clear();
+    out.residuals_px.extend(views.iter().map(|v| v.residual_px));
     let mut sum2 = 0.0;
-    for (&i, r) in inliers.iter().zip(&residuals_px) {
+    for (&i, v) in inliers.iter().zip(views.iter()) {
         if let Some(p) = projectors.get(obs[i].camera) {
             let f = 0.5 * (p.intrinsics.fx + p.intrinsics.fy);
-            sum2 += (r * p.to_camera(x).z / f).powi(2);
+            sum2 += (v.residual_px * v.point_in_camera.z / f).powi(2);
         }
     }
-    let residual_3d_m = (sum2 / inliers.len().max(1) as f64).sqrt();
-    Ok(Triangulated {
-        point: x,
-        inliers,
-        residuals_px,
-        covariance_m2,
-        residual_3d_m,
-        iterations,
-    })
+    out.residual_3d_m = (sum2 / inliers.len().max(1) as f64).sqrt();
+    out.point = x;
+    out.iterations = iterations;
+    Ok(())
 }
 
 type Fit = (DVec3, Matrix3<f64>, usize, Vec<usize>);
