@@ -34,9 +34,9 @@ pub struct ReconstructConfig {
     pub unlabelled: UnlabelledConfig,
     /// Frames held in memory at once (rounded up to whole chunks).
     pub batch_frames: usize,
-    /// Labelled mode: frames one worker reconstructs in order, each point starting from
-    /// its label's prediction from the frames before (see
-    /// [`labelled::reconstruct_chunk`]).
+    /// Labelled mode: frames one worker reconstructs in a row with the same buffers (see
+    /// [`labelled::reconstruct_chunk`]); frames stay independent, so the output does not
+    /// depend on it.
     pub labelled_chunk_frames: usize,
     /// Run batches in parallel (the serial path exists to check they agree).
     pub parallel: bool,
