@@ -128,39 +128,39 @@ impl Sym3 {
         m[5] += wz * a.z;
     }
 
-    /// Solves `self · x = b` by Cholesky; `None` when not positive definite or when the
-    /// smallest squared pivot is below `rel_tol` times the largest.
+    /// Solves `self · x = b` by an `L D Lᵀ` factorization (no square roots); `None` when not
+    /// positive definite or when the smallest pivot of `D` is below `rel_tol` times the
+    /// largest.
     #[inline]
     fn solve(&self, b: DVec3, rel_tol: f64) -> Option<DVec3> {
         let [a00, a01, a02, a11, a12, a22] = self.0;
         if a00.is_nan() || a00 <= 0.0 {
             return None;
         }
-        let l00 = a00.sqrt();
-        let l10 = a01 / l00;
-        let l20 = a02 / l00;
-        let d1 = a11 - l10 * l10;
+        let inv0 = 1.0 / a00;
+        let l10 = a01 * inv0;
+        let l20 = a02 * inv0;
+        let d1 = a11 - l10 * a01;
         if d1.is_nan() || d1 <= 0.0 {
             return None;
         }
-        let l11 = d1.sqrt();
-        let l21 = (a12 - l20 * l10) / l11;
-        let d2 = a22 - l20 * l20 - l21 * l21;
+        let inv1 = 1.0 / d1;
+        let e = a12 - l20 * a01;
+        let l21 = e * inv1;
+        let d2 = a22 - l20 * a02 - l21 * e;
         if d2.is_nan() || d2 <= 0.0 {
             return None;
         }
-        let l22 = d2.sqrt();
         let (lo, hi) = (a00.min(d1).min(d2), a00.max(d1).max(d2));
         if lo <= hi * rel_tol {
             return None;
         }
-        // L y = b, then Lᵀ x = y.
-        let y0 = b.x / l00;
-        let y1 = (b.y - l10 * y0) / l11;
-        let y2 = (b.z - l20 * y0 - l21 * y1) / l22;
-        let x2 = y2 / l22;
-        let x1 = (y1 - l21 * x2) / l11;
-        let x0 = (y0 - l10 * x1 - l20 * x2) / l00;
+        // L y = b, then D z = y, then Lᵀ x = z.
+        let y1 = b.y - l10 * b.x;
+        let y2 = b.z - l20 * b.x - l21 * y1;
+        let x2 = y2 / d2;
+        let x1 = y1 * inv1 - l21 * x2;
+        let x0 = b.x * inv0 - l10 * x1 - l20 * x2;
         let x = DVec3::new(x0, x1, x2);
         x.is_finite().then_some(x)
     }
@@ -754,6 +754,43 @@ mod tests {
             .iter()
             .map(calibration::Camera::projector)
             .collect()
+    }
+
+    #[test]
+    fn symmetric_solve_matches_a_general_solver_and_refuses_singular_systems() {
+        use rand::Rng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..200 {
+            let mut m = Sym3::default();
+            for _ in 0..4 {
+                let a = DVec3::new(
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                );
+                m.add_outer(a, rng.gen_range(0.1..2.0));
+            }
+            let b = DVec3::new(rng.gen_range(-1.0..1.0), 0.5, -0.25);
+            let want = m
+                .to_matrix()
+                .lu()
+                .solve(&nalgebra::Vector3::new(b.x, b.y, b.z))
+                .expect("regular");
+            let got = m.solve(b, 1e-15).expect("positive definite");
+            let scale = want.norm().max(1.0);
+            assert!(
+                (got.x - want.x).abs() + (got.y - want.y).abs() + (got.z - want.z).abs()
+                    < 1e-9 * scale,
+                "{got} vs {want}"
+            );
+        }
+        // Rank 2 (two directions only) and indefinite matrices are refused.
+        let mut flat = Sym3::default();
+        flat.add_outer(DVec3::X, 1.0);
+        flat.add_outer(DVec3::Y, 1.0);
+        assert_eq!(flat.solve(DVec3::ONE, 1e-12), None);
+        let indefinite = Sym3([1.0, 2.0, 0.0, 1.0, 0.0, 1.0]);
+        assert_eq!(indefinite.solve(DVec3::ONE, 1e-12), None);
     }
 
     #[test]
