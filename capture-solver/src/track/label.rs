@@ -68,6 +68,97 @@ pub struct LabelModel {
     pub names: Vec<String>,
     /// Pair `(i, j)`, `i < j`, at index `j * (j − 1) / 2 + i`.
     pub pairs: Vec<PairStat>,
+    /// Handedness checks: quadruples of markers whose signed volume kept its sign in
+    /// training. Distances alone do not tell a marker set from its mirror image; these do
+    /// (used by [`super::autolabel`]). Absent from models saved before they existed.
+    #[serde(default)]
+    pub chirality: Vec<Chirality>,
+}
+
+/// A quadruple of markers `(a, b, c, d)` whose signed volume
+/// `det[b − a, c − a, d − a]` kept one sign over the training frames where all four were
+/// present.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Chirality {
+    /// The markers.
+    pub markers: [u32; 4],
+    /// The sign kept: +1 or −1.
+    pub sign: i8,
+    /// Training frames behind it.
+    pub frames: u32,
+}
+
+impl Chirality {
+    /// Whether four positions (in `markers` order) agree with the sign; `None` when the
+    /// volume is too small to say (below `(min_edge_m)³`).
+    pub fn agrees(&self, x: [DVec3; 4], min_edge_m: f64) -> Option<bool> {
+        let v = signed_volume(x);
+        (v.abs() >= min_edge_m.powi(3)).then_some(v.signum() as i8 == self.sign)
+    }
+}
+
+/// `det[b − a, c − a, d − a]` of `[a, b, c, d]`, m³.
+pub fn signed_volume([a, b, c, d]: [DVec3; 4]) -> f64 {
+    (b - a).cross(c - a).dot(d - a)
+}
+
+/// Smallest volume a handedness check is judged on, as an edge length, metres.
+pub const CHIRALITY_MIN_EDGE_M: f64 = 0.02;
+
+/// Handedness checks from training takes: for each marker, the quadruple with its three
+/// most rigid partners, kept when the signed volume had one sign in at least 99 % of at
+/// least 10 frames where it exceeded `(CHIRALITY_MIN_EDGE_M)³`.
+fn chirality_checks(model: &LabelModel, takes: &[&MarkerTake]) -> Vec<Chirality> {
+    let n = model.names.len();
+    let mut quads: Vec<[usize; 4]> = Vec::new();
+    for a in 0..n {
+        let mut v: Vec<(usize, f64)> = (0..n)
+            .filter_map(|j| model.pair(a, j).map(|s| (j, s)))
+            .filter(|(_, s)| s.count >= 10 && s.std_m <= 0.02)
+            .map(|(j, s)| (j, s.std_m))
+            .collect();
+        v.sort_by(|x, y| x.1.total_cmp(&y.1).then(x.0.cmp(&y.0)));
+        if v.len() < 3 {
+            continue;
+        }
+        let q = [a, v[0].0, v[1].0, v[2].0];
+        let mut key = q;
+        key.sort_unstable();
+        if !quads.iter().any(|k| {
+            let mut s = *k;
+            s.sort_unstable();
+            s == key
+        }) {
+            quads.push(q);
+        }
+    }
+    let min_v = CHIRALITY_MIN_EDGE_M.powi(3);
+    quads
+        .into_iter()
+        .filter_map(|q| {
+            let (mut pos, mut neg) = (0_u32, 0_u32);
+            for t in takes {
+                for f in 0..t.frames {
+                    let [Some(a), Some(b), Some(c), Some(d)] = q.map(|m| t.position(m, f)) else {
+                        continue;
+                    };
+                    let v = signed_volume([a, b, c, d]);
+                    if v >= min_v {
+                        pos += 1;
+                    } else if v <= -min_v {
+                        neg += 1;
+                    }
+                }
+            }
+            let frames = pos + neg;
+            let (sign, kept) = if pos >= neg { (1, pos) } else { (-1, neg) };
+            (frames >= 10 && f64::from(kept) >= 0.99 * f64::from(frames)).then_some(Chirality {
+                markers: q.map(|m| m as u32),
+                sign,
+                frames,
+            })
+        })
+        .collect()
 }
 
 fn pair_index(i: usize, j: usize) -> usize {
@@ -121,15 +212,19 @@ impl LabelModel {
                 },
             })
             .collect();
-        Ok(Self {
+        let mut model = Self {
             schema: MODEL_SCHEMA.to_owned(),
             names,
             pairs,
-        })
+            chirality: Vec::new(),
+        };
+        model.chirality = chirality_checks(&model, takes);
+        Ok(model)
     }
 
     /// The statistics of both models' samples pooled (same names required; `self`'s names
-    /// are kept when they differ and `other` is ignored).
+    /// are kept when they differ and `other` is ignored). The handedness checks are
+    /// `self`'s.
     pub fn merge(&self, other: &Self) -> Self {
         if self.names != other.names || self.pairs.len() != other.pairs.len() {
             return self.clone();
@@ -163,6 +258,7 @@ impl LabelModel {
             schema: self.schema.clone(),
             names: self.names.clone(),
             pairs,
+            chirality: self.chirality.clone(),
         }
     }
 
@@ -225,6 +321,18 @@ impl LabelModel {
                     "labelling model has {} pairs for {n} markers, expected {}",
                     m.pairs.len(),
                     n * n.saturating_sub(1) / 2
+                ),
+            });
+        }
+        if let Some(c) = m
+            .chirality
+            .iter()
+            .find(|c| c.markers.iter().any(|&k| k as usize >= n) || c.sign.abs() != 1)
+        {
+            return Err(TrackError::Mismatch {
+                what: format!(
+                    "labelling model handedness check {:?} (sign {}) names a marker beyond its {n} or has a sign other than ±1",
+                    c.markers, c.sign
                 ),
             });
         }

@@ -16,6 +16,9 @@
 //! 5. [`filter::butterworth`]: zero-lag low-pass filtering over runs of present samples,
 //!    never across a gap; [`filter::detect_spikes`] flags acceleration spikes.
 //!
+//! A take that carries no label at all is seeded by [`autolabel::find_seeds`], which names
+//! one frame from the model's rigid distances and handedness checks alone.
+//!
 //! [`metrics`] scores labelling against ground truth (accuracy, macro F1 with the ghost
 //! class, unresolved swaps); [`perturb`] adds seeded scheduled gaps and 3D ghosts to a
 //! cloud with known classes, to measure the above.
@@ -25,6 +28,7 @@
 //! (`gate_m`, `max_gap_secs`). A missing sample is `None`, never NaN; every present sample
 //! says whether it was measured (cameras, residual) or filled (method).
 
+pub mod autolabel;
 pub mod cloud;
 pub mod fill;
 pub mod filter;

@@ -1,0 +1,560 @@
+//! Labelling from scratch: seed labels for a take whose points carry none, found from the
+//! labelling model alone (auto-identification).
+//!
+//! [`label`](super::label::label) names trajectories from seed labels outward. When a take
+//! arrives with no labels at all, [`find_seeds`] names the points of one frame by matching
+//! the model's rigid pair distances:
+//! 1. the candidate frames are the first `search_frames`, most points first (the frame
+//!    where the most markers are visible);
+//! 2. hypotheses start from the `anchor_pairs` most rigid label pairs (least σ, at least
+//!    `min_anchor_m` apart): every ordered pair of points whose distance is within
+//!    `max_abs_z` σ of the pair's mean (best `candidates_per_anchor` kept);
+//! 3. each hypothesis grows greedily: the free label and free point with the most rigid
+//!    partners already placed, then the least RMS normalised residual
+//!    `z = (|x_i − x_q| − μ_lq) / σ_lq` over those partners, are joined while the RMS is
+//!    within `accept_rms_z` and no `|z|` exceeds `max_abs_z` (a label needs two placed
+//!    partners, so a placement is fixed by distances to two points at least);
+//!    A placement that completes one of the model's handedness checks
+//!    ([`LabelModel::chirality`]) with the wrong sign is refused: distances alone do not
+//!    tell a marker set from its mirror image (left from right on a symmetric body);
+//! 4. the hypothesis naming the most points wins, less three per handedness check it
+//!    fails (anchors can start a mirrored hypothesis), then the least mean `z²`.
+//!
+//! [`AutoSeed::runner_up`] reports how close the best different hypothesis came, so a user
+//! can see when a take's start is ambiguous.
+
+use glam::DVec3;
+use serde::{Deserialize, Serialize};
+
+use super::cloud::PointCloudTake;
+use super::label::{Chirality, LabelConfig, LabelModel, CHIRALITY_MIN_EDGE_M};
+use super::{positive, TrackError};
+
+/// Options of [`find_seeds`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AutoSeedConfig {
+    /// Frames searched for a seed frame, from the first.
+    pub search_frames: usize,
+    /// Frames tried (those with the most points among the searched).
+    pub frames_tried: usize,
+    /// Most rigid label pairs used to start hypotheses.
+    pub anchor_pairs: usize,
+    /// Anchor pairs are at least this far apart, metres (short distances match too many
+    /// point pairs).
+    pub min_anchor_m: f64,
+    /// Point pairs kept per anchor (least residual first).
+    pub candidates_per_anchor: usize,
+    /// Fewest labels a seed frame must name.
+    pub min_labels: usize,
+}
+
+impl Default for AutoSeedConfig {
+    fn default() -> Self {
+        Self {
+            search_frames: 120,
+            frames_tried: 3,
+            anchor_pairs: 6,
+            min_anchor_m: 0.08,
+            candidates_per_anchor: 24,
+            min_labels: 4,
+        }
+    }
+}
+
+impl AutoSeedConfig {
+    /// Checks ranges, naming the field at fault.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        positive("min_anchor_m", self.min_anchor_m)?;
+        for (field, v) in [
+            ("search_frames", self.search_frames),
+            ("frames_tried", self.frames_tried),
+            ("anchor_pairs", self.anchor_pairs),
+            ("candidates_per_anchor", self.candidates_per_anchor),
+            ("min_labels", self.min_labels),
+        ] {
+            if v == 0 {
+                return Err(TrackError::Config {
+                    field,
+                    what: "must be at least 1".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Seed labels found for one frame.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AutoSeed {
+    /// Frame (index into the cloud's frames).
+    pub frame: usize,
+    /// `(point index in the cloud, label)` of every named point.
+    pub labels: Vec<(usize, u32)>,
+    /// Mean `z²` over the residuals behind the labels.
+    pub mean_z2: f64,
+    /// Hypotheses grown.
+    pub hypotheses: usize,
+    /// Labels named by the best hypothesis that differs from the chosen one in some label.
+    pub runner_up: usize,
+}
+
+/// How much better (in RMS normalised residual) a label's best point must be than its next
+/// best for the label to be placed before labels that cannot yet tell.
+const CLEAR_MARGIN_Z: f64 = 1.0;
+
+/// Rigid pair statistics `(mean_m, sigma_m)` for every label pair, dense.
+struct Rigid {
+    n: usize,
+    pairs: Vec<Option<(f64, f64)>>,
+    partners: Vec<Vec<usize>>,
+    /// The model's handedness checks, and for each label the checks it is part of.
+    chirality: Vec<Chirality>,
+    checks_of: Vec<Vec<usize>>,
+}
+
+impl Rigid {
+    fn new(model: &LabelModel, config: &LabelConfig) -> Self {
+        let n = model.names.len();
+        let mut pairs = vec![None; n * n];
+        let mut partners = vec![Vec::new(); n];
+        for i in 0..n {
+            for j in 0..n {
+                let Some(s) = model.pair(i, j) else {
+                    continue;
+                };
+                if s.count >= config.min_pair_count && s.std_m <= config.max_partner_std_m {
+                    pairs[i * n + j] = Some((s.mean_m, s.std_m.hypot(config.sigma_floor_m)));
+                    partners[i].push(j);
+                }
+            }
+        }
+        let mut checks_of = vec![Vec::new(); n];
+        for (k, c) in model.chirality.iter().enumerate() {
+            for &m in &c.markers {
+                if let Some(v) = checks_of.get_mut(m as usize) {
+                    v.push(k);
+                }
+            }
+        }
+        Self {
+            n,
+            pairs,
+            partners,
+            chirality: model.chirality.clone(),
+            checks_of,
+        }
+    }
+
+    /// Whether placing label `l` at `x` completes a handedness check with the wrong sign.
+    fn mirrored(&self, point_of: &[Option<usize>], points: &[DVec3], l: usize, x: DVec3) -> bool {
+        self.checks_of.get(l).is_some_and(|ks| {
+            ks.iter().any(|&k| {
+                let Some(c) = self.chirality.get(k) else {
+                    return false;
+                };
+                let pos = c.markers.map(|m| {
+                    if m as usize == l {
+                        Some(x)
+                    } else {
+                        point_of
+                            .get(m as usize)
+                            .copied()
+                            .flatten()
+                            .and_then(|p| points.get(p).copied())
+                    }
+                });
+                let [Some(a), Some(b), Some(cc), Some(d)] = pos else {
+                    return false;
+                };
+                c.agrees([a, b, cc, d], CHIRALITY_MIN_EDGE_M) == Some(false)
+            })
+        })
+    }
+
+    /// Handedness checks a full hypothesis fails.
+    fn failed_checks(&self, point_of: &[Option<usize>], points: &[DVec3]) -> usize {
+        self.chirality
+            .iter()
+            .filter(|c| {
+                let pos = c.markers.map(|m| {
+                    point_of
+                        .get(m as usize)
+                        .copied()
+                        .flatten()
+                        .and_then(|p| points.get(p).copied())
+                });
+                let [Some(a), Some(b), Some(cc), Some(d)] = pos else {
+                    return false;
+                };
+                c.agrees([a, b, cc, d], CHIRALITY_MIN_EDGE_M) == Some(false)
+            })
+            .count()
+    }
+
+    fn get(&self, i: usize, j: usize) -> Option<(f64, f64)> {
+        self.pairs.get(i * self.n + j).copied().flatten()
+    }
+}
+
+/// A grown hypothesis: point of each label, and the residual sum.
+#[derive(Clone)]
+struct Hypothesis {
+    point_of: Vec<Option<usize>>,
+    named: usize,
+    z2: f64,
+    residuals: usize,
+    /// Handedness checks failed (counted once grown).
+    failed: usize,
+}
+
+/// Names the points of one frame of `cloud` from `model` alone (see the module docs);
+/// `None` when no frame reaches `min_labels` labels.
+pub fn find_seeds(
+    cloud: &PointCloudTake,
+    model: &LabelModel,
+    label_config: &LabelConfig,
+    config: &AutoSeedConfig,
+) -> Result<Option<AutoSeed>, TrackError> {
+    config.validate()?;
+    label_config.validate()?;
+    let rigid = Rigid::new(model, label_config);
+    let mut frames: Vec<usize> = (0..cloud.frames().min(config.search_frames)).collect();
+    frames.sort_by_key(|&f| (std::cmp::Reverse(cloud.frame(f).len()), f));
+    frames.truncate(config.frames_tried);
+    let mut best: Option<AutoSeed> = None;
+    for f in frames {
+        let range = cloud.frame(f);
+        let points: Vec<DVec3> = cloud.positions_m[range.clone()].to_vec();
+        let Some((h, count, runner_up)) = best_hypothesis(&points, &rigid, label_config, config)
+        else {
+            continue;
+        };
+        if h.named < config.min_labels {
+            continue;
+        }
+        let better = best.as_ref().is_none_or(|b| h.named > b.labels.len());
+        if better {
+            let labels = h
+                .point_of
+                .iter()
+                .enumerate()
+                .filter_map(|(l, p)| p.map(|p| (range.start + p, l as u32)))
+                .collect();
+            best = Some(AutoSeed {
+                frame: f,
+                labels,
+                mean_z2: h.z2 / h.residuals.max(1) as f64,
+                hypotheses: count,
+                runner_up,
+            });
+        }
+    }
+    Ok(best)
+}
+
+/// Writes `seed`'s labels into `cloud` (the points of its frame; other labels untouched).
+pub fn apply_seeds(cloud: &mut PointCloudTake, seed: &AutoSeed) {
+    for &(p, l) in &seed.labels {
+        if let Some(slot) = cloud.labels.get_mut(p) {
+            *slot = Some(l);
+        }
+    }
+}
+
+/// The best hypothesis for one frame's points, the number grown, and the runner-up's count.
+fn best_hypothesis(
+    points: &[DVec3],
+    rigid: &Rigid,
+    label_config: &LabelConfig,
+    config: &AutoSeedConfig,
+) -> Option<(Hypothesis, usize, usize)> {
+    let n = rigid.n;
+    // Anchors: the most rigid pairs, long enough, each label in one anchor at most.
+    let mut pairs: Vec<(f64, usize, usize, f64)> = (0..n)
+        .flat_map(|i| (i + 1..n).map(move |j| (i, j)))
+        .filter_map(|(i, j)| {
+            rigid
+                .get(i, j)
+                .filter(|(m, _)| *m >= config.min_anchor_m)
+                .map(|(m, s)| (s, i, j, m))
+        })
+        .collect();
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+    let mut used = vec![false; n];
+    let mut anchors = Vec::new();
+    for (s, i, j, m) in pairs {
+        if anchors.len() >= config.anchor_pairs {
+            break;
+        }
+        if used[i] || used[j] {
+            continue;
+        }
+        used[i] = true;
+        used[j] = true;
+        anchors.push((i, j, m, s));
+    }
+    let mut grown: Vec<Hypothesis> = Vec::new();
+    for &(a, b, mean, sigma) in &anchors {
+        let mut cand: Vec<(f64, usize, usize)> = Vec::new();
+        for (p, x) in points.iter().enumerate() {
+            for (q, y) in points.iter().enumerate() {
+                if p == q {
+                    continue;
+                }
+                let z = (x.distance(*y) - mean) / sigma;
+                if z.abs() <= label_config.max_abs_z {
+                    cand.push((z.abs(), p, q));
+                }
+            }
+        }
+        cand.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)).then(x.2.cmp(&y.2)));
+        cand.truncate(config.candidates_per_anchor);
+        for (z, p, q) in cand {
+            let mut h = Hypothesis {
+                point_of: vec![None; n],
+                named: 2,
+                z2: z * z,
+                residuals: 1,
+                failed: 0,
+            };
+            h.point_of[a] = Some(p);
+            h.point_of[b] = Some(q);
+            grow(&mut h, points, rigid, label_config);
+            grown.push(h);
+        }
+    }
+    let count = grown.len();
+    for h in &mut grown {
+        h.failed = rigid.failed_checks(&h.point_of, points);
+    }
+    let key = |h: &Hypothesis| {
+        (
+            h.named as i64 - 3 * h.failed as i64,
+            -(h.z2 / h.residuals.max(1) as f64),
+        )
+    };
+    let best_index = (0..grown.len()).max_by(|&x, &y| {
+        let (kx, ky) = (key(&grown[x]), key(&grown[y]));
+        kx.0.cmp(&ky.0).then(kx.1.total_cmp(&ky.1)).then(y.cmp(&x))
+    })?;
+    let best = grown[best_index].clone();
+    let runner_up = grown
+        .iter()
+        .filter(|h| {
+            h.point_of
+                .iter()
+                .zip(&best.point_of)
+                .any(|(a, b)| a.is_some() && b.is_some() && a != b)
+        })
+        .map(|h| h.named)
+        .max()
+        .unwrap_or(0);
+    Some((best, count, runner_up))
+}
+
+/// Greedy growth of a hypothesis (step 3 of the module docs), keeping for every free label
+/// and free point the running residual sums over the placed partners.
+fn grow(h: &mut Hypothesis, points: &[DVec3], rigid: &Rigid, config: &LabelConfig) {
+    let n = rigid.n;
+    let m = points.len();
+    // Per (label, point): residual count, Σz², max |z|.
+    let mut acc = vec![(0_usize, 0.0_f64, 0.0_f64); n * m];
+    let mut point_used = vec![false; m];
+    let mut refused = vec![false; n * m];
+    let add = |acc: &mut Vec<(usize, f64, f64)>, q: usize, x: DVec3| {
+        for &l in &rigid.partners[q] {
+            let Some((mean, sigma)) = rigid.get(l, q) else {
+                continue;
+            };
+            for (i, y) in points.iter().enumerate() {
+                let z = (y.distance(x) - mean) / sigma;
+                let e = &mut acc[l * m + i];
+                e.0 += 1;
+                e.1 += z * z;
+                e.2 = e.2.max(z.abs());
+            }
+        }
+    };
+    for (q, p) in h.point_of.clone().iter().enumerate() {
+        if let Some(p) = *p {
+            point_used[p] = true;
+            add(&mut acc, q, points[p]);
+        }
+    }
+    loop {
+        // (clear, partners placed, rms, label, point): a label is clear when its best
+        // point beats the next best by `CLEAR_MARGIN_Z`; clear labels go first, so a label
+        // whose partners so far cannot tell two points apart waits for more partners.
+        let mut pick: Option<(bool, usize, f64, usize, usize)> = None;
+        for l in (0..n).filter(|&l| h.point_of[l].is_none()) {
+            let mut best: Option<(f64, usize)> = None;
+            let mut second = f64::INFINITY;
+            for i in (0..m).filter(|&i| !point_used[i] && !refused[l * m + i]) {
+                let (c, z2, zmax) = acc[l * m + i];
+                if c < 2 {
+                    continue;
+                }
+                let rms = if zmax > config.max_abs_z {
+                    f64::INFINITY
+                } else {
+                    (z2 / c as f64).sqrt()
+                };
+                match best {
+                    Some((b, _)) if rms >= b => second = second.min(rms),
+                    _ => {
+                        if let Some((b, _)) = best {
+                            second = second.min(b);
+                        }
+                        best = Some((rms, i));
+                    }
+                }
+            }
+            let Some((rms, i)) = best else {
+                continue;
+            };
+            if rms > config.accept_rms_z {
+                continue;
+            }
+            let c = acc[l * m + i].0;
+            let clear = second - rms >= CLEAR_MARGIN_Z;
+            let better = pick.is_none_or(|(pk, pc, pr, _, _)| {
+                (clear, c) > (pk, pc) || ((clear, c) == (pk, pc) && rms < pr)
+            });
+            if better {
+                pick = Some((clear, c, rms, l, i));
+            }
+        }
+        let pick = pick.map(|(_, c, rms, l, i)| (c, rms, l, i));
+        let Some((c, rms, l, i)) = pick else {
+            break;
+        };
+        if rigid.mirrored(&h.point_of, points, l, points[i]) {
+            refused[l * m + i] = true;
+            continue;
+        }
+        h.point_of[l] = Some(i);
+        point_used[i] = true;
+        h.named += 1;
+        h.z2 += rms * rms * c as f64;
+        h.residuals += c;
+        add(&mut acc, l, points[i]);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::take::{MarkerTake, Provenance};
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+
+    const MEASURED: Provenance = Provenance::Measured {
+        cameras: 0,
+        camera_mask: 0,
+        residual_px: None,
+        residual_m: None,
+    };
+
+    /// The walk's true markers with 0.5 mm noise as a labelled take.
+    fn noisy_take(seed: u64, secs: f64) -> (MarkerTake, crate::synthetic::Scene) {
+        let cfg = crate::synthetic::SceneConfig {
+            seed,
+            duration_secs: secs,
+            ..crate::synthetic::SceneConfig::default()
+        };
+        let scene = crate::synthetic::generate(&cfg, None).expect("scene");
+        let names: Vec<String> = scene.markers.iter().map(|m| m.name.clone()).collect();
+        let frames = scene.frames.len();
+        let mut take = MarkerTake::new(names, frames, cfg.rate_hz);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let noise = rand_distr::Normal::new(0.0, 0.5e-3).expect("normal");
+        for f in 0..frames {
+            for (m, x) in scene.truth_at(f).iter().enumerate() {
+                let e = DVec3::new(
+                    noise.sample(&mut rng),
+                    noise.sample(&mut rng),
+                    noise.sample(&mut rng),
+                );
+                take.set(m, f, *x + e, MEASURED);
+            }
+        }
+        (take, scene)
+    }
+
+    #[test]
+    fn names_a_frame_of_anonymous_points_with_ghosts_and_a_hidden_marker() {
+        let (train, _) = noisy_take(2, 2.0);
+        let model = LabelModel::train(&[&train]).expect("model");
+        let (take, _) = noisy_take(1, 0.5);
+        let mut cloud = PointCloudTake::from_marker_take(&take, 0);
+        // Rebuild frame 0 with two markers hidden, shuffled order and three ghosts.
+        let r = cloud.frame(0);
+        let mut pts: Vec<(DVec3, Option<u32>)> = cloud.positions_m[r]
+            .iter()
+            .enumerate()
+            .filter(|(m, _)| *m != 5 && *m != 20)
+            .map(|(m, x)| (*x, Some(m as u32)))
+            .collect();
+        let c = pts.iter().map(|p| p.0).sum::<DVec3>() / pts.len() as f64;
+        for g in [
+            DVec3::new(0.21, -0.13, 0.4),
+            DVec3::new(-0.3, 0.05, -0.2),
+            DVec3::new(0.02, 0.33, 0.1),
+        ] {
+            pts.push((c + g, None));
+        }
+        pts.reverse();
+        let mut only = PointCloudTake::new(cloud.rate_hz);
+        only.push_frame(
+            pts.iter()
+                .map(|(x, _)| (*x, MEASURED, None))
+                .collect::<Vec<_>>(),
+        );
+        cloud = only;
+        let seed = find_seeds(
+            &cloud,
+            &model,
+            &LabelConfig::default(),
+            &AutoSeedConfig::default(),
+        )
+        .expect("valid")
+        .expect("a seed frame");
+        let wrong: Vec<_> = seed
+            .labels
+            .iter()
+            .filter(|(p, l)| pts[*p].1 != Some(*l))
+            .collect();
+        assert!(wrong.is_empty(), "wrong labels {wrong:?}");
+        // Every visible marker is named, and no ghost.
+        assert_eq!(seed.labels.len(), take.markers() - 2, "{seed:?}");
+    }
+
+    #[test]
+    fn nothing_to_name_in_noise() {
+        let (train, _) = noisy_take(2, 1.0);
+        let model = LabelModel::train(&[&train]).expect("model");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let u = rand_distr::Uniform::new(-3.0, 3.0);
+        let mut cloud = PointCloudTake::new(120.0);
+        cloud.push_frame(
+            (0..12)
+                .map(|_| {
+                    let x = DVec3::new(u.sample(&mut rng), u.sample(&mut rng), u.sample(&mut rng));
+                    (x, MEASURED, None)
+                })
+                .collect::<Vec<_>>(),
+        );
+        let seed = find_seeds(
+            &cloud,
+            &model,
+            &LabelConfig::default(),
+            &AutoSeedConfig {
+                min_labels: 6,
+                ..AutoSeedConfig::default()
+            },
+        )
+        .expect("valid");
+        assert!(seed.is_none(), "{seed:?}");
+    }
+}

@@ -1,0 +1,178 @@
+//! Labelling from scratch: takes whose points carry no label at all, seeded from the
+//! labelling model alone ([`capture_solver::track::autolabel`]) and then labelled as usual.
+// Helpers outside #[test] fns build fixtures; a failure there is a broken fixture.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
+
+mod common;
+
+use capture_solver::reconstruct::labelled::PointFrame;
+use capture_solver::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
+use capture_solver::synthetic::{self, Scene, SceneConfig};
+use capture_solver::track::autolabel::{apply_seeds, find_seeds, AutoSeedConfig};
+use capture_solver::track::cloud::{labelled_take, PointCloudTake};
+use capture_solver::track::label::{label, LabelConfig, LabelModel};
+use capture_solver::track::link::{link, LinkConfig};
+use capture_solver::track::metrics::{score, truth_by_distance};
+use capture_solver::track::perturb::{perturb, PerturbConfig};
+
+fn reconstruct(scene: &Scene, mode: Mode) -> Vec<PointFrame> {
+    let config = ReconstructConfig {
+        mode,
+        ..ReconstructConfig::default()
+    }
+    .with_sigma(scene.config.noise.centroid_sigma_px);
+    let mut out = Vec::new();
+    let mut frames = scene.frames.iter();
+    reconstruct_stream(
+        &scene.rig,
+        &scene.info,
+        || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
+        &config,
+        |_, p| {
+            out.push(p);
+            Ok(())
+        },
+    )
+    .expect("reconstructs");
+    out
+}
+
+#[test]
+fn labels_the_default_scene_from_scratch() {
+    let cfg = SceneConfig::default();
+    let scene = synthetic::generate(&cfg, None).expect("generates");
+    let frames = reconstruct(&scene, Mode::Unlabelled);
+    let cloud = PointCloudTake::from_point_frames(&frames, cfg.rate_hz);
+    let truth = truth_by_distance(&cloud, |f| scene.truth_at(f), 0.01);
+    let p = perturb(
+        &cloud,
+        &truth,
+        scene.markers.len(),
+        &PerturbConfig::default(),
+    );
+    let mut cloud = p.cloud.clone();
+    cloud.labels.iter_mut().for_each(|l| *l = None);
+    // The model: a separate labelled take of the same subject (other seed).
+    let train_cfg = SceneConfig {
+        seed: 1001,
+        duration_secs: 3.0,
+        ..SceneConfig::default()
+    };
+    let train = synthetic::generate(&train_cfg, None).expect("generates");
+    let take = labelled_take(
+        &reconstruct(&train, Mode::Labelled),
+        train.info.labels.clone(),
+        train_cfg.rate_hz,
+    );
+    let model = LabelModel::train(&[&take]).expect("trains");
+    let seed = find_seeds(
+        &cloud,
+        &model,
+        &LabelConfig::default(),
+        &AutoSeedConfig::default(),
+    )
+    .expect("valid")
+    .expect("seeds found");
+    let wrong = seed
+        .labels
+        .iter()
+        .filter(|(i, l)| p.truth[*i] != Some(*l))
+        .count();
+    println!(
+        "seed frame {}: {} labels, {wrong} wrong, {} hypotheses, runner-up {}, mean z² {:.3}",
+        seed.frame,
+        seed.labels.len(),
+        seed.hypotheses,
+        seed.runner_up,
+        seed.mean_z2
+    );
+    assert_eq!(wrong, 0);
+    apply_seeds(&mut cloud, &seed);
+    let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+    let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+    let s = score(&cloud, &p.truth, &out.point_labels);
+    println!("score {s:?}");
+    let accuracy = s.accuracy.expect("samples");
+    let f1 = s.macro_f1.expect("classes");
+    assert!(accuracy >= 0.999, "accuracy {accuracy}");
+    assert!(f1 >= 0.995, "macro F1 {f1}");
+    assert_eq!(s.unresolved_swaps, 0);
+}
+
+#[test]
+fn labels_real_takes_from_scratch() {
+    // Per file: the model is trained on the first second (as in the seeded test in
+    // tests/track.rs), but no point keeps a label: seeds are found from the model.
+    let mut rows = Vec::new();
+    let (mut seeds_right, mut seeds_all) = (0usize, 0usize);
+    let mut pooled = (0usize, 0usize);
+    for path in common::c3d_files() {
+        let Some(take) = common::real_take(&path) else {
+            continue;
+        };
+        let second = take.rate_hz.round() as usize;
+        let model = LabelModel::train(&[&common::leading(&take, second)]).expect("trains");
+        let mut cloud = PointCloudTake::from_marker_take(&take, 0);
+        let truth = PointCloudTake::from_marker_take(&take, take.frames).labels;
+        let config = AutoSeedConfig {
+            search_frames: second,
+            ..AutoSeedConfig::default()
+        };
+        let name = path
+            .strip_prefix(common::SHARED)
+            .unwrap_or(&path)
+            .display()
+            .to_string();
+        let seed = find_seeds(&cloud, &model, &LabelConfig::default(), &config).expect("valid");
+        let Some(seed) = seed else {
+            rows.push((name, take.markers(), 0, 0, None));
+            continue;
+        };
+        let right = seed
+            .labels
+            .iter()
+            .filter(|(i, l)| truth[*i] == Some(*l))
+            .count();
+        seeds_right += right;
+        seeds_all += seed.labels.len();
+        apply_seeds(&mut cloud, &seed);
+        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+        let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+        let from = cloud.frame(second.min(cloud.frames())).start;
+        let mut after = PointCloudTake::new(cloud.rate_hz);
+        for f in second..cloud.frames() {
+            after.push_frame(
+                cloud
+                    .frame(f)
+                    .map(|i| (cloud.positions_m[i], cloud.provenance[i], None)),
+            );
+        }
+        let s = score(&after, &truth[from..], &out.point_labels[from..]);
+        pooled.0 += s.correct;
+        pooled.1 += s.samples;
+        rows.push((name, take.markers(), seed.labels.len(), right, s.accuracy));
+    }
+    println!("| file | markers | seeds | seeds right | accuracy after 1 s |");
+    println!("|---|---|---|---|---|");
+    for (name, markers, seeds, right, acc) in &rows {
+        println!(
+            "| {name} | {markers} | {seeds} | {right} | {} |",
+            acc.map_or("-".to_owned(), |a| format!("{a:.4}"))
+        );
+    }
+    let mut per_file: Vec<f64> = rows.iter().map(|r| r.4.unwrap_or(0.0)).collect();
+    per_file.sort_by(f64::total_cmp);
+    let median = per_file[per_file.len() / 2];
+    let seed_precision = seeds_right as f64 / seeds_all.max(1) as f64;
+    println!(
+        "seed labels right {seeds_right} of {seeds_all} ({seed_precision:.4}); pooled accuracy {:.5} over {} samples; median per file {median:.4}; {} files",
+        pooled.0 as f64 / pooled.1.max(1) as f64,
+        pooled.1,
+        rows.len()
+    );
+    assert!(rows.len() >= 10, "only {} usable takes", rows.len());
+    // Seeds come from distances and handedness alone; 97.6 % were right when this guard
+    // was set (the misses: golf swings and a dance caught in near-symmetric poses, and two
+    // takes whose marker sets repeat the same layout). It guards against regressions.
+    assert!(seed_precision >= 0.95, "seed precision {seed_precision}");
+}
