@@ -5,13 +5,17 @@
 
 use capture_solver::reconstruct::labelled::PointFrame;
 use capture_solver::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
+use capture_solver::skeleton::ik::IkConfig;
 use capture_solver::synthetic::{self, Scene, SceneConfig};
 use capture_solver::track::cloud::{labelled_take, PointCloudTake};
-use capture_solver::track::fill::{fill_gap, FillConfig};
+use capture_solver::track::fill::{fill_gap, fill_gap_with, FillConfig, SkeletonSolution};
 use capture_solver::track::label::{label, LabelConfig, LabelModel};
 use capture_solver::track::link::{link, LinkConfig};
 use capture_solver::track::metrics::{score, truth_by_distance};
 use capture_solver::track::perturb::{perturb, PerturbConfig};
+use capture_solver::track::skeleton_label::{
+    frame_labels, label_with_skeleton, SkeletonLabelConfig,
+};
 use capture_solver::track::take::{FillMethod, Gap, MarkerTake};
 
 fn reconstruct(scene: &Scene, mode: Mode) -> Vec<PointFrame> {
@@ -92,30 +96,108 @@ fn labels_default_scene_with_ghosts_and_gaps() {
     assert_eq!(s.unresolved_swaps, 0);
 }
 
+/// The cloud of `labels_default_scene_with_ghosts_and_gaps` (default scene, unlabelled
+/// reconstruction, 5 % ghosts, 30 % of markers gapped, true classes of the first frame as
+/// seeds), the true classes and the scene.
+fn perturbed_default_scene() -> (PointCloudTake, Vec<Option<u32>>, Scene) {
+    let cfg = SceneConfig::default();
+    let scene = synthetic::generate(&cfg, None).expect("generates");
+    let frames = reconstruct(&scene, Mode::Unlabelled);
+    let cloud = PointCloudTake::from_point_frames(&frames, cfg.rate_hz);
+    let truth = truth_by_distance(&cloud, |f| scene.truth_at(f), 0.01);
+    let p = perturb(
+        &cloud,
+        &truth,
+        scene.markers.len(),
+        &PerturbConfig::default(),
+    );
+    let gapped: std::collections::BTreeSet<u32> = p.gaps.iter().map(|g| g.0).collect();
+    assert!(
+        gapped.len() * 10 >= scene.markers.len() * 3,
+        "{} gapped",
+        gapped.len()
+    );
+    let mut cloud = p.cloud.clone();
+    for i in 0..cloud.len() {
+        cloud.labels[i] = if i < cloud.frame(0).end {
+            p.truth[i]
+        } else {
+            None
+        };
+    }
+    (cloud, p.truth, scene)
+}
+
+#[test]
+fn labels_default_scene_by_fitting_the_skeleton() {
+    let (cloud, truth, scene) = perturbed_default_scene();
+    // The subject's skeleton, its markers in the scene's label order (the seeds' indices).
+    let skeleton = capture_solver::skeleton::default::from_motion(&scene.motion, &scene.markers)
+        .expect("skeleton")
+        .skeleton;
+    assert!(skeleton
+        .markers
+        .iter()
+        .zip(&scene.info.labels)
+        .all(|(m, l)| &m.name == l));
+    let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+    let config = SkeletonLabelConfig::default();
+    let out = label_with_skeleton(&cloud, &tracks, &skeleton, &config, &IkConfig::default())
+        .expect("labels");
+    let s = score(&cloud, &truth, &out.point_labels);
+    let (per_frame, solved) = frame_labels(
+        &cloud,
+        Some(&tracks),
+        &skeleton,
+        &config,
+        &IkConfig::default(),
+    )
+    .expect("labels");
+    let sf = score(&cloud, &truth, &per_frame);
+    println!("label {:?}", out.report);
+    println!("per-frame {sf:?}, {solved} frames solved");
+    println!("score {s:?}");
+    let accuracy = s.accuracy.expect("samples");
+    let f1 = s.macro_f1.expect("classes");
+    assert!(accuracy >= 0.999, "accuracy {accuracy}");
+    assert!(f1 >= 0.995, "macro F1 {f1}");
+    assert_eq!(s.unresolved_swaps, 0);
+}
+
 /// Fill RMSE per method and gap length on the default scene: every marker, gaps cut one at
 /// a time into the truth-labelled reconstruction at seeded positions, compared with the
-/// true positions. Returns rows `(gap_secs, method, gaps filled, gaps offered, rmse_mm)`.
+/// true positions. The skeleton fill follows the scene subject's default skeleton, solved
+/// on the cut take over the gap and `SKELETON_PAD_FRAMES` frames either side (the solve
+/// never sees the cut samples). Returns rows `(gap_secs, method, gaps filled, gaps offered,
+/// rmse_mm)`.
 fn fill_table(
     gap_secs: &[f64],
     positions_per_marker: usize,
 ) -> Vec<(f64, FillMethod, usize, usize, Option<f64>)> {
     use rand::{Rng, SeedableRng};
+    use rayon::prelude::*;
+    const SKELETON_PAD_FRAMES: usize = 15;
     let cfg = SceneConfig::default();
     let scene = synthetic::generate(&cfg, None).expect("generates");
     let frames = reconstruct(&scene, Mode::Labelled);
     let take = labelled_take(&frames, scene.info.labels.clone(), cfg.rate_hz);
     let stats = LabelModel::train(&[&take]).expect("stats");
+    let skeleton = capture_solver::skeleton::default::from_motion(&scene.motion, &scene.markers)
+        .expect("skeleton")
+        .skeleton;
     let config = FillConfig::default();
+    let ik = IkConfig::default();
     let mut rows = Vec::new();
     for &secs in gap_secs {
         let len = (secs * cfg.rate_hz).round() as usize;
         for method in [
             FillMethod::RigidBody,
+            FillMethod::Skeleton,
             FillMethod::Pattern,
             FillMethod::Spline,
         ] {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-            let (mut sum2, mut n, mut filled, mut offered) = (0.0, 0usize, 0usize, 0usize);
+            let mut gaps = Vec::new();
             for m in 0..take.markers() {
                 for _ in 0..positions_per_marker {
                     let first = rng.gen_range(1..take.frames - len - 1);
@@ -123,29 +205,50 @@ fn fill_table(
                     if (first - 1..=first + len).any(|f| take.position(m, f).is_none()) {
                         continue;
                     }
-                    let mut cut = take.clone();
-                    for f in first..first + len {
-                        cut.clear(m, f);
-                    }
-                    let gap = Gap {
+                    gaps.push(Gap {
                         marker: m,
                         first,
                         len,
                         bounded_before: true,
                         bounded_after: true,
-                    };
-                    offered += 1;
-                    if let Some(points) = fill_gap(&cut, &stats, gap, method, &config) {
-                        filled += 1;
-                        for (k, p) in points.iter().enumerate() {
-                            sum2 += p.distance_squared(scene.truth_at(first + k)[m]);
-                            n += 1;
-                        }
-                    }
+                    });
                 }
             }
+            // Per gap: squared errors of its fill, when filled.
+            let errors: Vec<Option<Vec<f64>>> = gaps
+                .par_iter()
+                .map(|&gap| {
+                    let mut cut = take.clone();
+                    for f in gap.first..gap.first + gap.len {
+                        cut.clear(gap.marker, f);
+                    }
+                    let points = if method == FillMethod::Skeleton {
+                        let window = gap.first.saturating_sub(SKELETON_PAD_FRAMES)
+                            ..gap.first + gap.len + SKELETON_PAD_FRAMES;
+                        let sk = SkeletonSolution::solve(&skeleton, &cut, window, &ik);
+                        fill_gap_with(&cut, &stats, Some(&sk), gap, method, &config)
+                    } else {
+                        fill_gap(&cut, &stats, gap, method, &config)
+                    };
+                    points.map(|points| {
+                        points
+                            .iter()
+                            .enumerate()
+                            .map(|(k, p)| {
+                                p.distance_squared(scene.truth_at(gap.first + k)[gap.marker])
+                            })
+                            .collect()
+                    })
+                })
+                .collect();
+            let filled = errors.iter().flatten().count();
+            let (sum2, n) = errors
+                .iter()
+                .flatten()
+                .flatten()
+                .fold((0.0, 0usize), |(s, n), e| (s + e, n + 1));
             let rmse = (n > 0).then(|| (sum2 / n as f64).sqrt() * 1e3);
-            rows.push((secs, method, filled, offered, rmse));
+            rows.push((secs, method, filled, gaps.len(), rmse));
         }
     }
     rows
@@ -168,6 +271,14 @@ fn fill_rmse_per_method_and_gap_length() {
             assert!(*filled > 0, "no rigid-body fill at {secs} s");
             let r = rmse.expect("filled");
             assert!(r <= 2.0, "rigid-body fill RMSE {r} mm at {secs} s");
+        }
+    }
+    // The skeleton fill follows the solved subject: a few mm up to 0.5 s, on every gap.
+    for (secs, method, filled, offered, rmse) in &rows {
+        if *method == FillMethod::Skeleton {
+            assert_eq!(filled, offered, "skeleton fill missed gaps at {secs} s");
+            let r = rmse.expect("filled");
+            assert!(r <= 3.0, "skeleton fill RMSE {r} mm at {secs} s");
         }
     }
     // Spline error grows with the gap.

@@ -139,10 +139,23 @@ pub fn run(
     }
     if only.is_none_or(|o| o == "track_label") && cameras_only.is_none_or(|c| c == 12) {
         // Linking + labelling one take (12 cameras, 5 % ghosts, 30 % of markers gapped).
-        let (t1, markers, points) = super::track::bench_track_label(FRAMES, 1, repeats)?;
-        let (t2, _, _) = super::track::bench_track_label(FRAMES, 2, repeats)?;
+        let (t1, markers, points) = super::track::bench_track_label(FRAMES, 1, repeats, false)?;
+        let (t2, _, _) = super::track::bench_track_label(FRAMES, 2, repeats, false)?;
         figures.push(StageFigure::from_times(
             "track_label",
+            12,
+            markers,
+            FRAMES,
+            (t1, t2),
+            points,
+        ));
+    }
+    if only.is_none_or(|o| o == "track_label_skeleton") && cameras_only.is_none_or(|c| c == 12) {
+        // The same take labelled by fitting the subject's skeleton.
+        let (t1, markers, points) = super::track::bench_track_label(FRAMES, 1, repeats, true)?;
+        let (t2, _, _) = super::track::bench_track_label(FRAMES, 2, repeats, true)?;
+        figures.push(StageFigure::from_times(
+            "track_label_skeleton",
             12,
             markers,
             FRAMES,

@@ -87,12 +87,13 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     report.reconstruction.mean_residual_px = rec.mean_residual_px();
     report.reconstruction.frames_per_second = Some(scene.frames.len() as f64 / rec_secs.max(1e-9));
     let bar = super::spinner("tracking, labelling, gap filling");
-    let (_, track_lines) = super::track::demo_stage(&scene, &points, &mut report)?;
+    let (take, track_lines) = super::track::demo_stage(&scene, &points, &mut report)?;
     bar.finish_and_clear();
     let bar = super::spinner("solving the skeleton");
     let t = Instant::now();
-    let ik_line = super::solve::demo_stage(out, &scene, &mut report)?;
-    let ik_secs = t.elapsed().as_secs_f64();
+    let (ik_line, skeleton_fill_line, skeleton_fill_secs) =
+        super::solve::demo_stage(out, &scene, &take, &mut report)?;
+    let ik_secs = t.elapsed().as_secs_f64() - skeleton_fill_secs;
     bar.finish_and_clear();
     report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
     write_text_atomic(&out.join("report.json"), &report.to_json())?;
@@ -161,6 +162,10 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
         }
     }
     println!("  {:<16} {:<74} {:>7.2}s", "ik solve", ik_line, ik_secs);
+    println!(
+        "  {:<16} {:<74} {:>7.2}s",
+        "  skeleton fill", skeleton_fill_line, skeleton_fill_secs
+    );
     println!();
     println!(
         "  outputs in {}: rig.json centroids.cst truth.json truth_*.npy points.csv report.json \

@@ -11,14 +11,14 @@ use anyhow::{bail, Context, Result};
 use glam::DVec3;
 
 use crate::io::{self, report::Report, write_atomic, write_text_atomic};
-use crate::reconstruct::labelled::PointFrame;
-use crate::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
 use crate::skeleton::animation::{AnimJoint, Animation};
 use crate::skeleton::calibrate::{self, CalibrationConfig};
 use crate::skeleton::default::{self, BodySkeleton};
 use crate::skeleton::ik::{self, IkConfig, MarkerTake, SkeletonTake};
 use crate::skeleton::Skeleton;
 use crate::synthetic::{self, Motion, Scene};
+use crate::track::fill;
+use crate::track::take::{FillMethod, MarkerTake as TrackTake};
 
 /// Labelled marker samples by name, as read from a file.
 #[derive(Debug)]
@@ -345,59 +345,26 @@ pub fn animation_from_motion(motion: &Motion) -> Animation {
     }
 }
 
-fn take_from_points(
-    points: &[PointFrame],
-    marker_count: usize,
-    frames: usize,
-    rate_hz: f64,
-) -> MarkerTake {
-    let mut positions = vec![None; frames * marker_count];
-    for p in points {
-        let f = p.frame as usize;
-        for (label, x) in p.labels.iter().zip(&p.positions_m) {
-            if let Some(l) = label {
-                if let Some(slot) = positions.get_mut(f * marker_count + *l as usize) {
-                    *slot = Some(*x);
-                }
-            }
-        }
-    }
-    MarkerTake::measured(marker_count, rate_hz, positions)
-}
-
-/// The demo's IK stage: labelled reconstruction of the scene, IK of the default skeleton,
-/// `skeleton.json`, `solved.bvh`, `solved.glb`, `ik_frames.csv` in `out`, and `report.ik`.
-/// Returns the summary line.
-pub fn demo_stage(out: &Path, scene: &Scene, report: &mut Report) -> Result<String> {
+/// The demo's IK stage on the take the demo's tracking, labelling and gap filling made
+/// (`take`, named by the scene's labels; its filled samples weigh
+/// [`IkConfig::filled_weight`]): IK of the default skeleton, `skeleton.json`,
+/// `solved.bvh`, `solved.glb`, `ik_frames.csv` in `out` and `report.ik`; then the gaps
+/// left are filled from the solution ([`FillMethod::Skeleton`]) and `report.gap_fill` is
+/// measured again over every filled sample. Returns the IK and the skeleton-fill summary
+/// lines and the fill's seconds.
+pub fn demo_stage(
+    out: &Path,
+    scene: &Scene,
+    take: &TrackTake,
+    report: &mut Report,
+) -> Result<(String, String, f64)> {
     let body = scene_skeleton(&scene.motion, &scene.markers)?;
     let skeleton = &body.skeleton;
     write_text_atomic(&out.join("skeleton.json"), &skeleton.to_json())?;
-    let config = ReconstructConfig {
-        mode: Mode::Labelled,
-        ..ReconstructConfig::default()
-    }
-    .with_sigma(scene.config.noise.centroid_sigma_px);
-    let mut points = Vec::with_capacity(scene.frames.len());
-    let mut frames = scene.frames.iter();
-    reconstruct_stream(
-        &scene.rig,
-        &scene.info,
-        || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
-        &config,
-        |_, p| {
-            points.push(p);
-            Ok(())
-        },
-    )
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let take = take_from_points(
-        &points,
-        skeleton.markers.len(),
-        scene.frames.len(),
-        scene.config.rate_hz,
-    );
+    let ik_config = IkConfig::default();
+    let ik_input = fill::ik_take(skeleton, take, 0..take.frames);
     let t = Instant::now();
-    let solved = ik::solve_take(skeleton, &take, &IkConfig::default());
+    let solved = ik::solve_take(skeleton, &ik_input, &ik_config);
     let secs = t.elapsed().as_secs_f64();
     write_outputs(out, skeleton, &solved, scene.config.rate_hz)?;
     let truth: Vec<f64> = (0..solved.frame_count())
@@ -411,13 +378,45 @@ pub fn demo_stage(out: &Path, scene: &Scene, report: &mut Report) -> Result<Stri
     report.ik.marker_max_mm = max.map(|r| r * 1e3);
     report.ik.frames_per_second = Some(fps);
     let fmt = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{:.2}", v * 1e3));
-    Ok(format!(
+    let ik_line = format!(
         "{} DOF: angles {:.2}° RMSE, markers {} mm RMS ({} max), {fps:.0} frames/s",
         skeleton.dof_count(),
         rmse.to_degrees(),
         fmt(rms),
         fmt(max)
-    ))
+    );
+    let t = Instant::now();
+    let solution = fill::SkeletonSolution {
+        skeleton: skeleton.clone(),
+        solution: solved,
+        first_frame: 0,
+        ik: ik_config,
+    };
+    let mut filled = take.clone();
+    let fr = fill::fill_gaps_with(
+        &mut filled,
+        &fill::FillConfig {
+            methods: vec![FillMethod::Skeleton],
+            ..fill::FillConfig::default()
+        },
+        Some(&solution),
+    )?;
+    let fill_secs = t.elapsed().as_secs_f64();
+    let (n, rmse_mm) = super::track::filled_rmse_mm(&filled, scene, None);
+    report.gap_fill.filled_samples = Some(n);
+    report.gap_fill.rmse_mm = rmse_mm;
+    let skeleton_rmse = super::track::filled_rmse_mm(&filled, scene, Some(FillMethod::Skeleton));
+    let fill_line = format!(
+        "{} gaps left, {} filled from the solution ({} samples, RMS {} mm), {} still open",
+        fr.gaps,
+        fr.gaps - fr.gaps_unfilled,
+        fr.filled_samples(),
+        skeleton_rmse
+            .1
+            .map_or("-".to_owned(), |r| format!("{r:.2}")),
+        fr.gaps_unfilled
+    );
+    Ok((ik_line, fill_line, fill_secs))
 }
 
 /// Seconds to solve `frames` frames of the walk (0.5 mm marker noise, warm-started) on
@@ -497,6 +496,53 @@ mod tests {
         let e = read_points_csv(&path).expect_err("no z").to_string();
         assert!(e.contains("z_m"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn demo_solves_the_tracked_take_and_fills_what_is_left_from_the_solution() {
+        let cfg = synthetic::SceneConfig {
+            duration_secs: 2.0,
+            ..synthetic::SceneConfig::default()
+        };
+        let scene = synthetic::generate(&cfg, None).expect("generates");
+        let config = crate::reconstruct::pipeline::ReconstructConfig::default()
+            .with_sigma(cfg.noise.centroid_sigma_px);
+        let mut points = Vec::new();
+        let mut frames = scene.frames.iter();
+        crate::reconstruct::pipeline::reconstruct_stream(
+            &scene.rig,
+            &scene.info,
+            || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
+            &config,
+            |_, p| {
+                points.push(p);
+                Ok(())
+            },
+        )
+        .expect("reconstructs");
+        let mut report = Report::new();
+        let (mut take, _) =
+            super::super::track::demo_stage(&scene, &points, &mut report).expect("labels");
+        // A 0.8 s occlusion of a knee: too long for pattern and spline, one rigid partner.
+        let knee = take.marker("LKNE").expect("LKNE");
+        let before = take.counts().filled();
+        for f in 60..156 {
+            take.clear(knee, f);
+        }
+        let dir = std::env::temp_dir().join(format!("skel-demo-stage-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let (ik_line, fill_line, _) = demo_stage(&dir, &scene, &take, &mut report).expect("solves");
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(ik_line.contains("DOF"), "{ik_line}");
+        assert!(report.ik.joint_angle_rmse_deg.is_some_and(|d| d < 1.0));
+        assert_eq!(
+            report.gap_fill.filled_samples,
+            Some(before + 96),
+            "{fill_line}"
+        );
+        let rmse = report.gap_fill.rmse_mm.expect("filled");
+        println!("{fill_line}; gap_fill.rmse_mm {rmse}");
+        assert!(rmse < 3.0, "{rmse} mm");
     }
 
     #[test]

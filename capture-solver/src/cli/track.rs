@@ -18,13 +18,16 @@ use crate::io::trc::{self, TrcUnits};
 use crate::io::{self as cio, write_text_atomic};
 use crate::reconstruct::labelled::PointFrame;
 use crate::reconstruct::pipeline::{Mode, ReconstructConfig};
+use crate::skeleton::ik::IkConfig;
+use crate::skeleton::Skeleton;
 use crate::synthetic::{self, Scene};
 use crate::track::cloud::{labelled_take, PointCloudTake};
-use crate::track::fill::{fill_gaps, FillConfig, FillReport};
+use crate::track::fill::{fill_gaps, fill_gaps_with, FillConfig, FillReport, SkeletonSolution};
 use crate::track::filter::{butterworth, detect_spikes, FilterConfig};
 use crate::track::label::{label, LabelConfig, LabelModel};
 use crate::track::link::{link, LinkConfig, Trajectories};
 use crate::track::metrics::{score, truth_by_distance};
+use crate::track::skeleton_label::{label_with_skeleton, SkeletonLabelConfig};
 use crate::track::take::{FillMethod, MarkerTake, Provenance};
 
 /// Tracking, labelling, gap-filling and filtering commands.
@@ -51,14 +54,23 @@ pub enum TrackCommand {
         #[arg(long)]
         secs: Option<f64>,
     },
-    /// Labels a take with a model: re-tracks its points, keeps the labels of its first
-    /// `--seed-secs` as seeds and names the rest from the model; ghosts stay unlabelled.
+    /// Labels a take with a model, or by fitting the subject's skeleton: re-tracks its
+    /// points, keeps the labels of its first `--seed-secs` as seeds and names the rest;
+    /// ghosts stay unlabelled.
     Label {
         /// Input take (.c3d or .trc).
         take: PathBuf,
         /// Labelling model from `label-train`.
+        #[arg(
+            long,
+            required_unless_present = "skeleton",
+            conflicts_with = "skeleton"
+        )]
+        model: Option<PathBuf>,
+        /// The subject's skeleton (`skeleton.json` with its markers): labels by fitting it
+        /// to the points frame by frame (the seeds must name at least 3 of its markers).
         #[arg(long)]
-        model: PathBuf,
+        skeleton: Option<PathBuf>,
         /// Output take (.c3d or .trc).
         #[arg(long)]
         out: PathBuf,
@@ -66,13 +78,18 @@ pub enum TrackCommand {
         #[arg(long, default_value_t = 0.0)]
         seed_secs: f64,
     },
-    /// Fills gaps (rigid body, pattern, spline), flagging every filled sample.
+    /// Fills gaps (rigid body, skeleton with `--skeleton`, pattern, spline), flagging every
+    /// filled sample.
     Fill {
         /// Input take (.c3d or .trc).
         take: PathBuf,
         /// Output take (.c3d or .trc).
         #[arg(long)]
         out: PathBuf,
+        /// The subject's skeleton (`skeleton.json`): solved on the take, it fills gaps where
+        /// a rigid body cannot.
+        #[arg(long)]
+        skeleton: Option<PathBuf>,
         /// Largest gap per fill method.
         #[command(flatten)]
         limits: FillLimits,
@@ -91,16 +108,21 @@ pub enum TrackCommand {
         #[arg(long)]
         spike_accel_m_s2: Option<f64>,
     },
-    /// Cleans a take: (with `--model`) track and label, then fill, then filter.
+    /// Cleans a take: (with `--model` or `--skeleton`) track and label, then fill, then
+    /// filter.
     Clean {
         /// Input take (.c3d or .trc).
         take: PathBuf,
         /// Output take (.c3d or .trc).
         #[arg(long)]
         out: PathBuf,
-        /// Labelling model; without it the take's labels are kept.
+        /// Labelling model; without it (and without `--skeleton`) the take's labels are kept.
         #[arg(long)]
         model: Option<PathBuf>,
+        /// The subject's skeleton (`skeleton.json`): labels by fitting it when no `--model`
+        /// is given, and fills gaps from its solution where a rigid body cannot.
+        #[arg(long)]
+        skeleton: Option<PathBuf>,
         /// With `--model`: labels in this leading span are seeds.
         #[arg(long, default_value_t = 0.0)]
         seed_secs: f64,
@@ -130,6 +152,9 @@ pub struct FillLimits {
     /// Longest gap filled by a spline, seconds.
     #[arg(long, default_value_t = 0.2)]
     spline_max_gap_secs: f64,
+    /// Longest gap filled from a solved skeleton (with `--skeleton`), seconds.
+    #[arg(long, default_value_t = 1.0)]
+    skeleton_max_gap_secs: f64,
 }
 
 impl FillLimits {
@@ -138,6 +163,7 @@ impl FillLimits {
             rigid_max_gap_secs: self.rigid_max_gap_secs,
             pattern_max_gap_secs: self.pattern_max_gap_secs,
             spline_max_gap_secs: self.spline_max_gap_secs,
+            skeleton_max_gap_secs: self.skeleton_max_gap_secs,
             ..FillConfig::default()
         }
     }
@@ -193,18 +219,28 @@ pub fn run(command: TrackCommand) -> Result<()> {
         TrackCommand::Label {
             take,
             model,
+            skeleton,
             out,
             seed_secs,
         } => {
             let (t, src) = load_take(&take)?;
-            let model = load_model(&model)?;
-            let labelled = relabel(&t, &model, seed_secs)?;
+            let labelled = match (model, skeleton) {
+                (Some(m), _) => relabel(&t, &load_model(&m)?, seed_secs)?,
+                (None, Some(s)) => relabel_with_skeleton(&t, &load_skeleton(&s)?, seed_secs)?,
+                (None, None) => bail!("label needs --model or --skeleton"),
+            };
             save_take(&out, &labelled, src.as_ref())?;
             Ok(())
         }
-        TrackCommand::Fill { take, out, limits } => {
+        TrackCommand::Fill {
+            take,
+            out,
+            skeleton,
+            limits,
+        } => {
             let (mut t, src) = load_take(&take)?;
-            let r = fill_gaps(&mut t, &limits.config())?;
+            let sk = skeleton.as_deref().map(load_skeleton).transpose()?;
+            let r = fill_take(&mut t, &limits.config(), sk.as_ref())?;
             print_fill(&r);
             save_take(&out, &t, src.as_ref())
         }
@@ -235,20 +271,23 @@ pub fn run(command: TrackCommand) -> Result<()> {
             take,
             out,
             model,
+            skeleton,
             seed_secs,
             cutoff_hz,
             spike_accel_m_s2,
             limits,
         } => {
             let (mut t, src) = load_take(&take)?;
-            if let Some(m) = model {
-                let model = load_model(&m)?;
-                t = relabel(&t, &model, seed_secs)?;
+            let sk = skeleton.as_deref().map(load_skeleton).transpose()?;
+            match (model, &sk) {
+                (Some(m), _) => t = relabel(&t, &load_model(&m)?, seed_secs)?,
+                (None, Some(sk)) => t = relabel_with_skeleton(&t, sk, seed_secs)?,
+                (None, None) => {}
             }
             if let Some(a) = spike_accel_m_s2 {
                 remove_spikes(&mut t, a)?;
             }
-            let r = fill_gaps(&mut t, &limits.config())?;
+            let r = fill_take(&mut t, &limits.config(), sk.as_ref())?;
             print_fill(&r);
             if cutoff_hz > 0.0 {
                 butterworth(
@@ -309,6 +348,30 @@ fn leading(t: &MarkerTake, secs: f64) -> MarkerTake {
     out
 }
 
+fn load_skeleton(path: &Path) -> Result<Skeleton> {
+    Skeleton::from_json(&cio::read_text(path)?).with_context(|| format!("{}", path.display()))
+}
+
+/// Fills a take's gaps; with a skeleton, solved on the take first, the skeleton fill is
+/// tried where a rigid body cannot fill.
+fn fill_take(
+    t: &mut MarkerTake,
+    config: &FillConfig,
+    skeleton: Option<&Skeleton>,
+) -> Result<FillReport> {
+    let solution = skeleton.map(|sk| {
+        let s = SkeletonSolution::solve(sk, t, 0..t.frames, &IkConfig::default());
+        let (rms, _) = s.solution.marker_rms_max_m();
+        println!(
+            "skeleton solved on {} frames, marker RMS {} mm",
+            s.solution.frame_count(),
+            rms.map_or("-".to_owned(), |r| format!("{:.2}", r * 1e3))
+        );
+        s
+    });
+    Ok(fill_gaps_with(t, config, solution.as_ref())?)
+}
+
 fn load_model(path: &Path) -> Result<LabelModel> {
     let text = cio::read_text(path)?;
     LabelModel::from_json(&text).with_context(|| format!("{}", path.display()))
@@ -332,6 +395,56 @@ pub fn relabel(t: &MarkerTake, model: &LabelModel, seed_secs: f64) -> Result<Mar
     let r = out.report;
     println!(
         "{} trajectories: {} seeded, {} labelled by the model, {} unlabelled, {} swaps fixed",
+        lr.trajectories, r.seeded, r.by_model, r.unlabelled, r.swaps_fixed
+    );
+    Ok(out.take)
+}
+
+/// Re-tracks and labels a take by fitting `skeleton`: labels of the skeleton's markers in
+/// the first `seed_secs` (at least one frame) are seeds.
+pub fn relabel_with_skeleton(
+    t: &MarkerTake,
+    skeleton: &Skeleton,
+    seed_secs: f64,
+) -> Result<MarkerTake> {
+    let seed_frames = ((seed_secs * t.rate_hz).round() as usize).max(1);
+    let to_skeleton: Vec<Option<u32>> = t
+        .names
+        .iter()
+        .map(|n| skeleton.marker(n).map(|i| i as u32))
+        .collect();
+    let mut cloud = PointCloudTake::from_marker_take(t, seed_frames);
+    for l in &mut cloud.labels {
+        *l = l.and_then(|m| to_skeleton.get(m as usize).copied().flatten());
+    }
+    let seeds = cloud
+        .labels
+        .get(cloud.frame(0))
+        .map_or(0, |l| l.iter().flatten().count());
+    if seeds < IkConfig::default().min_markers {
+        bail!(
+            "the first frame has {seeds} labelled samples of the skeleton's markers; fitting              the skeleton needs at least {} (the take names {}; the skeleton {})",
+            IkConfig::default().min_markers,
+            t.names.join(", "),
+            skeleton
+                .markers
+                .iter()
+                .map(|m| m.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let (tracks, lr) = link(&cloud, &LinkConfig::default())?;
+    let out = label_with_skeleton(
+        &cloud,
+        &tracks,
+        skeleton,
+        &SkeletonLabelConfig::default(),
+        &IkConfig::default(),
+    )?;
+    let r = out.report;
+    println!(
+        "{} trajectories: {} seeded, {} pieces labelled by the skeleton, {} unlabelled, {} cut at a label change",
         lr.trajectories, r.seeded, r.by_model, r.unlabelled, r.swaps_fixed
     );
     Ok(out.take)
@@ -515,19 +628,8 @@ pub fn demo_stage(
     let t = Instant::now();
     let fr = fill_gaps(&mut take, &FillConfig::default())?;
     let fill_secs = t.elapsed().as_secs_f64();
-    let (mut sum2, mut n) = (0.0, 0usize);
-    for m in 0..take.markers() {
-        for f in 0..take.frames {
-            if let (Provenance::Filled(_), Some(p)) = (take.provenance(m, f), take.position(m, f)) {
-                if let Some(x) = scene.truth_at(f).get(m) {
-                    sum2 += p.distance_squared(*x);
-                    n += 1;
-                }
-            }
-        }
-    }
     report.gap_fill.filled_samples = Some(fr.filled_samples());
-    report.gap_fill.rmse_mm = (n > 0).then(|| (sum2 / n as f64).sqrt() * 1e3);
+    report.gap_fill.rmse_mm = filled_rmse_mm(&take, scene, None).1;
     let pct = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{:.3}", v * 100.0));
     let lines = vec![
         (
@@ -576,6 +678,32 @@ pub fn demo_stage(
         ),
     ];
     Ok((take, lines))
+}
+
+/// The filled samples of a take of the scene's markers (of one method, or of all with
+/// `None`) and their RMS error against the scene's truth, millimetres.
+pub fn filled_rmse_mm(
+    take: &MarkerTake,
+    scene: &Scene,
+    method: Option<FillMethod>,
+) -> (usize, Option<f64>) {
+    let (mut sum2, mut n) = (0.0, 0usize);
+    for m in 0..take.markers() {
+        for f in 0..take.frames {
+            let (Provenance::Filled(fm), Some(p)) = (take.provenance(m, f), take.position(m, f))
+            else {
+                continue;
+            };
+            if method.is_some_and(|x| x != fm) {
+                continue;
+            }
+            if let Some(x) = scene.truth_at(f).get(m) {
+                sum2 += p.distance_squared(*x);
+                n += 1;
+            }
+        }
+    }
+    (n, (n > 0).then(|| (sum2 / n as f64).sqrt() * 1e3))
 }
 
 /// Length of the demo's labelling-model training take, seconds.
@@ -627,12 +755,14 @@ fn model_from_scene(scene: &Scene, cfg: &synthetic::SceneConfig) -> Result<Label
 
 /// Times linking + labelling of a seeded synthetic take (`frames` frames, default scene
 /// with 5 % ghosts and 30 % of markers gapped, first frame seeded, model trained on a
-/// separate take) in a pool of `threads`; the best of `repeats` wall times, seconds, with
-/// the marker count and the number of points.
+/// separate take; with `by_skeleton`, labelling by fitting the subject's default skeleton
+/// instead) in a pool of `threads`; the best of `repeats` wall times, seconds, with the
+/// marker count and the number of points.
 pub fn bench_track_label(
     frames: usize,
     threads: usize,
     repeats: usize,
+    by_skeleton: bool,
 ) -> Result<(f64, usize, usize)> {
     let cfg = synthetic::SceneConfig {
         duration_secs: frames as f64 / 120.0,
@@ -669,7 +799,12 @@ pub fn bench_track_label(
             None
         };
     }
-    let model = training_model(&scene)?;
+    let (model, skeleton) = if by_skeleton {
+        let body = crate::skeleton::default::from_motion(&scene.motion, &scene.markers)?;
+        (None, Some(body.skeleton))
+    } else {
+        (Some(training_model(&scene)?), None)
+    };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -679,7 +814,17 @@ pub fn bench_track_label(
         let t = Instant::now();
         pool.install(|| -> Result<()> {
             let (tracks, _) = link(&p.cloud, &LinkConfig::default())?;
-            let out = label(&p.cloud, &tracks, &model, &LabelConfig::default())?;
+            let out = match (&model, &skeleton) {
+                (Some(model), _) => label(&p.cloud, &tracks, model, &LabelConfig::default())?,
+                (None, Some(sk)) => label_with_skeleton(
+                    &p.cloud,
+                    &tracks,
+                    sk,
+                    &SkeletonLabelConfig::default(),
+                    &IkConfig::default(),
+                )?,
+                (None, None) => bail!("no labeller"),
+            };
             std::hint::black_box(out);
             Ok(())
         })?;
@@ -692,6 +837,87 @@ pub fn bench_track_label(
 mod tests {
     use super::*;
     use glam::DVec3;
+
+    #[test]
+    fn a_skeleton_labels_an_anonymous_take_after_its_first_frame_and_fills_its_gap() {
+        let motion = crate::synthetic::body::procedural_walk(2.0, 60.0);
+        let markers = crate::synthetic::markers::plug_in_gait(&motion).expect("places");
+        let body = crate::skeleton::default::from_motion(&motion, &markers).expect("builds");
+        let names: Vec<String> = markers.iter().map(|m| m.name.clone()).collect();
+        let mut t = MarkerTake::new(names, motion.frame_count(), 60.0);
+        for f in 0..t.frames {
+            let w = motion.world_from_joints(f);
+            for (k, m) in markers.iter().enumerate() {
+                let p = w[m.joint].transform_point3(m.joint_from_marker_m);
+                t.set(k, f, p, Provenance::MEASURED_UNKNOWN);
+            }
+        }
+        // LKNE is occluded in frames 30..50 and must be named again after.
+        let knee = t.marker("LKNE").expect("LKNE");
+        for f in 30..50 {
+            t.clear(knee, f);
+        }
+        let dir = std::env::temp_dir().join(format!("skel-label-cli-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let (take, sk, out) = (
+            dir.join("take.trc"),
+            dir.join("skeleton.json"),
+            dir.join("labelled.trc"),
+        );
+        save_take(&take, &t, None).expect("writes");
+        std::fs::write(&sk, body.skeleton.to_json()).expect("writes");
+        run(TrackCommand::Label {
+            take: take.clone(),
+            model: None,
+            skeleton: Some(sk.clone()),
+            out: out.clone(),
+            seed_secs: 0.0,
+        })
+        .expect("labels");
+        let (input, _) = load_take(&take).expect("reads");
+        let (labelled, _) = load_take(&out).expect("reads");
+        // The knee's gap has one rigid partner (LTHI): the skeleton fills it.
+        let mut direct = labelled.clone();
+        let r =
+            fill_take(&mut direct, &FillConfig::default(), Some(&body.skeleton)).expect("fills");
+        assert_eq!(r.samples_filled[3], 20, "{r:?}");
+        assert_eq!(FillMethod::ALL[3], FillMethod::Skeleton);
+        let filled = dir.join("filled.trc");
+        run(TrackCommand::Fill {
+            take: out.clone(),
+            out: filled.clone(),
+            skeleton: Some(sk.clone()),
+            limits: FillLimits {
+                rigid_max_gap_secs: 1.0,
+                pattern_max_gap_secs: 0.5,
+                spline_max_gap_secs: 0.2,
+                skeleton_max_gap_secs: 1.0,
+            },
+        })
+        .expect("fills");
+        let (filled, _) = load_take(&filled).expect("reads");
+        for f in 30..50 {
+            let w = motion.world_from_joints(f);
+            let m = &markers[knee];
+            let e = filled
+                .position(knee, f)
+                .expect("filled")
+                .distance(w[m.joint].transform_point3(m.joint_from_marker_m));
+            assert!(e < 1e-4, "frame {f}: {e}");
+        }
+        assert_eq!(labelled.names, input.names);
+        for m in 0..input.markers() {
+            for f in 0..input.frames {
+                assert_eq!(
+                    labelled.position(m, f),
+                    input.position(m, f),
+                    "{} frame {f}",
+                    input.names[m]
+                );
+            }
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn c3d_conversion_keeps_measured_filled_and_missing_apart() {

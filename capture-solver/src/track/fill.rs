@@ -1,4 +1,5 @@
-//! Gap filling: rigid-body, pattern and spline fills, each up to its own maximum gap.
+//! Gap filling: rigid-body, skeleton, pattern and spline fills, each up to its own maximum
+//! gap.
 //!
 //! Each gap (a run of missing frames of one marker `A`) is offered to the methods in
 //! `config.methods` order; the first that can fill it does, and every sample it makes is
@@ -19,12 +20,26 @@
 //!   donors (Kabsch: minimises `Σ |g_from_r · d_r − d_g|²`) carries it to `A(g)`. With
 //!   references on both sides
 //!   the two estimates are blended linearly in time, so the fill meets both ends.
+//! * **Skeleton** (gap ≤ `skeleton_max_gap_secs`; bounded on at least one side; only with a
+//!   solved skeleton, [`SkeletonSolution`]): for each gap frame `g` the model marker `M(g)`
+//!   of `A` (forward kinematics of the frame's IK solution, which did not see `A` in the
+//!   gap) plus the measured-minus-model offset `A(f) − M(f)` at each edge, averaged over up
+//!   to `skeleton_reference_frames` frames on that side, with `M(f)` from the frame solved
+//!   again without `A` (warm-started from its solution: a solve that sees `A` leans towards
+//!   it and would hide part of the offset); with both edges the offsets are
+//!   blended linearly across the gap, `A(g) = M(g) + lerp(o₀, o₁, w)`, so the fill meets
+//!   both ends. Every frame used must have a solve with at least
+//!   [`IkConfig::min_markers`](crate::skeleton::ik::IkConfig::min_markers) markers and an
+//!   RMS residual at most `skeleton_max_ik_rms_m`. By default it is tried right after the
+//!   rigid body: it fills where fewer than three rigid partners are present.
 //! * **Pattern** (gap ≤ `pattern_max_gap_secs`; bounded on both sides): the donor `D` of
 //!   least σ measured from the frame before to the frame after the gap;
 //!   `A(g) = D(g) + lerp(A(f₀) − D(f₀), A(f₁) − D(f₁), w)`.
 //! * **Spline** (gap ≤ `spline_max_gap_secs`; bounded on both sides): the natural cubic
 //!   spline through up to `spline_context_frames` present samples on each side of the gap,
 //!   evaluated at the gap frames (linear when one sample bounds each side).
+
+use std::ops::Range;
 
 use glam::{DQuat, DVec3};
 use nalgebra::Matrix3;
@@ -33,6 +48,8 @@ use serde::{Deserialize, Serialize};
 use super::label::LabelModel;
 use super::take::{FillMethod, Gap, MarkerTake, Provenance};
 use super::{positive, TrackError};
+use crate::skeleton::ik::{self, IkConfig, SkeletonTake, Termination};
+use crate::skeleton::Skeleton;
 
 /// Options of gap filling.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,6 +63,13 @@ pub struct FillConfig {
     pub pattern_max_gap_secs: f64,
     /// Longest gap filled by a spline, seconds.
     pub spline_max_gap_secs: f64,
+    /// Longest gap filled from a solved skeleton, seconds.
+    pub skeleton_max_gap_secs: f64,
+    /// Frames on each side of a gap over which the measured-minus-model offset of a
+    /// skeleton fill is averaged.
+    pub skeleton_reference_frames: usize,
+    /// Largest RMS marker residual of a frame's IK solve used by a skeleton fill, metres.
+    pub skeleton_max_ik_rms_m: f64,
     /// Largest distance σ between a marker and a rigid-body donor (and between donors),
     /// metres.
     pub rigid_max_std_m: f64,
@@ -70,12 +94,16 @@ impl Default for FillConfig {
         Self {
             methods: vec![
                 FillMethod::RigidBody,
+                FillMethod::Skeleton,
                 FillMethod::Pattern,
                 FillMethod::Spline,
             ],
             rigid_max_gap_secs: 1.0,
             pattern_max_gap_secs: 0.5,
             spline_max_gap_secs: 0.2,
+            skeleton_max_gap_secs: 1.0,
+            skeleton_reference_frames: 5,
+            skeleton_max_ik_rms_m: 0.01,
             rigid_max_std_m: 0.005,
             rigid_max_std_ratio: 2.0,
             rigid_donors: 4,
@@ -93,6 +121,7 @@ impl FillConfig {
             ("rigid_max_gap_secs", self.rigid_max_gap_secs),
             ("pattern_max_gap_secs", self.pattern_max_gap_secs),
             ("spline_max_gap_secs", self.spline_max_gap_secs),
+            ("skeleton_max_gap_secs", self.skeleton_max_gap_secs),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(TrackError::Config {
@@ -104,6 +133,7 @@ impl FillConfig {
         positive("rigid_max_std_m", self.rigid_max_std_m)?;
         positive("rigid_max_std_ratio", self.rigid_max_std_ratio)?;
         positive("rigid_min_spread_m", self.rigid_min_spread_m)?;
+        positive("skeleton_max_ik_rms_m", self.skeleton_max_ik_rms_m)?;
         if self.rigid_donors < 3 {
             return Err(TrackError::Config {
                 field: "rigid_donors",
@@ -124,7 +154,8 @@ impl FillConfig {
             FillMethod::RigidBody => self.rigid_max_gap_secs,
             FillMethod::Pattern => self.pattern_max_gap_secs,
             FillMethod::Spline => self.spline_max_gap_secs,
-            FillMethod::Skeleton | FillMethod::Imported => 0.0,
+            FillMethod::Skeleton => self.skeleton_max_gap_secs,
+            FillMethod::Imported => 0.0,
         };
         (secs * rate_hz + 1e-9).floor() as usize
     }
@@ -154,8 +185,18 @@ fn method_slot(m: FillMethod) -> usize {
     FillMethod::ALL.iter().position(|x| *x == m).unwrap_or(0)
 }
 
-/// Fills the gaps of `take` in place (see the module docs).
+/// Fills the gaps of `take` in place (see the module docs), without a skeleton.
 pub fn fill_gaps(take: &mut MarkerTake, config: &FillConfig) -> Result<FillReport, TrackError> {
+    fill_gaps_with(take, config, None)
+}
+
+/// Fills the gaps of `take` in place (see the module docs); `skeleton`, when given, enables
+/// [`FillMethod::Skeleton`] (its markers are the take's, by index).
+pub fn fill_gaps_with(
+    take: &mut MarkerTake,
+    config: &FillConfig,
+    skeleton: Option<&SkeletonSolution>,
+) -> Result<FillReport, TrackError> {
     config.validate()?;
     positive("rate_hz", take.rate_hz)?;
     let stats = LabelModel::train(&[take])?;
@@ -169,7 +210,7 @@ pub fn fill_gaps(take: &mut MarkerTake, config: &FillConfig) -> Result<FillRepor
             if gap.len > config.max_frames(method, take.rate_hz) {
                 continue;
             }
-            if let Some(points) = fill_gap(take, &stats, gap, method, config) {
+            if let Some(points) = fill_gap_with(take, &stats, skeleton, gap, method, config) {
                 for (k, p) in points.into_iter().enumerate() {
                     take.set(gap.marker, gap.first + k, p, Provenance::Filled(method));
                 }
@@ -199,12 +240,180 @@ pub fn fill_gap(
     method: FillMethod,
     config: &FillConfig,
 ) -> Option<Vec<DVec3>> {
+    fill_gap_with(take, stats, None, gap, method, config)
+}
+
+/// [`fill_gap`] with an optional solved skeleton for [`FillMethod::Skeleton`].
+pub fn fill_gap_with(
+    take: &MarkerTake,
+    stats: &LabelModel,
+    skeleton: Option<&SkeletonSolution>,
+    gap: Gap,
+    method: FillMethod,
+    config: &FillConfig,
+) -> Option<Vec<DVec3>> {
     match method {
         FillMethod::RigidBody => rigid_fill(take, stats, gap, config),
         FillMethod::Pattern => pattern_fill(take, stats, gap),
         FillMethod::Spline => spline_fill(take, gap, config.spline_context_frames),
-        FillMethod::Skeleton | FillMethod::Imported => None,
+        FillMethod::Skeleton => skeleton_fill(take, skeleton?, gap, config),
+        FillMethod::Imported => None,
     }
+}
+
+/// A skeleton solved over a run of frames of a take: what a skeleton fill follows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SkeletonSolution {
+    /// The skeleton (its markers are matched to the take's by name).
+    pub skeleton: Skeleton,
+    /// Its solution; frame `k` is take frame `first_frame + k`.
+    pub solution: SkeletonTake,
+    /// Take frame of the solution's first frame.
+    pub first_frame: usize,
+    /// The settings of the solve (used again to re-solve gap edges).
+    pub ik: IkConfig,
+}
+
+impl SkeletonSolution {
+    /// Solves `skeleton` on `frames` of `take` (markers matched by name; filled samples
+    /// weighted by [`IkConfig::filled_weight`]).
+    pub fn solve(
+        skeleton: &Skeleton,
+        take: &MarkerTake,
+        frames: Range<usize>,
+        ik: &IkConfig,
+    ) -> Self {
+        let frames = frames.start.min(take.frames)..frames.end.min(take.frames);
+        let solution = ik::solve_take(skeleton, &ik_take(skeleton, take, frames.clone()), ik);
+        Self {
+            skeleton: skeleton.clone(),
+            solution,
+            first_frame: frames.start,
+            ik: ik.clone(),
+        }
+    }
+
+    /// The solution's coordinates and report at take frame `frame`, when that frame was
+    /// solved from enough markers.
+    fn solved(&self, frame: usize) -> Option<(&[f64], &ik::FrameReport)> {
+        let k = frame.checked_sub(self.first_frame)?;
+        let r = self.solution.reports.get(k)?;
+        let q = self.solution.frame(k);
+        (r.termination != Termination::TooFewMarkers && !q.is_empty()).then_some((q, r))
+    }
+
+    /// World position of skeleton marker `marker` at coordinates `q`.
+    fn model_marker(
+        &self,
+        q: &[f64],
+        marker: usize,
+        world: &mut Vec<glam::DAffine3>,
+    ) -> Option<DVec3> {
+        let mk = self.skeleton.markers.get(marker)?;
+        self.skeleton.forward(q, world);
+        world
+            .get(mk.segment)
+            .map(|w| w.transform_point3(mk.segment_from_marker_m))
+    }
+}
+
+/// The present samples of `frames` of `take` in the skeleton's marker order, for
+/// [`ik::solve_take`]; take markers the skeleton lacks are left out.
+pub fn ik_take(skeleton: &Skeleton, take: &MarkerTake, frames: Range<usize>) -> ik::MarkerTake {
+    let count = skeleton.markers.len();
+    let n = frames.len();
+    let mut positions = vec![None; n * count];
+    let mut filled = vec![false; n * count];
+    for (m, name) in take.names.iter().enumerate() {
+        let Some(s) = skeleton.marker(name) else {
+            continue;
+        };
+        for (k, f) in frames.clone().enumerate() {
+            if let (Some(p), Some(slot), Some(fl)) = (
+                take.position(m, f),
+                positions.get_mut(k * count + s),
+                filled.get_mut(k * count + s),
+            ) {
+                *slot = Some(p);
+                *fl = take.provenance(m, f).fill_method().is_some();
+            }
+        }
+    }
+    ik::MarkerTake {
+        marker_count: count,
+        rate_hz: take.rate_hz,
+        positions_m: positions,
+        filled,
+    }
+}
+
+fn skeleton_fill(
+    take: &MarkerTake,
+    sk: &SkeletonSolution,
+    gap: Gap,
+    config: &FillConfig,
+) -> Option<Vec<DVec3>> {
+    let a = gap.marker;
+    let s = sk.skeleton.marker(take.names.get(a)?)?;
+    let good = |r: &ik::FrameReport| r.rms_m.is_some_and(|x| x <= config.skeleton_max_ik_rms_m);
+    let mut world = Vec::new();
+    let end = gap.first + gap.len;
+    // In the gap the solve did not see A: its model marker is the fill's shape.
+    let mut gap_model = Vec::with_capacity(gap.len);
+    for g in gap.first..end {
+        let (q, _) = sk.solved(g).filter(|(_, r)| good(r))?;
+        gap_model.push(sk.model_marker(q, s, &mut world)?);
+    }
+    // At the edges the solve saw A and leaned towards it; the offset is taken against the
+    // frame solved again without A (warm from its solution), as in the gap.
+    let mut solver = ik::Solver::new(&sk.skeleton, &sk.ik);
+    let mut offset = |r: usize| -> Option<DVec3> {
+        let (mut sum, mut n) = (DVec3::ZERO, 0.0_f64);
+        for k in 0..config.skeleton_reference_frames.max(1) {
+            let f = if r < gap.first {
+                r.checked_sub(k)
+            } else {
+                Some(r + k).filter(|&f| f < take.frames)
+            };
+            let Some((f, x)) = f.and_then(|f| measured(take, a, f).map(|x| (f, x))) else {
+                break;
+            };
+            let Some((q, _)) = sk.solved(f) else { break };
+            let frame = ik_take(&sk.skeleton, take, f..f + 1);
+            let mut positions = frame.positions_m;
+            if let Some(slot) = positions.get_mut(s) {
+                *slot = None;
+            }
+            let filled = frame.filled;
+            let (q2, report) = solver.solve_frame(f, &positions, &filled, Some(q));
+            if !good(&report) {
+                break;
+            }
+            let Some(m) = sk.model_marker(&q2, s, &mut world) else {
+                break;
+            };
+            sum += x - m;
+            n += 1.0;
+        }
+        (n > 0.0).then(|| sum / n)
+    };
+    let before = gap
+        .first
+        .checked_sub(1)
+        .filter(|_| gap.bounded_before)
+        .and_then(|r| offset(r).map(|o| (r, o)));
+    let after = gap
+        .bounded_after
+        .then_some(end)
+        .and_then(|r| offset(r).map(|o| (r, o)));
+    let offsets: Vec<DVec3> = match (before, after) {
+        (Some((r0, o0)), Some((r1, o1))) => (gap.first..end)
+            .map(|g| o0.lerp(o1, (g - r0) as f64 / (r1 - r0) as f64))
+            .collect(),
+        (Some((_, o)), None) | (None, Some((_, o))) => vec![o; gap.len],
+        (None, None) => return None,
+    };
+    Some(gap_model.iter().zip(offsets).map(|(m, o)| *m + o).collect())
 }
 
 fn measured(take: &MarkerTake, m: usize, f: usize) -> Option<DVec3> {
@@ -593,6 +802,89 @@ mod tests {
             assert!(e < 1e-12, "frame {f}: {e}");
             assert_eq!(t.provenance(0, f), Provenance::Filled(FillMethod::Pattern));
         }
+    }
+
+    /// The procedural walk's true markers as a take, with the default skeleton.
+    fn walk(secs: f64) -> (MarkerTake, Skeleton) {
+        let motion = crate::synthetic::body::procedural_walk(secs, 60.0);
+        let markers = crate::synthetic::markers::plug_in_gait(&motion).expect("places");
+        let body = crate::skeleton::default::from_motion(&motion, &markers).expect("builds");
+        let names = markers.iter().map(|m| m.name.clone()).collect();
+        let mut t = MarkerTake::new(names, motion.frame_count(), 60.0);
+        for f in 0..t.frames {
+            let w = motion.world_from_joints(f);
+            for (k, m) in markers.iter().enumerate() {
+                let p = w[m.joint].transform_point3(m.joint_from_marker_m);
+                t.set(k, f, p, Provenance::MEASURED_UNKNOWN);
+            }
+        }
+        (t, body.skeleton)
+    }
+
+    #[test]
+    fn skeleton_fill_follows_the_model_with_the_edge_offsets_blended() {
+        let (truth, skeleton) = walk(1.5);
+        let a = truth.marker("LTIB").expect("LTIB");
+        let (first, len) = (30, 40);
+        // The measured marker sits off its model place by an offset that drifts from o0
+        // to o1 across the gap (skin motion); the fill must meet both ends.
+        let (o0, o1) = (
+            DVec3::new(0.004, 0.0, -0.002),
+            DVec3::new(-0.003, 0.005, 0.0),
+        );
+        let offset = |f: usize| {
+            let w = ((f as f64 - (first - 1) as f64) / (len + 1) as f64).clamp(0.0, 1.0);
+            o0.lerp(o1, w)
+        };
+        let mut t = truth.clone();
+        for f in 0..t.frames {
+            let p = truth.position(a, f).expect("present") + offset(f);
+            t.set(a, f, p, Provenance::MEASURED_UNKNOWN);
+        }
+        for f in first..first + len {
+            t.clear(a, f);
+        }
+        let config = FillConfig {
+            methods: vec![FillMethod::Skeleton],
+            ..FillConfig::default()
+        };
+        // Without a skeleton the method cannot fill.
+        let mut plain = t.clone();
+        let r = fill_gaps(&mut plain, &config).expect("fills");
+        assert_eq!(r.gaps_unfilled, 1);
+        let sk = SkeletonSolution::solve(&skeleton, &t, 0..t.frames, &IkConfig::default());
+        let r = fill_gaps_with(&mut t, &config, Some(&sk)).expect("fills");
+        assert_eq!(r.gaps_filled[method_slot(FillMethod::Skeleton)], 1, "{r:?}");
+        for f in first..first + len {
+            assert_eq!(t.provenance(a, f), Provenance::Filled(FillMethod::Skeleton));
+            let want = truth.position(a, f).expect("present") + offset(f);
+            let e = t.position(a, f).expect("filled").distance(want);
+            assert!(e < 1e-6, "frame {f}: {e}");
+        }
+    }
+
+    #[test]
+    fn skeleton_fill_keeps_to_its_maximum_gap() {
+        let (mut t, skeleton) = walk(1.5);
+        let a = t.marker("RFIN").expect("RFIN");
+        for f in 10..80 {
+            t.clear(a, f);
+        }
+        let sk = SkeletonSolution::solve(&skeleton, &t, 0..t.frames, &IkConfig::default());
+        let config = FillConfig {
+            methods: vec![FillMethod::Skeleton],
+            skeleton_max_gap_secs: 1.0,
+            ..FillConfig::default()
+        };
+        let r = fill_gaps_with(&mut t, &config, Some(&sk)).expect("fills");
+        assert_eq!(r.gaps_unfilled, 1);
+        assert!((10..80).all(|f| t.position(a, f).is_none()));
+        let longer = FillConfig {
+            skeleton_max_gap_secs: 70.0 / 60.0,
+            ..config
+        };
+        let r = fill_gaps_with(&mut t, &longer, Some(&sk)).expect("fills");
+        assert_eq!(r.samples_filled[method_slot(FillMethod::Skeleton)], 70);
     }
 
     #[test]

@@ -218,7 +218,7 @@ pub fn link(
 
 /// The optimal assignment of trajectories to points over gated `edges` (trajectory, point,
 /// squared distance); `None` for a trajectory left unmatched (cost `gate²`).
-fn assign(
+pub(super) fn assign(
     trajectories: usize,
     points: usize,
     edges: &[(u32, u32, f64)],

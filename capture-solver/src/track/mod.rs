@@ -10,9 +10,12 @@
 //! 3. [`label::LabelModel`]: marker-to-marker distance statistics learned from labelled
 //!    takes; [`label::label`] names trajectories from seed labels and the model, and
 //!    leaves points that fit nothing unlabelled (ghosts). The result is a
-//!    [`take::MarkerTake`].
-//! 4. [`fill::fill_gaps`]: rigid-body, pattern and spline fills, each with its own maximum
-//!    gap; every filled sample is flagged with its method.
+//!    [`take::MarkerTake`]. With the subject's skeleton instead,
+//!    [`skeleton_label::label_with_skeleton`] labels by fitting it to the points frame by
+//!    frame (prediction, optimal assignment, IK) and makes the labels whole trajectories'.
+//! 4. [`fill::fill_gaps`]: rigid-body, pattern and spline fills, and with a solved
+//!    skeleton ([`fill::fill_gaps_with`]) the skeleton fill, each with its own maximum gap;
+//!    every filled sample is flagged with its method.
 //! 5. [`filter::butterworth`]: zero-lag low-pass filtering over runs of present samples,
 //!    never across a gap; [`filter::detect_spikes`] flags acceleration spikes.
 //!
@@ -36,6 +39,7 @@ pub mod label;
 pub mod link;
 pub mod metrics;
 pub mod perturb;
+pub mod skeleton_label;
 pub mod take;
 
 /// Errors of the track module family (per-frame outcomes are data, not errors).

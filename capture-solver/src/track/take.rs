@@ -22,7 +22,8 @@ pub enum FillMethod {
 }
 
 impl FillMethod {
-    /// Every method this module runs, in the order fills are tried by default.
+    /// Every method this module runs, in the slot order of
+    /// [`FillReport`](super::fill::FillReport) counts.
     pub const ALL: [Self; 4] = [Self::RigidBody, Self::Pattern, Self::Spline, Self::Skeleton];
 
     /// Short name (`spline`, `pattern`, `rigid_body`, `skeleton`, `imported`).
