@@ -3,6 +3,10 @@
 // Helpers outside #[test] fns build fixtures; a failure there is a broken fixture.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
+mod common;
+
+use common::{c3d_files, leading, real_take, SHARED};
+
 use capture_solver::reconstruct::labelled::PointFrame;
 use capture_solver::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
 use capture_solver::skeleton::ik::IkConfig;
@@ -16,7 +20,7 @@ use capture_solver::track::perturb::{perturb, PerturbConfig};
 use capture_solver::track::skeleton_label::{
     frame_labels, label_with_skeleton, SkeletonLabelConfig,
 };
-use capture_solver::track::take::{FillMethod, Gap, MarkerTake};
+use capture_solver::track::take::{FillMethod, Gap};
 
 fn reconstruct(scene: &Scene, mode: Mode) -> Vec<PointFrame> {
     let config = ReconstructConfig {
@@ -288,103 +292,6 @@ fn fill_rmse_per_method_and_gap_length() {
         .map(|r| r.4.expect("filled"))
         .collect();
     assert!(spline.windows(2).all(|w| w[0] < w[1]), "{spline:?}");
-}
-
-const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
-
-fn c3d_files() -> Vec<std::path::PathBuf> {
-    let root = std::path::Path::new(SHARED).join("c3d-samples");
-    assert!(
-        root.is_dir(),
-        "shared data absent: {} (see the project brief)",
-        root.display()
-    );
-    let mut out = Vec::new();
-    let mut stack = vec![root];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).expect("readable").flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("c3d")) {
-                out.push(p);
-            }
-        }
-    }
-    out.sort();
-    out
-}
-
-/// The markers of a real take: labelled points (not `*N`, not modelled angles, forces,
-/// moments or powers) present in at least half the frames of the first second. `None`
-/// when the file cannot be read, is shorter than 2 s or has fewer than 6 such markers.
-fn real_take(path: &std::path::Path) -> Option<MarkerTake> {
-    use capture_solver::io::c3d::{read_c3d, UpAxis};
-    let file = read_c3d(path).ok()?;
-    let up = UpAxis::from_parameters(&file.parameters).unwrap_or(UpAxis::Z);
-    let markers = file.markers(up).ok()?;
-    let all = capture_solver::cli::track::take_from_c3d(&markers).ok()?;
-    let rate = all.rate_hz;
-    if rate.is_nan() || rate <= 0.0 || (all.frames as f64) < 2.0 * rate {
-        return None;
-    }
-    let mut modelled: Vec<String> = Vec::new();
-    for g in [
-        "ANGLES",
-        "FORCES",
-        "MOMENTS",
-        "POWERS",
-        "SCALARS",
-        "REACTIONS",
-    ] {
-        modelled.extend(file.parameters.strings_multi("POINT", g));
-    }
-    let second = rate.round() as usize;
-    let keep: Vec<usize> = (0..all.markers())
-        .filter(|&m| {
-            let n = &all.names[m];
-            !n.is_empty()
-                && !n.starts_with('*')
-                && !modelled.iter().any(|x| x.trim() == n.trim())
-                && ["Angle", "Force", "Moment", "Power"]
-                    .iter()
-                    .all(|w| !n.contains(w))
-                && (0..second)
-                    .filter(|&f| all.position(m, f).is_some_and(|p| p != glam::DVec3::ZERO))
-                    .count()
-                    * 2
-                    >= second
-        })
-        .collect();
-    if keep.len() < 6 {
-        return None;
-    }
-    let mut t = MarkerTake::new(
-        keep.iter().map(|&m| all.names[m].clone()).collect(),
-        all.frames,
-        rate,
-    );
-    for (k, &m) in keep.iter().enumerate() {
-        for f in 0..all.frames {
-            // Some old writers store a missing sample as the origin.
-            if let Some(p) = all.position(m, f).filter(|p| *p != glam::DVec3::ZERO) {
-                t.set(k, f, p, all.provenance(m, f));
-            }
-        }
-    }
-    Some(t)
-}
-
-fn leading(t: &MarkerTake, frames: usize) -> MarkerTake {
-    let mut out = MarkerTake::new(t.names.clone(), frames.min(t.frames), t.rate_hz);
-    for m in 0..t.markers() {
-        for f in 0..out.frames {
-            if let Some(p) = t.position(m, f) {
-                out.set(m, f, p, t.provenance(m, f));
-            }
-        }
-    }
-    out
 }
 
 #[test]

@@ -21,6 +21,7 @@ use crate::reconstruct::pipeline::{Mode, ReconstructConfig};
 use crate::skeleton::ik::IkConfig;
 use crate::skeleton::Skeleton;
 use crate::synthetic::{self, Scene};
+use crate::track::autolabel::{apply_seeds, find_seeds, AutoSeedConfig};
 use crate::track::cloud::{labelled_take, PointCloudTake};
 use crate::track::fill::{fill_gaps, fill_gaps_with, FillConfig, FillReport, SkeletonSolution};
 use crate::track::filter::{butterworth, detect_spikes, FilterConfig};
@@ -77,6 +78,10 @@ pub enum TrackCommand {
         /// Labels found in this leading span are kept as seeds (at least the first frame).
         #[arg(long, default_value_t = 0.0)]
         seed_secs: f64,
+        /// With `--model`: ignore the take's labels and find seeds from the model alone
+        /// (also done when the take carries no label of the model's markers).
+        #[arg(long, conflicts_with = "skeleton")]
+        from_scratch: bool,
     },
     /// Fills gaps (rigid body, skeleton with `--skeleton`, pattern, spline), flagging every
     /// filled sample.
@@ -126,6 +131,9 @@ pub enum TrackCommand {
         /// With `--model`: labels in this leading span are seeds.
         #[arg(long, default_value_t = 0.0)]
         seed_secs: f64,
+        /// With `--model`: ignore the take's labels and find seeds from the model alone.
+        #[arg(long, requires = "model")]
+        from_scratch: bool,
         /// −3 dB cut-off of the final filter, Hz; 0 skips filtering.
         #[arg(long, default_value_t = 6.0)]
         cutoff_hz: f64,
@@ -222,10 +230,11 @@ pub fn run(command: TrackCommand) -> Result<()> {
             skeleton,
             out,
             seed_secs,
+            from_scratch,
         } => {
             let (t, src) = load_take(&take)?;
             let labelled = match (model, skeleton) {
-                (Some(m), _) => relabel(&t, &load_model(&m)?, seed_secs)?,
+                (Some(m), _) => relabel(&t, &load_model(&m)?, seed_secs, from_scratch)?,
                 (None, Some(s)) => relabel_with_skeleton(&t, &load_skeleton(&s)?, seed_secs)?,
                 (None, None) => bail!("label needs --model or --skeleton"),
             };
@@ -273,6 +282,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
             model,
             skeleton,
             seed_secs,
+            from_scratch,
             cutoff_hz,
             spike_accel_m_s2,
             limits,
@@ -280,7 +290,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
             let (mut t, src) = load_take(&take)?;
             let sk = skeleton.as_deref().map(load_skeleton).transpose()?;
             match (model, &sk) {
-                (Some(m), _) => t = relabel(&t, &load_model(&m)?, seed_secs)?,
+                (Some(m), _) => t = relabel(&t, &load_model(&m)?, seed_secs, from_scratch)?,
                 (None, Some(sk)) => t = relabel_with_skeleton(&t, sk, seed_secs)?,
                 (None, None) => {}
             }
@@ -378,8 +388,15 @@ fn load_model(path: &Path) -> Result<LabelModel> {
 }
 
 /// Re-tracks and labels a take: labels of the model's markers in the first
-/// `seed_secs` (at least one frame) are seeds.
-pub fn relabel(t: &MarkerTake, model: &LabelModel, seed_secs: f64) -> Result<MarkerTake> {
+/// `seed_secs` (at least one frame) are seeds. With `from_scratch`, or when there is no
+/// such label, seeds are found from the model alone
+/// ([`crate::track::autolabel::find_seeds`] over the first second).
+pub fn relabel(
+    t: &MarkerTake,
+    model: &LabelModel,
+    seed_secs: f64,
+    from_scratch: bool,
+) -> Result<MarkerTake> {
     let seed_frames = ((seed_secs * t.rate_hz).round() as usize).max(1);
     let to_model: Vec<Option<u32>> = t
         .names
@@ -388,7 +405,33 @@ pub fn relabel(t: &MarkerTake, model: &LabelModel, seed_secs: f64) -> Result<Mar
         .collect();
     let mut cloud = PointCloudTake::from_marker_take(t, seed_frames);
     for l in &mut cloud.labels {
-        *l = l.and_then(|m| to_model.get(m as usize).copied().flatten());
+        *l = if from_scratch {
+            None
+        } else {
+            l.and_then(|m| to_model.get(m as usize).copied().flatten())
+        };
+    }
+    if cloud.labels.iter().all(Option::is_none) {
+        let config = AutoSeedConfig {
+            search_frames: (t.rate_hz.round() as usize).max(1),
+            ..AutoSeedConfig::default()
+        };
+        let Some(seed) = find_seeds(&cloud, model, &LabelConfig::default(), &config)? else {
+            bail!(
+                "no seed labels: the take carries no label of the model's {} markers in its \
+                 first {seed_frames} frame(s), and no frame of its first second matches at \
+                 least {} of them",
+                model.names.len(),
+                config.min_labels
+            );
+        };
+        println!(
+            "seeds from the model: frame {} names {} points (best different hypothesis: {})",
+            seed.frame,
+            seed.labels.len(),
+            seed.runner_up
+        );
+        apply_seeds(&mut cloud, &seed);
     }
     let (tracks, lr) = link(&cloud, &LinkConfig::default())?;
     let out = label(&cloud, &tracks, model, &LabelConfig::default())?;
@@ -872,6 +915,7 @@ mod tests {
             skeleton: Some(sk.clone()),
             out: out.clone(),
             seed_secs: 0.0,
+            from_scratch: false,
         })
         .expect("labels");
         let (input, _) = load_take(&take).expect("reads");
@@ -913,6 +957,54 @@ mod tests {
                     input.position(m, f),
                     "{} frame {f}",
                     input.names[m]
+                );
+            }
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_model_labels_a_take_from_scratch() {
+        let motion = crate::synthetic::body::procedural_walk(3.0, 60.0);
+        let markers = crate::synthetic::markers::plug_in_gait(&motion).expect("places");
+        let names: Vec<String> = markers.iter().map(|m| m.name.clone()).collect();
+        let mut t = MarkerTake::new(names, motion.frame_count(), 60.0);
+        for f in 0..t.frames {
+            let w = motion.world_from_joints(f);
+            for (k, m) in markers.iter().enumerate() {
+                let p = w[m.joint].transform_point3(m.joint_from_marker_m);
+                t.set(k, f, p, Provenance::MEASURED_UNKNOWN);
+            }
+        }
+        let model = LabelModel::train(&[&t]).expect("trains");
+        let dir = std::env::temp_dir().join(format!("scratch-label-cli-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let (take, m, out) = (
+            dir.join("take.trc"),
+            dir.join("model.json"),
+            dir.join("labelled.trc"),
+        );
+        save_take(&take, &t, None).expect("writes");
+        std::fs::write(&m, model.to_json()).expect("writes");
+        run(TrackCommand::Label {
+            take: take.clone(),
+            model: Some(m.clone()),
+            skeleton: None,
+            out: out.clone(),
+            seed_secs: 0.0,
+            from_scratch: true,
+        })
+        .expect("labels");
+        let (input, _) = load_take(&take).expect("reads");
+        let (labelled, _) = load_take(&out).expect("reads");
+        assert_eq!(labelled.names, input.names);
+        for k in 0..input.markers() {
+            for f in 0..input.frames {
+                assert_eq!(
+                    labelled.position(k, f),
+                    input.position(k, f),
+                    "{} frame {f}",
+                    input.names[k]
                 );
             }
         }
