@@ -176,3 +176,86 @@ fn labels_real_takes_from_scratch() {
     // takes whose marker sets repeat the same layout). It guards against regressions.
     assert!(seed_precision >= 0.95, "seed precision {seed_precision}");
 }
+
+/// Two walkers in one take, 1.6 m apart and 40 frames out of step, their marker sets named
+/// `A:…` and `B:…`, with 0.5 mm noise.
+fn two_subjects(seed: u64, secs: f64) -> capture_solver::track::take::MarkerTake {
+    use capture_solver::track::take::{MarkerTake, Provenance};
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let rate = 120.0;
+    let lag = 40;
+    let motion = synthetic::body::procedural_walk(secs + f64::from(lag) / rate, rate);
+    let markers = synthetic::markers::plug_in_gait(&motion).expect("places");
+    let frames = (secs * rate).round() as usize;
+    let names: Vec<String> = ["A", "B"]
+        .iter()
+        .flat_map(|s| markers.iter().map(move |m| format!("{s}:{}", m.name)))
+        .collect();
+    let mut t = MarkerTake::new(names, frames, rate);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let noise = rand_distr::Normal::new(0.0, 0.5e-3).expect("normal");
+    let offset = glam::DVec3::new(1.6, 0.4, 0.0);
+    for f in 0..frames {
+        for (s, (frame, shift)) in [(f, glam::DVec3::ZERO), (f + lag as usize, offset)]
+            .into_iter()
+            .enumerate()
+        {
+            let w = motion.world_from_joints(frame);
+            for (k, m) in markers.iter().enumerate() {
+                let e = glam::DVec3::new(
+                    noise.sample(&mut rng),
+                    noise.sample(&mut rng),
+                    noise.sample(&mut rng),
+                );
+                let p = w[m.joint].transform_point3(m.joint_from_marker_m) + shift + e;
+                t.set(s * markers.len() + k, f, p, Provenance::MEASURED_UNKNOWN);
+            }
+        }
+    }
+    t
+}
+
+#[test]
+fn labels_two_subjects_from_scratch() {
+    let model = LabelModel::train(&[&two_subjects(7, 2.0)]).expect("trains");
+    let take = two_subjects(8, 3.0);
+    let truth = PointCloudTake::from_marker_take(&take, take.frames).labels;
+    let mut cloud = PointCloudTake::from_marker_take(&take, 0);
+    let seed = find_seeds(
+        &cloud,
+        &model,
+        &LabelConfig::default(),
+        &AutoSeedConfig::default(),
+    )
+    .expect("valid")
+    .expect("seeds found");
+    let wrong = seed
+        .labels
+        .iter()
+        .filter(|(i, l)| truth[*i] != Some(*l))
+        .count();
+    println!(
+        "two subjects: frame {} names {} of {} markers, {wrong} wrong",
+        seed.frame,
+        seed.labels.len(),
+        take.markers()
+    );
+    assert_eq!(wrong, 0);
+    for subject in ["A:", "B:"] {
+        let named = seed
+            .labels
+            .iter()
+            .filter(|(_, l)| model.names[*l as usize].starts_with(subject))
+            .count();
+        assert!(named * 10 >= take.markers() / 2 * 9, "{subject} {named}");
+    }
+    apply_seeds(&mut cloud, &seed);
+    let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+    let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+    let s = score(&cloud, &truth, &out.point_labels);
+    println!("two subjects: {s:?}");
+    let accuracy = s.accuracy.expect("samples");
+    assert!(accuracy >= 0.999, "accuracy {accuracy}");
+    assert_eq!(s.unresolved_swaps, 0);
+}

@@ -18,7 +18,10 @@
 //!    ([`LabelModel::chirality`]) with the wrong sign is refused: distances alone do not
 //!    tell a marker set from its mirror image (left from right on a symmetric body);
 //! 4. the hypothesis naming the most points wins, less three per handedness check it
-//!    fails (anchors can start a mirrored hypothesis), then the least mean `z²`.
+//!    fails (anchors can start a mirrored hypothesis), then the least mean `z²`;
+//! 5. its labels and points are set aside and steps 2–4 run again on the rest, so several
+//!    subjects (marker sets with distinct names in one model, whose cross-subject pairs are
+//!    never rigid) are each named, until no hypothesis reaches `min_labels`.
 //!
 //! [`AutoSeed::runner_up`] reports how close the best different hypothesis came, so a user
 //! can see when a take's start is ambiguous.
@@ -226,28 +229,53 @@ pub fn find_seeds(
     for f in frames {
         let range = cloud.frame(f);
         let points: Vec<DVec3> = cloud.positions_m[range.clone()].to_vec();
-        let Some((h, count, runner_up)) = best_hypothesis(&points, &rigid, label_config, config)
-        else {
-            continue;
+        // Rounds: each names one connected set of rigid clusters (one subject, or a prop);
+        // the next round searches what is left.
+        let mut taken_labels = vec![false; rigid.n];
+        let mut taken_points = vec![false; points.len()];
+        let mut seed = AutoSeed {
+            frame: f,
+            labels: Vec::new(),
+            mean_z2: 0.0,
+            hypotheses: 0,
+            runner_up: 0,
         };
-        if h.named < config.min_labels {
+        let (mut z2, mut residuals) = (0.0, 0usize);
+        while let Some((h, count, runner_up)) = best_hypothesis(
+            &points,
+            &rigid,
+            label_config,
+            config,
+            &taken_labels,
+            &taken_points,
+        ) {
+            if h.named < config.min_labels {
+                break;
+            }
+            if seed.labels.is_empty() {
+                seed.runner_up = runner_up;
+            }
+            seed.hypotheses += count;
+            z2 += h.z2;
+            residuals += h.residuals;
+            for (l, p) in h.point_of.iter().enumerate() {
+                if let Some(p) = *p {
+                    taken_labels[l] = true;
+                    taken_points[p] = true;
+                    seed.labels.push((range.start + p, l as u32));
+                }
+            }
+        }
+        if seed.labels.is_empty() {
             continue;
         }
-        let better = best.as_ref().is_none_or(|b| h.named > b.labels.len());
-        if better {
-            let labels = h
-                .point_of
-                .iter()
-                .enumerate()
-                .filter_map(|(l, p)| p.map(|p| (range.start + p, l as u32)))
-                .collect();
-            best = Some(AutoSeed {
-                frame: f,
-                labels,
-                mean_z2: h.z2 / h.residuals.max(1) as f64,
-                hypotheses: count,
-                runner_up,
-            });
+        seed.labels.sort_unstable();
+        seed.mean_z2 = z2 / residuals.max(1) as f64;
+        if best
+            .as_ref()
+            .is_none_or(|b| seed.labels.len() > b.labels.len())
+        {
+            best = Some(seed);
         }
     }
     Ok(best)
@@ -268,6 +296,8 @@ fn best_hypothesis(
     rigid: &Rigid,
     label_config: &LabelConfig,
     config: &AutoSeedConfig,
+    taken_labels: &[bool],
+    taken_points: &[bool],
 ) -> Option<(Hypothesis, usize, usize)> {
     let n = rigid.n;
     // Anchors: the most rigid pairs, long enough, each label in one anchor at most.
@@ -281,7 +311,7 @@ fn best_hypothesis(
         })
         .collect();
     pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
-    let mut used = vec![false; n];
+    let mut used = taken_labels.to_vec();
     let mut anchors = Vec::new();
     for (s, i, j, m) in pairs {
         if anchors.len() >= config.anchor_pairs {
@@ -299,7 +329,7 @@ fn best_hypothesis(
         let mut cand: Vec<(f64, usize, usize)> = Vec::new();
         for (p, x) in points.iter().enumerate() {
             for (q, y) in points.iter().enumerate() {
-                if p == q {
+                if p == q || taken_points[p] || taken_points[q] {
                     continue;
                 }
                 let z = (x.distance(*y) - mean) / sigma;
@@ -320,7 +350,14 @@ fn best_hypothesis(
             };
             h.point_of[a] = Some(p);
             h.point_of[b] = Some(q);
-            grow(&mut h, points, rigid, label_config);
+            grow(
+                &mut h,
+                points,
+                rigid,
+                label_config,
+                taken_labels,
+                taken_points,
+            );
             grown.push(h);
         }
     }
@@ -355,12 +392,19 @@ fn best_hypothesis(
 
 /// Greedy growth of a hypothesis (step 3 of the module docs), keeping for every free label
 /// and free point the running residual sums over the placed partners.
-fn grow(h: &mut Hypothesis, points: &[DVec3], rigid: &Rigid, config: &LabelConfig) {
+fn grow(
+    h: &mut Hypothesis,
+    points: &[DVec3],
+    rigid: &Rigid,
+    config: &LabelConfig,
+    taken_labels: &[bool],
+    taken_points: &[bool],
+) {
     let n = rigid.n;
     let m = points.len();
     // Per (label, point): residual count, Σz², max |z|.
     let mut acc = vec![(0_usize, 0.0_f64, 0.0_f64); n * m];
-    let mut point_used = vec![false; m];
+    let mut point_used = taken_points.to_vec();
     let mut refused = vec![false; n * m];
     let add = |acc: &mut Vec<(usize, f64, f64)>, q: usize, x: DVec3| {
         for &l in &rigid.partners[q] {
@@ -387,7 +431,7 @@ fn grow(h: &mut Hypothesis, points: &[DVec3], rigid: &Rigid, config: &LabelConfi
         // point beats the next best by `CLEAR_MARGIN_Z`; clear labels go first, so a label
         // whose partners so far cannot tell two points apart waits for more partners.
         let mut pick: Option<(bool, usize, f64, usize, usize)> = None;
-        for l in (0..n).filter(|&l| h.point_of[l].is_none()) {
+        for l in (0..n).filter(|&l| h.point_of[l].is_none() && !taken_labels[l]) {
             let mut best: Option<(f64, usize)> = None;
             let mut second = f64::INFINITY;
             for i in (0..m).filter(|&i| !point_used[i] && !refused[l * m + i]) {
