@@ -3,7 +3,7 @@
 
 #![allow(missing_docs)]
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion, Throughput};
 
 use capture_solver::reconstruct::labelled::camera_map;
 use capture_solver::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
@@ -35,27 +35,33 @@ fn reconstruct(c: &mut Criterion) {
                 ..ReconstructConfig::default()
             };
             group.bench_with_input(BenchmarkId::from_parameter(cameras), &scene, |b, scene| {
-                b.iter(|| {
-                    let run = || {
-                        let mut frames = scene.frames.iter();
-                        let mut points = 0usize;
-                        let _ = reconstruct_stream(
-                            &scene.rig,
-                            &scene.info,
-                            || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
-                            &config,
-                            |_, p| {
-                                points += p.len();
-                                Ok(())
-                            },
-                        );
-                        points
-                    };
-                    match &pool {
-                        Some(pool) => pool.install(run),
-                        None => run(),
-                    }
-                });
+                // The input frames are copied outside the timed routine (the stream takes
+                // them by value; making them is the reader's work).
+                b.iter_batched(
+                    || scene.frames.clone(),
+                    |input| {
+                        let run = || {
+                            let mut frames = input.into_iter();
+                            let mut points = 0usize;
+                            let _ = reconstruct_stream(
+                                &scene.rig,
+                                &scene.info,
+                                || Ok::<_, std::convert::Infallible>(frames.next()),
+                                &config,
+                                |_, p| {
+                                    points += p.len();
+                                    Ok(())
+                                },
+                            );
+                            points
+                        };
+                        match &pool {
+                            Some(pool) => pool.install(run),
+                            None => run(),
+                        }
+                    },
+                    BatchSize::LargeInput,
+                );
             });
         }
         group.finish();
