@@ -396,12 +396,16 @@ fn residual(projectors: &[Projector], o: &Observation, x: DVec3) -> f64 {
 }
 
 /// One view evaluated at a point: its reprojection residual (infinite when the point is on
-/// or behind that camera) and the point in that camera's frame.
+/// or behind that camera), the point's depth, the camera's mean focal length, and the
+/// point in the camera frame at the last linearization (the ray is formed from it only
+/// when needed; see [`rays_diverge`]).
 #[derive(Debug, Clone, Copy, Default)]
 struct ViewAt {
     residual_px: f64,
     camera: usize,
-    point_in_camera: DVec3,
+    depth_m: f64,
+    focal_px: f64,
+    linearized_in_camera: DVec3,
 }
 
 /// Reusable buffers for [`triangulate_robust_with`]: a reconstruction loop keeps one per
@@ -410,6 +414,8 @@ struct ViewAt {
 pub struct Workspace {
     views: Vec<ViewAt>,
     lin: Vec<Linearized>,
+    /// `(min_ray_angle_deg, its cosine)` of the last configuration seen.
+    ray_cos: Option<(f64, f64)>,
 }
 
 /// Evaluates the views `use_obs` of `obs` at `x` into `views` (one camera transform per
@@ -430,7 +436,9 @@ fn evaluate_views(
             return ViewAt {
                 residual_px: f64::INFINITY,
                 camera: usize::MAX,
-                point_in_camera: DVec3::NAN,
+                depth_m: f64::NAN,
+                focal_px: f64::NAN,
+                linearized_in_camera: DVec3::NAN,
             };
         };
         let pc = p.to_camera(x);
@@ -442,22 +450,25 @@ fn evaluate_views(
         ViewAt {
             residual_px,
             camera: o.camera,
-            point_in_camera: pc,
+            depth_m: pc.z,
+            focal_px: 0.5 * (p.intrinsics.fx + p.intrinsics.fy),
+            linearized_in_camera: pc,
         }
     }));
 }
 
-/// Whether some pair of the views' rays meets at an angle of at least `min_angle_rad`
-/// (compared through cosines: no trigonometry per pair). Rays are formed as needed: in a
-/// rig that surrounds the volume the first pair usually settles it.
-fn rays_diverge(projectors: &[Projector], views: &[ViewAt], min_angle_rad: f64) -> bool {
-    let max_cos = min_angle_rad.cos();
+/// Whether some pair of the views' rays meets at an angle whose cosine is at most `max_cos`
+/// (no trigonometry per pair). The views were evaluated at the linearization point `x0`
+/// and the point is `x0 + shift`. Rays are formed as needed: in a rig that surrounds the
+/// volume the first pair usually settles it.
+fn rays_diverge(projectors: &[Projector], views: &[ViewAt], shift: DVec3, max_cos: f64) -> bool {
     let mut dirs = [None::<DVec3>; 64];
-    // The ray from the camera centre to the point in world axes: x − c = Rᵀ (R x + t).
+    // The ray from the camera centre to the point in world axes:
+    // x − c = Rᵀ (R x0 + t) + (x − x0).
     let ray = |v: &ViewAt| -> Option<DVec3> {
         let r = projectors.get(v.camera)?.rotation;
-        let pc = v.point_in_camera;
-        DVec3::new(r.x_axis.dot(pc), r.y_axis.dot(pc), r.z_axis.dot(pc)).try_normalize()
+        let pc = v.linearized_in_camera;
+        (DVec3::new(r.x_axis.dot(pc), r.y_axis.dot(pc), r.z_axis.dot(pc)) + shift).try_normalize()
     };
     let n = views.len().min(dirs.len());
     for a in 0..n {
@@ -524,9 +535,8 @@ fn fit_with(
     })
 }
 
-/// The views at `x0 + step` from their linearization at `x0`: the point in each camera
-/// frame exactly (it is affine in the point), the residual `r + J·step` to second order in
-/// the step. For steps under 1 mm (the only ones taken here) at a depth over 1 m with a
+/// The views at `x0 + step` from their linearization at `x0`: the depth exactly (it is
+/// affine in the point), the residual `r + J·step` to second order in the step. For steps under 1 mm (the only ones taken here) at a depth over 1 m with a
 /// focal length `f` the second-order term is below `f·(1 mm / 1 m)² ≈ 1e-6 f` pixels —
 /// about 1e-3 px for a 1000 px lens, and typically 1e-5 px (steps of 0.1–0.3 mm).
 fn views_from_linearization(
@@ -537,14 +547,20 @@ fn views_from_linearization(
 ) {
     views.clear();
     views.extend(lin.iter().map(|l| {
-        let moved = projectors
-            .get(l.camera)
-            .map_or(DVec3::NAN, |p| p.rotation * step);
+        let (dz, focal_px) = projectors.get(l.camera).map_or((f64::NAN, f64::NAN), |p| {
+            let r = p.rotation;
+            (
+                r.x_axis.z * step.x + r.y_axis.z * step.y + r.z_axis.z * step.z,
+                0.5 * (p.intrinsics.fx + p.intrinsics.fy),
+            )
+        });
         let r = l.residual + DVec2::new(l.ju.dot(step), l.jv.dot(step));
         ViewAt {
             residual_px: r.length(),
             camera: l.camera,
-            point_in_camera: l.point_in_camera + moved,
+            depth_m: l.point_in_camera.z + dz,
+            focal_px,
+            linearized_in_camera: l.point_in_camera,
         }
     }));
 }
@@ -580,7 +596,11 @@ pub fn triangulate_robust_with(
     if obs.len() < config.min_cameras.max(2) {
         return Err(Rejection::TooFewViews);
     }
-    let Workspace { views, lin } = workspace;
+    let Workspace {
+        views,
+        lin,
+        ray_cos,
+    } = workspace;
     let inliers = &mut out.inliers;
     inliers.clear();
     inliers.extend(0..obs.len());
@@ -589,10 +609,15 @@ pub fn triangulate_robust_with(
     let mut last_step = g.last_step;
     // Whether `views` holds the views of `inliers` at `x`.
     let mut views_fresh = false;
+    // The step from where `views` were evaluated to `x`.
+    let mut views_shift: DVec3;
     loop {
-        match last_step {
-            Some(step) => views_from_linearization(projectors, lin, step, views),
-            None => evaluate_views(projectors, obs, inliers, x, views),
+        if let Some(step) = last_step {
+            views_from_linearization(projectors, lin, step, views);
+            views_shift = step;
+        } else {
+            evaluate_views(projectors, obs, inliers, x, views);
+            views_shift = DVec3::ZERO;
         }
         let (worst, worst_res) = views
             .iter()
@@ -636,14 +661,21 @@ pub fn triangulate_robust_with(
     }
     if !views_fresh {
         evaluate_views(projectors, obs, inliers, x, views);
+        views_shift = DVec3::ZERO;
     }
-    if views
-        .iter()
-        .any(|v| v.point_in_camera.z.is_nan() || v.point_in_camera.z <= 0.0)
-    {
+    if views.iter().any(|v| v.depth_m.is_nan() || v.depth_m <= 0.0) {
         return Err(Rejection::BehindCamera);
     }
-    if !rays_diverge(projectors, views, config.min_ray_angle_deg.to_radians()) {
+    // The cosine of the smallest ray angle, kept while the configuration does not change.
+    let max_cos = match *ray_cos {
+        Some((deg, cos)) if deg.to_bits() == config.min_ray_angle_deg.to_bits() => cos,
+        _ => {
+            let cos = config.min_ray_angle_deg.to_radians().cos();
+            *ray_cos = Some((config.min_ray_angle_deg, cos));
+            cos
+        }
+    };
+    if !rays_diverge(projectors, views, views_shift, max_cos) {
         return Err(Rejection::SmallRayAngle);
     }
     out.covariance_m2 =
@@ -651,11 +683,8 @@ pub fn triangulate_robust_with(
     out.residuals_px.clear();
     out.residuals_px.extend(views.iter().map(|v| v.residual_px));
     let mut sum2 = 0.0;
-    for (&i, v) in inliers.iter().zip(views.iter()) {
-        if let Some(p) = projectors.get(obs[i].camera) {
-            let f = 0.5 * (p.intrinsics.fx + p.intrinsics.fy);
-            sum2 += (v.residual_px * v.point_in_camera.z / f).powi(2);
-        }
+    for v in views.iter() {
+        sum2 += (v.residual_px * v.depth_m / v.focal_px).powi(2);
     }
     out.residual_3d_m = (sum2 / inliers.len().max(1) as f64).sqrt();
     out.point = x;
