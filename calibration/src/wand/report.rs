@@ -172,7 +172,7 @@ pub struct TruthComparison {
 /// The calibration report.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CalibrationReport {
-    /// Always [`REPORT_SCHEMA`].
+    /// Always `capture-solver/calibration-report/v1`.
     pub schema: &'static str,
     /// Overall verdict.
     pub verdict: Verdict,
