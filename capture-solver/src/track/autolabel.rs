@@ -120,16 +120,18 @@ impl Rigid {
     fn new(model: &LabelModel, config: &LabelConfig) -> Self {
         let n = model.names.len();
         let mut pairs = vec![None; n * n];
+        // Every rigid partner of each label, not only the closest few.
+        let rigid = model.partners(
+            usize::MAX,
+            config.max_partner_std_m,
+            config.min_pair_count,
+            config.sigma_floor_m,
+        );
         let mut partners = vec![Vec::new(); n];
-        for i in 0..n {
-            for j in 0..n {
-                let Some(s) = model.pair(i, j) else {
-                    continue;
-                };
-                if s.count >= config.min_pair_count && s.std_m <= config.max_partner_std_m {
-                    pairs[i * n + j] = Some((s.mean_m, s.std_m.hypot(config.sigma_floor_m)));
-                    partners[i].push(j);
-                }
+        for (i, list) in rigid.iter().enumerate() {
+            for &(j, mean_m, sigma_m) in list {
+                pairs[i * n + j] = Some((mean_m, sigma_m));
+                partners[i].push(j);
             }
         }
         let mut checks_of = vec![Vec::new(); n];
@@ -153,24 +155,9 @@ impl Rigid {
     fn mirrored(&self, point_of: &[Option<usize>], points: &[DVec3], l: usize, x: DVec3) -> bool {
         self.checks_of.get(l).is_some_and(|ks| {
             ks.iter().any(|&k| {
-                let Some(c) = self.chirality.get(k) else {
-                    return false;
-                };
-                let pos = c.markers.map(|m| {
-                    if m as usize == l {
-                        Some(x)
-                    } else {
-                        point_of
-                            .get(m as usize)
-                            .copied()
-                            .flatten()
-                            .and_then(|p| points.get(p).copied())
-                    }
-                });
-                let [Some(a), Some(b), Some(cc), Some(d)] = pos else {
-                    return false;
-                };
-                c.agrees([a, b, cc, d], CHIRALITY_MIN_EDGE_M) == Some(false)
+                self.chirality
+                    .get(k)
+                    .is_some_and(|c| fails(c, point_of, points, Some((l, x))))
             })
         })
     }
@@ -179,25 +166,35 @@ impl Rigid {
     fn failed_checks(&self, point_of: &[Option<usize>], points: &[DVec3]) -> usize {
         self.chirality
             .iter()
-            .filter(|c| {
-                let pos = c.markers.map(|m| {
-                    point_of
-                        .get(m as usize)
-                        .copied()
-                        .flatten()
-                        .and_then(|p| points.get(p).copied())
-                });
-                let [Some(a), Some(b), Some(cc), Some(d)] = pos else {
-                    return false;
-                };
-                c.agrees([a, b, cc, d], CHIRALITY_MIN_EDGE_M) == Some(false)
-            })
+            .filter(|c| fails(c, point_of, points, None))
             .count()
     }
 
     fn get(&self, i: usize, j: usize) -> Option<(f64, f64)> {
         self.pairs.get(i * self.n + j).copied().flatten()
     }
+}
+
+/// Whether the markers of `c`, at the points `point_of` gives them (and label `extra.0` at
+/// `extra.1`), are all placed and show the wrong handedness.
+fn fails(
+    c: &Chirality,
+    point_of: &[Option<usize>],
+    points: &[DVec3],
+    extra: Option<(usize, DVec3)>,
+) -> bool {
+    let pos = c.markers.map(|m| match extra {
+        Some((l, x)) if l == m as usize => Some(x),
+        _ => point_of
+            .get(m as usize)
+            .copied()
+            .flatten()
+            .and_then(|p| points.get(p).copied()),
+    });
+    let [Some(a), Some(b), Some(cc), Some(d)] = pos else {
+        return false;
+    };
+    c.agrees([a, b, cc, d], CHIRALITY_MIN_EDGE_M) == Some(false)
 }
 
 /// A grown hypothesis: point of each label, and the residual sum.

@@ -109,19 +109,12 @@ pub const CHIRALITY_MIN_EDGE_M: f64 = 0.02;
 /// most rigid partners, kept when the signed volume had one sign in at least 99 % of at
 /// least 10 frames where it exceeded `(CHIRALITY_MIN_EDGE_M)³`.
 fn chirality_checks(model: &LabelModel, takes: &[&MarkerTake]) -> Vec<Chirality> {
-    let n = model.names.len();
     let mut quads: Vec<[usize; 4]> = Vec::new();
-    for a in 0..n {
-        let mut v: Vec<(usize, f64)> = (0..n)
-            .filter_map(|j| model.pair(a, j).map(|s| (j, s)))
-            .filter(|(_, s)| s.count >= 10 && s.std_m <= 0.02)
-            .map(|(j, s)| (j, s.std_m))
-            .collect();
-        v.sort_by(|x, y| x.1.total_cmp(&y.1).then(x.0.cmp(&y.0)));
-        if v.len() < 3 {
+    for (a, v) in model.partners(3, 0.02, 10, 0.0).iter().enumerate() {
+        let [(b, ..), (c, ..), (d, ..)] = v[..] else {
             continue;
-        }
-        let q = [a, v[0].0, v[1].0, v[2].0];
+        };
+        let q = [a, b, c, d];
         let mut key = q;
         key.sort_unstable();
         if !quads.iter().any(|k| {
