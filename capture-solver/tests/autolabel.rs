@@ -5,66 +5,19 @@
 
 mod common;
 
-use capture_solver::reconstruct::labelled::PointFrame;
-use capture_solver::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
-use capture_solver::synthetic::{self, Scene, SceneConfig};
+use capture_solver::synthetic;
 use capture_solver::track::autolabel::{apply_seeds, find_seeds, AutoSeedConfig};
-use capture_solver::track::cloud::{labelled_take, PointCloudTake};
+use capture_solver::track::cloud::PointCloudTake;
 use capture_solver::track::label::{label, LabelConfig, LabelModel};
 use capture_solver::track::link::{link, LinkConfig};
-use capture_solver::track::metrics::{score, truth_by_distance};
-use capture_solver::track::perturb::{perturb, PerturbConfig};
-
-fn reconstruct(scene: &Scene, mode: Mode) -> Vec<PointFrame> {
-    let config = ReconstructConfig {
-        mode,
-        ..ReconstructConfig::default()
-    }
-    .with_sigma(scene.config.noise.centroid_sigma_px);
-    let mut out = Vec::new();
-    let mut frames = scene.frames.iter();
-    reconstruct_stream(
-        &scene.rig,
-        &scene.info,
-        || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
-        &config,
-        |_, p| {
-            out.push(p);
-            Ok(())
-        },
-    )
-    .expect("reconstructs");
-    out
-}
+use capture_solver::track::metrics::score;
 
 #[test]
 fn labels_the_default_scene_from_scratch() {
-    let cfg = SceneConfig::default();
-    let scene = synthetic::generate(&cfg, None).expect("generates");
-    let frames = reconstruct(&scene, Mode::Unlabelled);
-    let cloud = PointCloudTake::from_point_frames(&frames, cfg.rate_hz);
-    let truth = truth_by_distance(&cloud, |f| scene.truth_at(f), 0.01);
-    let p = perturb(
-        &cloud,
-        &truth,
-        scene.markers.len(),
-        &PerturbConfig::default(),
-    );
-    let mut cloud = p.cloud.clone();
+    let (mut cloud, truth, _) = common::perturbed_default_scene();
     cloud.labels.iter_mut().for_each(|l| *l = None);
     // The model: a separate labelled take of the same subject (other seed).
-    let train_cfg = SceneConfig {
-        seed: 1001,
-        duration_secs: 3.0,
-        ..SceneConfig::default()
-    };
-    let train = synthetic::generate(&train_cfg, None).expect("generates");
-    let take = labelled_take(
-        &reconstruct(&train, Mode::Labelled),
-        train.info.labels.clone(),
-        train_cfg.rate_hz,
-    );
-    let model = LabelModel::train(&[&take]).expect("trains");
+    let model = common::trained_model(3.0);
     let seed = find_seeds(
         &cloud,
         &model,
@@ -76,7 +29,7 @@ fn labels_the_default_scene_from_scratch() {
     let wrong = seed
         .labels
         .iter()
-        .filter(|(i, l)| p.truth[*i] != Some(*l))
+        .filter(|(i, l)| truth[*i] != Some(*l))
         .count();
     println!(
         "seed frame {}: {} labels, {wrong} wrong, {} hypotheses, runner-up {}, mean z² {:.3}",
@@ -90,7 +43,7 @@ fn labels_the_default_scene_from_scratch() {
     apply_seeds(&mut cloud, &seed);
     let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
     let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
-    let s = score(&cloud, &p.truth, &out.point_labels);
+    let s = score(&cloud, &truth, &out.point_labels);
     println!("score {s:?}");
     let accuracy = s.accuracy.expect("samples");
     let f1 = s.macro_f1.expect("classes");

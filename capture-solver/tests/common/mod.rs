@@ -2,7 +2,83 @@
 // Fixture helpers: a failure here is a broken fixture, not a result.
 #![allow(clippy::expect_used, clippy::unwrap_used, dead_code)]
 
+use capture_solver::reconstruct::labelled::PointFrame;
+use capture_solver::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
+use capture_solver::synthetic::{self, Scene, SceneConfig};
+use capture_solver::track::cloud::{labelled_take, PointCloudTake};
+use capture_solver::track::label::LabelModel;
+use capture_solver::track::metrics::truth_by_distance;
+use capture_solver::track::perturb::{perturb, PerturbConfig};
 use capture_solver::track::take::MarkerTake;
+
+/// Every frame of a synthetic scene reconstructed in `mode`.
+pub fn reconstruct(scene: &Scene, mode: Mode) -> Vec<PointFrame> {
+    let config = ReconstructConfig {
+        mode,
+        ..ReconstructConfig::default()
+    }
+    .with_sigma(scene.config.noise.centroid_sigma_px);
+    let mut out = Vec::new();
+    let mut frames = scene.frames.iter();
+    reconstruct_stream(
+        &scene.rig,
+        &scene.info,
+        || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
+        &config,
+        |_, p| {
+            out.push(p);
+            Ok(())
+        },
+    )
+    .expect("reconstructs");
+    out
+}
+
+/// A labelling model trained on a separate labelled take of the same subject (a
+/// different seed: other noise, ghosts and dropouts).
+pub fn trained_model(duration_secs: f64) -> LabelModel {
+    let cfg = SceneConfig {
+        seed: 1001,
+        duration_secs,
+        ..SceneConfig::default()
+    };
+    let scene = synthetic::generate(&cfg, None).expect("generates");
+    let frames = reconstruct(&scene, Mode::Labelled);
+    let take = labelled_take(&frames, scene.info.labels.clone(), cfg.rate_hz);
+    LabelModel::train(&[&take]).expect("trains")
+}
+
+/// The default scene's cloud (unlabelled
+/// reconstruction, 5 % ghosts, 30 % of markers gapped, true classes of the first frame as
+/// seeds), the true classes and the scene.
+pub fn perturbed_default_scene() -> (PointCloudTake, Vec<Option<u32>>, Scene) {
+    let cfg = SceneConfig::default();
+    let scene = synthetic::generate(&cfg, None).expect("generates");
+    let frames = reconstruct(&scene, Mode::Unlabelled);
+    let cloud = PointCloudTake::from_point_frames(&frames, cfg.rate_hz);
+    let truth = truth_by_distance(&cloud, |f| scene.truth_at(f), 0.01);
+    let p = perturb(
+        &cloud,
+        &truth,
+        scene.markers.len(),
+        &PerturbConfig::default(),
+    );
+    let gapped: std::collections::BTreeSet<u32> = p.gaps.iter().map(|g| g.0).collect();
+    assert!(
+        gapped.len() * 10 >= scene.markers.len() * 3,
+        "{} gapped",
+        gapped.len()
+    );
+    let mut cloud = p.cloud.clone();
+    for i in 0..cloud.len() {
+        cloud.labels[i] = if i < cloud.frame(0).end {
+            p.truth[i]
+        } else {
+            None
+        };
+    }
+    (cloud, p.truth, scene)
+}
 
 pub const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
 
