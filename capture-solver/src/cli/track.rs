@@ -881,13 +881,20 @@ mod tests {
     use super::*;
     use glam::DVec3;
 
-    #[test]
-    fn a_skeleton_labels_an_anonymous_take_after_its_first_frame_and_fills_its_gap() {
-        let motion = crate::synthetic::body::procedural_walk(2.0, 60.0);
+    /// The procedural walk's true markers over `secs` at `rate_hz` as a measured take,
+    /// with the motion and the marker set.
+    fn walk_take(
+        secs: f64,
+        rate_hz: f64,
+    ) -> (
+        crate::synthetic::body::Motion,
+        Vec<crate::synthetic::markers::MarkerDef>,
+        MarkerTake,
+    ) {
+        let motion = crate::synthetic::body::procedural_walk(secs, rate_hz);
         let markers = crate::synthetic::markers::plug_in_gait(&motion).expect("places");
-        let body = crate::skeleton::default::from_motion(&motion, &markers).expect("builds");
         let names: Vec<String> = markers.iter().map(|m| m.name.clone()).collect();
-        let mut t = MarkerTake::new(names, motion.frame_count(), 60.0);
+        let mut t = MarkerTake::new(names, motion.frame_count(), rate_hz);
         for f in 0..t.frames {
             let w = motion.world_from_joints(f);
             for (k, m) in markers.iter().enumerate() {
@@ -895,6 +902,28 @@ mod tests {
                 t.set(k, f, p, Provenance::MEASURED_UNKNOWN);
             }
         }
+        (motion, markers, t)
+    }
+
+    /// Asserts that `labelled` names every sample of `input` as `input` does.
+    fn assert_same_samples(labelled: &MarkerTake, input: &MarkerTake) {
+        assert_eq!(labelled.names, input.names);
+        for k in 0..input.markers() {
+            for f in 0..input.frames {
+                assert_eq!(
+                    labelled.position(k, f),
+                    input.position(k, f),
+                    "{} frame {f}",
+                    input.names[k]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_skeleton_labels_an_anonymous_take_after_its_first_frame_and_fills_its_gap() {
+        let (motion, markers, mut t) = walk_take(2.0, 60.0);
+        let body = crate::skeleton::default::from_motion(&motion, &markers).expect("builds");
         // LKNE is occluded in frames 30..50 and must be named again after.
         let knee = t.marker("LKNE").expect("LKNE");
         for f in 30..50 {
@@ -949,33 +978,13 @@ mod tests {
                 .distance(w[m.joint].transform_point3(m.joint_from_marker_m));
             assert!(e < 1e-4, "frame {f}: {e}");
         }
-        assert_eq!(labelled.names, input.names);
-        for m in 0..input.markers() {
-            for f in 0..input.frames {
-                assert_eq!(
-                    labelled.position(m, f),
-                    input.position(m, f),
-                    "{} frame {f}",
-                    input.names[m]
-                );
-            }
-        }
+        assert_same_samples(&labelled, &input);
         std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
     fn a_model_labels_a_take_from_scratch() {
-        let motion = crate::synthetic::body::procedural_walk(3.0, 60.0);
-        let markers = crate::synthetic::markers::plug_in_gait(&motion).expect("places");
-        let names: Vec<String> = markers.iter().map(|m| m.name.clone()).collect();
-        let mut t = MarkerTake::new(names, motion.frame_count(), 60.0);
-        for f in 0..t.frames {
-            let w = motion.world_from_joints(f);
-            for (k, m) in markers.iter().enumerate() {
-                let p = w[m.joint].transform_point3(m.joint_from_marker_m);
-                t.set(k, f, p, Provenance::MEASURED_UNKNOWN);
-            }
-        }
+        let (_, _, t) = walk_take(3.0, 60.0);
         let model = LabelModel::train(&[&t]).expect("trains");
         let dir = std::env::temp_dir().join(format!("scratch-label-cli-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("dir");
@@ -997,17 +1006,7 @@ mod tests {
         .expect("labels");
         let (input, _) = load_take(&take).expect("reads");
         let (labelled, _) = load_take(&out).expect("reads");
-        assert_eq!(labelled.names, input.names);
-        for k in 0..input.markers() {
-            for f in 0..input.frames {
-                assert_eq!(
-                    labelled.position(k, f),
-                    input.position(k, f),
-                    "{} frame {f}",
-                    input.names[k]
-                );
-            }
-        }
+        assert_same_samples(&labelled, &input);
         std::fs::remove_dir_all(&dir).ok();
     }
 
