@@ -346,8 +346,9 @@ pub fn reconstruct_frame_with(
     (out, report)
 }
 
-/// Reconstructs every frame, in parallel over frames; the output is the same with any
-/// number of threads (frames are independent and results are collected in order).
+/// Reconstructs every frame, in parallel over chunks of 64 frames (each a
+/// [`reconstruct_chunk`]); the output is the same with any number of threads (frames are
+/// independent and results are collected in order).
 pub fn reconstruct_labelled(
     rig: &CameraRig,
     info: &TakeInfo,
@@ -361,14 +362,14 @@ pub fn reconstruct_labelled(
         .iter()
         .map(calibration::Camera::projector)
         .collect();
-    let results: Vec<(PointFrame, LabelledReport)> = frames
-        .par_iter()
-        .map(|f| reconstruct_frame(&projectors, &camera_of, f, config))
+    let results: Vec<(Vec<PointFrame>, LabelledReport)> = frames
+        .par_chunks(64)
+        .map(|c| reconstruct_chunk(&projectors, &camera_of, c, config))
         .collect();
-    let mut points = Vec::with_capacity(results.len());
+    let mut points = Vec::with_capacity(frames.len());
     let mut report = LabelledReport::default();
     for (p, r) in results {
-        points.push(p);
+        points.extend(p);
         report = report.merge(r);
     }
     Ok((points, report))
@@ -378,6 +379,39 @@ pub fn reconstruct_labelled(
 mod tests {
     use super::*;
     use crate::take::Centroid;
+
+    #[test]
+    fn a_whole_take_matches_the_streaming_frame_loop() {
+        let cfg = crate::synthetic::SceneConfig {
+            duration_secs: 1.0,
+            ..crate::synthetic::SceneConfig::default()
+        };
+        let s = crate::synthetic::generate(&cfg, None).expect("scene");
+        let tc = TriangulationConfig::default();
+        let (points, report) =
+            reconstruct_labelled(&s.rig, &s.info, &s.frames, &tc).expect("reconstructs");
+        let config = super::super::pipeline::ReconstructConfig {
+            mode: super::super::pipeline::Mode::Labelled,
+            triangulation: tc,
+            ..super::super::pipeline::ReconstructConfig::default()
+        };
+        let mut streamed = Vec::new();
+        let mut frames = s.frames.iter();
+        let r = super::super::pipeline::reconstruct_stream(
+            &s.rig,
+            &s.info,
+            || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
+            &config,
+            |_, p| {
+                streamed.push(p);
+                Ok(())
+            },
+        )
+        .expect("streams");
+        assert_eq!(points.len(), s.frames.len());
+        assert_eq!(points, streamed);
+        assert_eq!(Some(report), r.labelled);
+    }
 
     #[test]
     fn nan_and_out_of_image_centroids_are_counted_not_used() {
