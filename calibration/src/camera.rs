@@ -73,6 +73,21 @@ impl Distortion {
         )
     }
 
+    /// One fixed-point step of undistortion from distorted normalized coordinates `d`,
+    /// unnormalized: `(d − tangential(d), radial(d))`, whose ratio is the step's estimate
+    /// of the undistorted point (see [`Projector::undistort_approx`]); callers that can
+    /// fold the division into later arithmetic save it.
+    #[inline]
+    pub fn undistort_step(self, d: DVec2) -> (DVec2, f64) {
+        let Distortion { k1, k2, p1, p2, k3 } = self;
+        let (x, y) = (d.x, d.y);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let tx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
+        let ty = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
+        (DVec2::new(x - tx, y - ty), radial)
+    }
+
     /// Distorts normalized coordinates `(x, y)` (without the Jacobian).
     #[inline]
     pub fn distort(self, xy: DVec2) -> DVec2 {

@@ -216,7 +216,12 @@ pub fn camera_map(rig: &CameraRig, info: &TakeInfo) -> Result<Vec<usize>, Recons
         .collect()
 }
 
-/// Reconstructs consecutive frames, reusing one set of buffers.
+/// Frames of one labelled chunk by default (see [`reconstruct_chunk`]).
+pub const CHUNK_FRAMES: usize = 64;
+
+/// Reconstructs consecutive frames, reusing one set of buffers; from the third frame on,
+/// each label's point starts from its prediction at constant velocity (see
+/// [`reconstruct_frame_with`]).
 pub fn reconstruct_chunk(
     projectors: &[Projector],
     camera_of: &[usize],
@@ -234,7 +239,8 @@ pub fn reconstruct_chunk(
     (points, report)
 }
 
-/// Buffers of [`reconstruct_frame_with`], kept from frame to frame.
+/// Buffers of [`reconstruct_frame_with`], kept from frame to frame, and the last two
+/// points of each label (the prediction of the next).
 #[derive(Debug, Clone, Default)]
 pub struct FrameBuffers {
     all: Vec<(u32, Observation, (usize, usize))>,
@@ -244,6 +250,23 @@ pub struct FrameBuffers {
     idx: Vec<(usize, usize)>,
     workspace: Workspace,
     triangulated: Triangulated,
+    /// Per label, the last two points reconstructed: `(frame, position)`, newest first.
+    history: Vec<[Option<(u32, DVec3)>; 2]>,
+}
+
+/// The start for a label's point in `frame` from its points in the previous two frames: at
+/// constant velocity from both, or the last point alone.
+fn predict(history: &[[Option<(u32, DVec3)>; 2]], label: u32, frame: u32) -> Option<DVec3> {
+    let h = history.get(label as usize)?;
+    match *h {
+        [Some((f1, p1)), Some((f2, p2))]
+            if f1.checked_add(1) == Some(frame) && f2.checked_add(2) == Some(frame) =>
+        {
+            Some(2.0 * p1 - p2)
+        }
+        [Some((f1, p1)), _] if f1.checked_add(1) == Some(frame) => Some(p1),
+        _ => None,
+    }
 }
 
 /// Reconstructs one frame: every label seen by enough cameras becomes one point, robustly
@@ -263,7 +286,12 @@ pub fn reconstruct_frame(
     )
 }
 
-/// [`reconstruct_frame`] with buffers kept by the caller.
+/// [`reconstruct_frame`] with buffers kept by the caller. A label reconstructed in the
+/// previous frame (`frame.frame − 1`) with the same buffers starts Gauss–Newton from its
+/// prediction — at constant velocity when it was also reconstructed the frame before, else
+/// its last point — instead of from the DLT (see
+/// [`super::triangulate::triangulate_robust_with`]): the same minimum of the reprojection
+/// error is found, to within its 1e-6 m convergence tolerance, for less work.
 pub fn reconstruct_frame_with(
     projectors: &[Projector],
     camera_of: &[usize],
@@ -279,6 +307,7 @@ pub fn reconstruct_frame_with(
         idx,
         workspace,
         triangulated: t,
+        history,
     } = buffers;
     // (label, observation, (take camera, index in its list)), sorted by label then camera.
     all.clear();
@@ -332,8 +361,14 @@ pub fn reconstruct_frame_with(
         obs.extend(group.iter().map(|&k| all[k].1));
         idx.extend(group.iter().map(|&k| all[k].2));
         let label = all[group[0]].0;
-        match triangulate_robust_with(projectors, obs, config, workspace, t) {
+        let start = predict(history, label, frame.frame);
+        match triangulate_robust_with(projectors, obs, start, config, workspace, t) {
             Ok(()) => {
+                if history.len() <= label as usize {
+                    history.resize(label as usize + 1, [None; 2]);
+                }
+                let h = &mut history[label as usize];
+                *h = [Some((frame.frame, t.point)), h[0]];
                 report.points += 1;
                 report.residual_sum_px +=
                     t.residuals_px.iter().sum::<f64>() / t.residuals_px.len() as f64;
@@ -346,8 +381,8 @@ pub fn reconstruct_frame_with(
     (out, report)
 }
 
-/// Reconstructs every frame, in parallel over chunks of 64 frames (each a
-/// [`reconstruct_chunk`]); the output is the same with any number of threads (frames are
+/// Reconstructs every frame, in parallel over chunks of [`CHUNK_FRAMES`] frames (each a
+/// [`reconstruct_chunk`]); the output is the same with any number of threads (chunks are
 /// independent and results are collected in order).
 pub fn reconstruct_labelled(
     rig: &CameraRig,
@@ -363,7 +398,7 @@ pub fn reconstruct_labelled(
         .map(calibration::Camera::projector)
         .collect();
     let results: Vec<(Vec<PointFrame>, LabelledReport)> = frames
-        .par_chunks(64)
+        .par_chunks(CHUNK_FRAMES)
         .map(|c| reconstruct_chunk(&projectors, &camera_of, c, config))
         .collect();
     let mut points = Vec::with_capacity(frames.len());
@@ -411,6 +446,43 @@ mod tests {
         assert_eq!(points.len(), s.frames.len());
         assert_eq!(points, streamed);
         assert_eq!(Some(report), r.labelled);
+    }
+
+    #[test]
+    fn predicted_starts_change_points_only_within_the_convergence_tolerance() {
+        let cfg = crate::synthetic::SceneConfig {
+            duration_secs: 1.0,
+            ..crate::synthetic::SceneConfig::default()
+        };
+        let s = crate::synthetic::generate(&cfg, None).expect("scene");
+        let projectors: Vec<Projector> = s
+            .rig
+            .cameras
+            .iter()
+            .map(calibration::Camera::projector)
+            .collect();
+        let camera_of = camera_map(&s.rig, &s.info).expect("cameras");
+        let tc = TriangulationConfig::default();
+        let (chunk, chunk_report) = reconstruct_chunk(&projectors, &camera_of, &s.frames, &tc);
+        let mut cold_report = LabelledReport::default();
+        let mut worst = 0.0f64;
+        for (f, predicted) in s.frames.iter().zip(&chunk) {
+            let (cold, r) = reconstruct_frame(&projectors, &camera_of, f, &tc);
+            cold_report = cold_report.merge(r);
+            assert_eq!(predicted.labels, cold.labels, "frame {}", f.frame);
+            assert_eq!(predicted.obs_camera, cold.obs_camera, "frame {}", f.frame);
+            for (a, b) in predicted.positions_m.iter().zip(&cold.positions_m) {
+                worst = worst.max(a.distance(*b));
+            }
+            for (a, b) in predicted.obs_residual_px.iter().zip(&cold.obs_residual_px) {
+                assert!((a - b).abs() < 1e-3, "frame {}: {a} vs {b}", f.frame);
+            }
+        }
+        assert!(worst < 2e-6, "largest difference {worst} m");
+        assert_eq!(chunk_report.points, cold_report.points);
+        assert_eq!(chunk_report.rejected, cold_report.rejected);
+        // Predictions were used: the chunk's points differ from the cold ones somewhere.
+        assert!(worst > 0.0);
     }
 
     #[test]

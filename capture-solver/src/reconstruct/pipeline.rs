@@ -35,8 +35,10 @@ pub struct ReconstructConfig {
     /// Frames held in memory at once (rounded up to whole chunks).
     pub batch_frames: usize,
     /// Labelled mode: frames one worker reconstructs in a row with the same buffers (see
-    /// [`labelled::reconstruct_chunk`]); frames stay independent, so the output does not
-    /// depend on it.
+    /// [`labelled::reconstruct_chunk`]). Chunks are independent (so the output does not
+    /// depend on the thread count); within one, each label's point starts from its
+    /// prediction from the previous two frames, which changes the output only within the
+    /// 1e-6 m convergence tolerance of triangulation.
     pub labelled_chunk_frames: usize,
     /// Run batches in parallel (the serial path exists to check they agree).
     pub parallel: bool,
@@ -49,7 +51,7 @@ impl Default for ReconstructConfig {
             triangulation: TriangulationConfig::default(),
             unlabelled: UnlabelledConfig::default(),
             batch_frames: 1024,
-            labelled_chunk_frames: 64,
+            labelled_chunk_frames: labelled::CHUNK_FRAMES,
             parallel: true,
         }
     }

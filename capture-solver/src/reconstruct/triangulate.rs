@@ -59,39 +59,54 @@ fn dlt_of<'a>(
     if obs.clone().take(2).count() < 2 {
         return Err(Rejection::TooFewViews);
     }
-    let mut ata = Sym3::default();
-    let mut atb = DVec3::ZERO;
+    // The two equations of a view run side by side in the two lanes of each `DVec2`.
+    let mut ata = Sym3Lanes::default();
+    let mut atb = [DVec2::ZERO; 3];
     for o in obs.clone() {
         let Some(p) = projectors.get(o.camera) else {
             return Err(Rejection::TooFewViews);
         };
-        // The weight only evens out the views, so the start takes it from the distorted
-        // coordinates, off the chain of the undistortion's division.
-        let (xy, w) = if exact {
-            let xy = p.undistort(o.px);
-            (xy, xy.map_or(0.0, |v| 1.0 / (1.0 + v.length_squared())))
+        // Each view's equations as `s·(x r₃ − r₁)` etc. with `(x, y) = n / s`: exact
+        // undistortion gives `n = (x, y)` and `s = 1`; the start's one fixed-point step
+        // `(x, y) = (x_d − tangential) / radial` gives `n = x_d − tangential` and
+        // `s = radial`, with the scale folded into the weight (one division per view). The
+        // weight only evens out the views, so the start takes it from the distorted
+        // coordinates, off the chain of the undistortion.
+        let (n, s, w) = if exact {
+            let Some(xy) = p.undistort(o.px) else {
+                return Err(Rejection::Undistortable);
+            };
+            (xy, 1.0, 1.0 / (1.0 + xy.length_squared()))
         } else {
             let i = p.intrinsics;
-            let distorted = DVec2::new((o.px.x - i.cx) / i.fx, (o.px.y - i.cy) / i.fy);
-            (
-                Some(p.undistort_approx(o.px, 1)).filter(|v| v.is_finite()),
-                1.0 / (1.0 + distorted.length_squared()),
-            )
+            let d = DVec2::new((o.px.x - i.cx) / i.fx, (o.px.y - i.cy) / i.fy);
+            let (n, s) = p.distortion.undistort_step(d);
+            (n, s, 1.0 / ((1.0 + d.length_squared()) * s * s))
         };
-        let Some(xy) = xy else {
+        if !(w.is_finite() && n.is_finite()) {
             return Err(Rejection::Undistortable);
-        };
-        let r = p.rotation.transpose(); // rows of R are columns of Rᵀ
-        let (r1, r2, r3) = (r.x_axis, r.y_axis, r.z_axis);
+        }
+        // Row k of the equations is `n_k r₃ − s r_k` with `r_k` the rows of R: its
+        // x components over the two equations are `n R₂₀ − s (R₀₀, R₁₀)`, and so on.
+        let r = p.rotation;
         let t = p.translation;
-        for (a, b) in [
-            (xy.x * r3 - r1, t.x - xy.x * t.z),
-            (xy.y * r3 - r2, t.y - xy.y * t.z),
-        ] {
-            ata.add_outer(a, w);
-            atb += a * (b * w);
+        let a = [
+            n * r.x_axis.z - s * DVec2::new(r.x_axis.x, r.x_axis.y),
+            n * r.y_axis.z - s * DVec2::new(r.y_axis.x, r.y_axis.y),
+            n * r.z_axis.z - s * DVec2::new(r.z_axis.x, r.z_axis.y),
+        ];
+        let wb = (s * DVec2::new(t.x, t.y) - n * t.z) * w;
+        ata.add(a, w);
+        for (acc, ak) in atb.iter_mut().zip(a) {
+            *acc += ak * wb;
         }
     }
+    let ata = ata.reduce();
+    let atb = DVec3::new(
+        atb[0].element_sum(),
+        atb[1].element_sum(),
+        atb[2].element_sum(),
+    );
     // A near-singular system (parallel rays) gives a point far along the rays: the pivots of
     // the Cholesky factor bracket the eigenvalues well enough for a 3×3 conditioning gate.
     let Some(point) = ata.solve(atb, 1e-12) else {
@@ -116,7 +131,7 @@ struct Sym3([f64; 6]);
 
 impl Sym3 {
     /// `self += w · a aᵀ`.
-    #[inline]
+    #[cfg(test)]
     fn add_outer(&mut self, a: DVec3, w: f64) {
         let m = &mut self.0;
         let (wx, wy, wz) = (a.x * w, a.y * w, a.z * w);
@@ -168,6 +183,46 @@ impl Sym3 {
     fn to_matrix(self) -> Matrix3<f64> {
         let [a, b, c, d, e, f] = self.0;
         Matrix3::new(a, b, c, b, d, e, c, e, f)
+    }
+}
+
+/// A sum of symmetric 3×3 outer products kept in two lanes (`xx, xy, xz, yy, yz, zz`, each
+/// a `DVec2`), so that two rows of a Jacobian accumulate side by side; [`Sym3Lanes::reduce`]
+/// adds the lanes.
+#[derive(Debug, Clone, Copy, Default)]
+struct Sym3Lanes([DVec2; 6]);
+
+impl Sym3Lanes {
+    /// Adds `w · a_l a_lᵀ` for the two lanes `l`, where `a = [x, y, z]` holds the lanes of
+    /// each component.
+    #[inline]
+    fn add(&mut self, [x, y, z]: [DVec2; 3], w: f64) {
+        let m = &mut self.0;
+        let (wx, wy, wz) = (x * w, y * w, z * w);
+        m[0] += wx * x;
+        m[1] += wx * y;
+        m[2] += wx * z;
+        m[3] += wy * y;
+        m[4] += wy * z;
+        m[5] += wz * z;
+    }
+
+    /// [`Sym3Lanes::add`] with unit weight.
+    #[inline]
+    fn add_unit(&mut self, [x, y, z]: [DVec2; 3]) {
+        let m = &mut self.0;
+        m[0] += x * x;
+        m[1] += x * y;
+        m[2] += x * z;
+        m[3] += y * y;
+        m[4] += y * z;
+        m[5] += z * z;
+    }
+
+    /// The sum over the lanes.
+    #[inline]
+    fn reduce(self) -> Sym3 {
+        Sym3(self.0.map(DVec2::element_sum))
     }
 }
 
@@ -253,7 +308,8 @@ pub struct Triangulated {
 /// Gauss–Newton refinement of `x0` on the reprojection error through the full camera model:
 /// minimises `Σ_c ‖π_c(X) − u_c‖²` over the observations `obs[i]` for `i` in `use_obs`.
 /// A step longer than 1 cm that raises the cost is halved (up to 8 times). Stops after a step
-/// under 1 mm. Returns the point, `JᵀJ` at the last
+/// that leaves an error below 1e-6 m (a step shorter than `sqrt(2 z · 1e-6 m)` with `z` the
+/// smallest depth: 1.4 mm at 1 m). Returns the point, `JᵀJ` at the last
 /// linearization and the iterations, or `None` when the normal matrix is singular or the
 /// point falls behind a camera.
 pub fn refine_gauss_newton(
@@ -280,9 +336,39 @@ pub fn refine_gauss_newton(
 struct Linearized {
     camera: usize,
     residual: DVec2,
-    ju: DVec3,
-    jv: DVec3,
+    /// `[∂/∂X, ∂/∂Y, ∂/∂Z]` of `(u, v)`.
+    jacobian: [DVec2; 3],
     point_in_camera: DVec3,
+}
+
+/// The projection of `x` by `p`, the gradients of its two pixel coordinates with respect
+/// to the world point as lanes (`[∂/∂X, ∂/∂Y, ∂/∂Z]`, each `(∂u, ∂v)`), and the point in the
+/// camera frame; `None` when the point is on or behind the image plane. With `(x, y)` the
+/// normalized point, `z` its depth and `rᵢ` the rows of the rotation,
+/// `∂(x, y)/∂X = ((r₀ − x r₂)/z, (r₁ − y r₂)/z)`; the pixel gradients follow by the chain
+/// rule through the distortion and the focal lengths.
+#[inline]
+fn linearize(p: &Projector, x: DVec3) -> Option<(DVec2, [DVec2; 3], DVec3)> {
+    let pc = p.to_camera(x);
+    if pc.z <= 0.0 || !pc.z.is_finite() {
+        return None;
+    }
+    let inv_z = 1.0 / pc.z;
+    let xy = DVec2::new(pc.x, pc.y) * inv_z;
+    let (d, dd) = p.distortion.apply(xy);
+    let i = p.intrinsics;
+    let px = DVec2::new(i.fx * d.x + i.cx, i.fy * d.y + i.cy);
+    // Lanes (u, v) of ∂(u, v)/∂x and ∂(u, v)/∂y.
+    let du_dx = DVec2::new(i.fx * dd[(0, 0)], i.fy * dd[(1, 0)]);
+    let du_dy = DVec2::new(i.fx * dd[(0, 1)], i.fy * dd[(1, 1)]);
+    let r = p.rotation;
+    // Lanes (x, y) of the normalized point's gradient, one world axis at a time.
+    let column = |c: DVec3| (DVec2::new(c.x, c.y) - xy * c.z) * inv_z;
+    let j = [r.x_axis, r.y_axis, r.z_axis].map(|c| {
+        let e = column(c);
+        du_dx * e.x + du_dy * e.y
+    });
+    Some((px, j, pc))
 }
 
 /// The outcome of [`gauss_newton`].
@@ -315,27 +401,33 @@ fn gauss_newton(
     let mut x = x0;
     let mut jtj = Sym3::default();
     for iteration in 1..=max_iterations {
-        jtj = Sym3::default();
-        let mut jtr = DVec3::ZERO;
+        let mut lanes = Sym3Lanes::default();
+        let mut jtr = [DVec2::ZERO; 3];
         let mut cost = 0.0;
         lin.clear();
         for &i in use_obs {
             let o = obs.get(i)?;
             let p = projectors.get(o.camera)?;
-            let (px, ju, jv, pc) = p.project_with_point_gradients_in_camera(x)?;
+            let (px, j, pc) = linearize(p, x)?;
             let r = px - o.px;
             cost += r.length_squared();
-            jtj.add_outer(ju, 1.0);
-            jtj.add_outer(jv, 1.0);
-            jtr += ju * r.x + jv * r.y;
+            lanes.add_unit(j);
+            for (acc, jk) in jtr.iter_mut().zip(j) {
+                *acc += jk * r;
+            }
             lin.push(Linearized {
                 camera: o.camera,
                 residual: r,
-                ju,
-                jv,
+                jacobian: j,
                 point_in_camera: pc,
             });
         }
+        jtj = lanes.reduce();
+        let jtr = DVec3::new(
+            jtr[0].element_sum(),
+            jtr[1].element_sum(),
+            jtr[2].element_sum(),
+        );
         let delta = jtj.solve(-jtr, 1e-15)?;
         let mut step = delta;
         let mut whole = true;
@@ -362,10 +454,15 @@ fn gauss_newton(
         }
         x += step;
         // Gauss–Newton on a small-residual problem contracts the error by about
-        // ‖r‖·‖∂²π‖/‖J‖² ≈ σ/f (≈1e-4) per step, plus a term of order |step|²/depth from the
-        // projection's curvature: after a step under 1 mm at a depth of 1 m or more the error
-        // left is below 1e-6 m, two orders below the centroid-noise error of a marker.
-        if step.length() < STEP_TOLERANCE_M {
+        // ‖r‖·‖∂²π‖/‖J‖² ≈ σ/f (≈1e-4) per step, plus a term of about |step|²/(2 z) from the
+        // projection's curvature (z the smallest depth): a step with |step|² < 2 z ε leaves
+        // an error below ε = 1e-6 m, two orders below the centroid-noise error of a marker
+        // (a step under 1.4 mm at 1 m, 2.4 mm at 3 m).
+        let z_min = lin
+            .iter()
+            .map(|l| l.point_in_camera.z)
+            .fold(f64::INFINITY, f64::min);
+        if step.length_squared() < 2.0 * z_min * CONVERGED_ERROR_M {
             return Some(GaussNewton {
                 point: x,
                 jtj,
@@ -382,9 +479,13 @@ fn gauss_newton(
     })
 }
 
-/// Gauss–Newton stops after a step shorter than this: the error left is then below 1e-6 m,
-/// far below any marker error (see the comment at its use).
-const STEP_TOLERANCE_M: f64 = 1e-3;
+/// Gauss–Newton stops once the error its last step leaves is below this, metres (see the
+/// comment at its use); marker errors are of order 1e-4 m.
+const CONVERGED_ERROR_M: f64 = 1e-6;
+/// A start (see [`triangulate_robust_with`]) farther than this from the minimum found from
+/// it is discarded for the DLT's, metres: 2 cm is an acceleration of 2900 m/s² away from
+/// constant velocity at 120 Hz.
+const MAX_START_ERROR_M: f64 = 0.02;
 /// Steps longer than this are checked against the cost before being taken.
 const STEP_CHECK_M: f64 = 1e-2;
 
@@ -536,9 +637,11 @@ fn fit_with(
 }
 
 /// The views at `x0 + step` from their linearization at `x0`: the depth exactly (it is
-/// affine in the point), the residual `r + J·step` to second order in the step. For steps under 1 mm (the only ones taken here) at a depth over 1 m with a
-/// focal length `f` the second-order term is below `f·(1 mm / 1 m)² ≈ 1e-6 f` pixels —
-/// about 1e-3 px for a 1000 px lens, and typically 1e-5 px (steps of 0.1–0.3 mm).
+/// affine in the point), the residual `r + J·step` to second order in the step. The only
+/// steps taken here are those after which Gauss–Newton stops, `|step|² < 2 z · 1e-6 m` at
+/// the smallest depth `z`; with a focal length `f` the second-order term is then below
+/// `f·|step|²/z² < 2e-6 f / z` pixels — 2e-3 px for a 1000 px lens at 1 m, and typically
+/// 1e-5 px (steps of 0.1–0.5 mm).
 fn views_from_linearization(
     projectors: &[Projector],
     lin: &[Linearized],
@@ -554,7 +657,8 @@ fn views_from_linearization(
                 0.5 * (p.intrinsics.fx + p.intrinsics.fy),
             )
         });
-        let r = l.residual + DVec2::new(l.ju.dot(step), l.jv.dot(step));
+        let [jx, jy, jz] = l.jacobian;
+        let r = l.residual + jx * step.x + jy * step.y + jz * step.z;
         ViewAt {
             residual_px: r.length(),
             camera: l.camera,
@@ -580,15 +684,28 @@ pub fn triangulate_robust(
     config: &TriangulationConfig,
 ) -> Result<Triangulated, Rejection> {
     let mut out = Triangulated::default();
-    triangulate_robust_with(projectors, obs, config, &mut Workspace::default(), &mut out)?;
+    triangulate_robust_with(
+        projectors,
+        obs,
+        None,
+        config,
+        &mut Workspace::default(),
+        &mut out,
+    )?;
     Ok(out)
 }
 
 /// [`triangulate_robust`] writing into `out` and reusing the buffers of `out` and
 /// `workspace` (the hot loop of labelled reconstruction). On `Err`, `out` is unspecified.
+///
+/// `start`, when given, is a prediction of the point (from the previous frames of a
+/// trajectory): Gauss–Newton starts from it instead of from the DLT, and falls back to the
+/// DLT when it fails from there. The solution is the same minimum of the reprojection
+/// error either way, to within the convergence tolerance of [`refine_gauss_newton`].
 pub fn triangulate_robust_with(
     projectors: &[Projector],
     obs: &[Observation],
+    start: Option<DVec3>,
     config: &TriangulationConfig,
     workspace: &mut Workspace,
     out: &mut Triangulated,
@@ -604,7 +721,17 @@ pub fn triangulate_robust_with(
     let inliers = &mut out.inliers;
     inliers.clear();
     inliers.extend(0..obs.len());
-    let g = fit_with(projectors, obs, inliers, None, config, lin)?;
+    // A start that Gauss–Newton had to move far is a poor prediction (a gap, a swapped
+    // label): its minimum is not trusted, and the DLT's is found instead.
+    let predicted = start.and_then(|x0| {
+        fit_with(projectors, obs, inliers, Some(x0), config, lin)
+            .ok()
+            .filter(|g| g.point.distance_squared(x0) <= MAX_START_ERROR_M * MAX_START_ERROR_M)
+    });
+    let g = match predicted {
+        Some(g) => g,
+        None => fit_with(projectors, obs, inliers, None, config, lin)?,
+    };
     let (mut x, mut jtj, mut iterations) = (g.point, g.jtj.to_matrix(), g.iterations);
     let mut last_step = g.last_step;
     // Whether `views` holds the views of `inliers` at `x`.
@@ -867,7 +994,9 @@ mod tests {
         obs[1].px.x += 30.0;
         obs[4].px.y -= 7.0;
         let t = triangulate_robust(&cams, &obs, &cfg).expect("robust");
-        assert!((t.point - p).length() < 1e-9, "{}", t.point - p);
+        // The refit starts from the point the outliers pulled off, so it ends within the
+        // convergence tolerance (1e-6 m), not at rounding level.
+        assert!((t.point - p).length() < 1e-6, "{}", t.point - p);
         assert_eq!(t.inliers.len(), n - 2);
         assert!(!t.inliers.contains(&1) && !t.inliers.contains(&4));
         // Half the views wrong in the same way: pairs RANSAC still finds the majority.
@@ -877,6 +1006,62 @@ mod tests {
         }
         let t = triangulate_robust(&cams, &bad, &cfg).expect("ransac");
         assert!((t.point - p).length() < 1e-6, "{}", t.point - p);
+    }
+
+    #[test]
+    fn a_predicted_start_finds_the_same_minimum_and_a_poor_one_is_discarded() {
+        use rand::Rng;
+        let cams = rig();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let cfg = TriangulationConfig::default();
+        let (mut ws, mut out) = (Workspace::default(), Triangulated::default());
+        for k in 0..50 {
+            let p = DVec3::new(
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(-1.0..1.0),
+                rng.gen_range(0.2..1.8),
+            );
+            let obs: Vec<_> = cams
+                .iter()
+                .enumerate()
+                .filter_map(|(c, cam)| {
+                    let px = cam.project_visible(p).ok()?;
+                    let noise = DVec2::new(rng.gen_range(-0.3..0.3), rng.gen_range(-0.3..0.3));
+                    Some(Observation {
+                        camera: c,
+                        px: px + noise,
+                    })
+                })
+                .collect();
+            if obs.len() < 3 {
+                continue;
+            }
+            let cold = triangulate_robust(&cams, &obs, &cfg).expect("cold");
+            // A prediction a few millimetres off, as constant velocity leaves it.
+            let near = p + DVec3::new(0.003, -0.002, 0.001) * f64::from(k % 3);
+            triangulate_robust_with(&cams, &obs, Some(near), &cfg, &mut ws, &mut out)
+                .expect("predicted");
+            assert!(
+                (out.point - cold.point).length() < 2e-6,
+                "{k}: {}",
+                out.point - cold.point
+            );
+            assert_eq!(out.inliers, cold.inliers);
+            for (a, b) in out.residuals_px.iter().zip(&cold.residuals_px) {
+                assert!((a - b).abs() < 1e-3, "{k}: {a} vs {b}");
+            }
+            // A start 30 cm off is not trusted: the result is the DLT's, exactly.
+            triangulate_robust_with(
+                &cams,
+                &obs,
+                Some(p + DVec3::new(0.3, 0.0, 0.0)),
+                &cfg,
+                &mut ws,
+                &mut out,
+            )
+            .expect("far start");
+            assert_eq!(out, cold);
+        }
     }
 
     #[test]
