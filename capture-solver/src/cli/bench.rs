@@ -59,46 +59,55 @@ struct BenchReport {
     figures: Vec<StageFigure>,
 }
 
+/// Best wall times of reconstructing `scene` with one and with two threads, seconds, and
+/// the points reconstructed. The one- and two-thread runs alternate, so that both are taken
+/// over the same stretch of time on a shared machine.
 fn time_reconstruct(
     scene: &synthetic::Scene,
     mode: Mode,
-    threads: usize,
     repeats: usize,
-) -> Result<(f64, usize)> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("building the thread pool")?;
+) -> Result<((f64, f64), usize)> {
+    let pools = [1, 2].map(|threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .context("building the thread pool")
+    });
+    let [Ok(one), Ok(two)] = pools else {
+        anyhow::bail!("building the thread pools");
+    };
     let config = ReconstructConfig {
         mode,
         ..ReconstructConfig::default()
     }
     .with_sigma(scene.config.noise.centroid_sigma_px);
-    let mut best = f64::INFINITY;
+    let mut best = [f64::INFINITY; 2];
     let mut points = 0;
     for _ in 0..repeats {
-        // The input frames are copied before the clock starts: the stream takes them by
-        // value, and making them is the reader's work, not reconstruction's.
-        let mut frames = scene.frames.clone().into_iter();
-        let t = Instant::now();
-        let mut count = 0usize;
-        pool.install(|| {
-            reconstruct_stream(
-                &scene.rig,
-                &scene.info,
-                || Ok::<_, std::convert::Infallible>(frames.next()),
-                &config,
-                |_, p| {
-                    count += p.len();
-                    Ok(())
-                },
-            )
-        })
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-        best = best.min(t.elapsed().as_secs_f64());
-        points = count;
+        for (k, pool) in [&one, &two].into_iter().enumerate() {
+            // The input frames are copied before the clock starts: the stream takes them by
+            // value, and making them is the reader's work, not reconstruction's.
+            let mut frames = scene.frames.clone().into_iter();
+            let t = Instant::now();
+            let mut count = 0usize;
+            pool.install(|| {
+                reconstruct_stream(
+                    &scene.rig,
+                    &scene.info,
+                    || Ok::<_, std::convert::Infallible>(frames.next()),
+                    &config,
+                    |_, p| {
+                        count += p.len();
+                        Ok(())
+                    },
+                )
+            })
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            best[k] = best[k].min(t.elapsed().as_secs_f64());
+            points = count;
+        }
     }
-    Ok((best, points))
+    Ok(((best[0], best[1]), points))
 }
 
 /// Runs the benchmark and prints JSON (or a table).
@@ -127,14 +136,13 @@ pub fn run(
             if only.is_some_and(|o| o != stage) {
                 continue;
             }
-            let (t1, points) = time_reconstruct(&scene, mode, 1, repeats)?;
-            let (t2, _) = time_reconstruct(&scene, mode, 2, repeats)?;
+            let (times, points) = time_reconstruct(&scene, mode, repeats)?;
             figures.push(StageFigure::from_times(
                 stage,
                 cameras,
                 scene.markers.len(),
                 scene.frames.len(),
-                (t1, t2),
+                times,
                 points,
             ));
         }
