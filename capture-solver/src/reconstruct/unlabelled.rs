@@ -27,7 +27,10 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::labelled::PointFrame;
-use super::triangulate::{triangulate_dlt, triangulate_robust, Observation, TriangulationConfig};
+use super::triangulate::{
+    triangulate_dlt, triangulate_robust_with, Observation, Triangulated, TriangulationConfig,
+    Workspace,
+};
 use super::ReconstructError;
 use crate::take::CentroidFrame;
 
@@ -281,6 +284,8 @@ struct FrameWork<'a> {
     report: UnlabelledReport,
     obs: Vec<Observation>,
     refs: Vec<(usize, usize)>,
+    workspace: Workspace,
+    triangulated: Triangulated,
 }
 
 impl FrameWork<'_> {
@@ -295,15 +300,31 @@ impl FrameWork<'_> {
             .map(|(i, _)| (i, cam.px[i]))
     }
 
-    /// Triangulates the collected group and, when accepted, records it.
-    fn accept(&mut self, min_views: usize, velocity_from: Option<DVec3>) -> bool {
+    /// Triangulates the collected group (Gauss–Newton from `start` when given, see
+    /// [`triangulate_robust_with`]) and, when accepted, records it.
+    fn accept(
+        &mut self,
+        min_views: usize,
+        velocity_from: Option<DVec3>,
+        start: Option<DVec3>,
+    ) -> bool {
         let cfg = TriangulationConfig {
             min_cameras: min_views.max(self.config.triangulation.min_cameras),
             ..self.config.triangulation
         };
-        let Ok(t) = triangulate_robust(&self.geo.projectors, &self.obs, &cfg) else {
+        let t = &mut self.triangulated;
+        if triangulate_robust_with(
+            &self.geo.projectors,
+            &self.obs,
+            start,
+            &cfg,
+            &mut self.workspace,
+            t,
+        )
+        .is_err()
+        {
             return false;
-        };
+        }
         if t.inliers.len() < cfg.min_cameras {
             return false;
         }
@@ -321,7 +342,7 @@ impl FrameWork<'_> {
             let (tc, i) = self.refs[k];
             self.cams[tc].used[i] = true;
         }
-        self.out.push(None, &t, &self.refs);
+        self.out.push(None, t, &self.refs);
         self.report.residual_sum_px +=
             t.residuals_px.iter().sum::<f64>() / t.residuals_px.len() as f64;
         self.tracks.push(Track {
@@ -345,7 +366,7 @@ impl FrameWork<'_> {
                     self.refs.push((tc, i));
                 }
             }
-            if self.obs.len() >= 2 && self.accept(2, Some(tr.position_m)) {
+            if self.obs.len() >= 2 && self.accept(2, Some(tr.position_m), Some(x)) {
                 self.report.tracked_points += 1;
             } else {
                 self.report.lost_predictions += 1;
@@ -423,7 +444,7 @@ impl FrameWork<'_> {
                             });
                             self.refs.push((c, k));
                         }
-                        if self.accept(self.config.min_cameras_cold, None) {
+                        if self.accept(self.config.min_cameras_cold, None, None) {
                             self.report.cold_points += 1;
                         }
                     }
@@ -493,6 +514,8 @@ pub fn reconstruct_frame(
         },
         obs: Vec::new(),
         refs: Vec::new(),
+        workspace: Workspace::default(),
+        triangulated: Triangulated::default(),
     };
     if let Some(prev) = previous {
         work.track(prev);
