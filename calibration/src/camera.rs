@@ -612,6 +612,20 @@ mod tests {
     }
 
     #[test]
+    fn one_undistortion_step_is_the_first_fixed_point_iterate() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for _ in 0..200 {
+            let p = random_camera(&mut rng).projector();
+            let px = DVec2::new(rng.gen_range(0.0..2048.0), rng.gen_range(0.0..1088.0));
+            let i = p.intrinsics;
+            let d = DVec2::new((px.x - i.cx) / i.fx, (px.y - i.cy) / i.fy);
+            let (n, s) = p.distortion.undistort_step(d);
+            let approx = p.undistort_approx(px, 1);
+            assert!((n / s - approx).length() < 1e-14, "{} vs {approx}", n / s);
+        }
+    }
+
+    #[test]
     fn unproject_then_project_is_identity() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let mut worst = 0.0_f64;

@@ -73,9 +73,8 @@ fn time_reconstruct(
             .build()
             .context("building the thread pool")
     });
-    let [Ok(one), Ok(two)] = pools else {
-        anyhow::bail!("building the thread pools");
-    };
+    let [one, two] = pools;
+    let (one, two) = (one?, two?);
     let config = ReconstructConfig {
         mode,
         ..ReconstructConfig::default()

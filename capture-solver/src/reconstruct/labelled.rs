@@ -219,9 +219,9 @@ pub fn camera_map(rig: &CameraRig, info: &TakeInfo) -> Result<Vec<usize>, Recons
 /// Frames of one labelled chunk by default (see [`reconstruct_chunk`]).
 pub const CHUNK_FRAMES: usize = 64;
 
-/// Reconstructs consecutive frames, reusing one set of buffers; from the third frame on,
-/// each label's point starts from its prediction at constant velocity (see
-/// [`reconstruct_frame_with`]).
+/// Reconstructs consecutive frames, reusing one set of buffers; from the second frame on,
+/// each label's point starts from its prediction — its last point, and from the third frame
+/// on its constant-velocity extrapolation (see [`reconstruct_frame_with`]).
 pub fn reconstruct_chunk(
     projectors: &[Projector],
     camera_of: &[usize],
@@ -290,8 +290,8 @@ pub fn reconstruct_frame(
 /// previous frame (`frame.frame − 1`) with the same buffers starts Gauss–Newton from its
 /// prediction — at constant velocity when it was also reconstructed the frame before, else
 /// its last point — instead of from the DLT (see
-/// [`super::triangulate::triangulate_robust_with`]): the same minimum of the reprojection
-/// error is found, to within its 1e-6 m convergence tolerance, for less work.
+/// [`super::triangulate::triangulate_robust_with`]): normally the same minimum of the
+/// reprojection error is found, to within its 1e-6 m convergence tolerance, for less work.
 pub fn reconstruct_frame_with(
     projectors: &[Projector],
     camera_of: &[usize],
@@ -446,6 +446,29 @@ mod tests {
         assert_eq!(points.len(), s.frames.len());
         assert_eq!(points, streamed);
         assert_eq!(Some(report), r.labelled);
+    }
+
+    #[test]
+    fn prediction_needs_the_previous_frame() {
+        let (p1, p2) = (DVec3::new(1.0, 0.0, 0.0), DVec3::new(0.9, 0.0, 0.0));
+        let history = vec![
+            [Some((9, p1)), Some((8, p2))],
+            [Some((9, p1)), Some((7, p2))],
+            [Some((8, p1)), Some((7, p2))],
+            [None, None],
+            [Some((u32::MAX, p1)), None],
+        ];
+        // Constant velocity from two consecutive frames.
+        assert_eq!(predict(&history, 0, 10), Some(DVec3::new(1.1, 0.0, 0.0)));
+        // A gap before the last point: the last point alone.
+        assert_eq!(predict(&history, 1, 10), Some(p1));
+        // Not seen in the previous frame, never seen, beyond the history, frame numbers
+        // that do not follow on: no prediction.
+        assert_eq!(predict(&history, 2, 10), None);
+        assert_eq!(predict(&history, 3, 10), None);
+        assert_eq!(predict(&history, 7, 10), None);
+        assert_eq!(predict(&history, 0, 9), None);
+        assert_eq!(predict(&history, 4, 0), None);
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! The frame loop over a whole take: streaming (a batch of frames in memory at a time) and
-//! parallel over frames (labelled) or over chunks of frames (unlabelled), with output in
-//! frame order and identical for any thread count.
+//! parallel over chunks of frames (each chunk starts afresh; later frames of a chunk start
+//! from predictions), with output in frame order and identical for any thread count.
 
 use calibration::{CameraRig, Projector};
 use rayon::prelude::*;
@@ -37,8 +37,9 @@ pub struct ReconstructConfig {
     /// Labelled mode: frames one worker reconstructs in a row with the same buffers (see
     /// [`labelled::reconstruct_chunk`]). Chunks are independent (so the output does not
     /// depend on the thread count); within one, each label's point starts from its
-    /// prediction from the previous two frames, which changes the output only within the
-    /// 1e-6 m convergence tolerance of triangulation.
+    /// prediction from the previous two frames, which normally changes the output only within
+    /// the 1e-6 m convergence tolerance of triangulation (a view at the residual gate may be
+    /// decided differently).
     pub labelled_chunk_frames: usize,
     /// Run batches in parallel (the serial path exists to check they agree).
     pub parallel: bool,

@@ -308,8 +308,10 @@ pub struct Triangulated {
 /// Gauss–Newton refinement of `x0` on the reprojection error through the full camera model:
 /// minimises `Σ_c ‖π_c(X) − u_c‖²` over the observations `obs[i]` for `i` in `use_obs`.
 /// A step longer than 1 cm that raises the cost is halved (up to 8 times). Stops after a step
-/// that leaves an error below 1e-6 m (a step shorter than `sqrt(2 z · 1e-6 m)` with `z` the
-/// smallest depth: 1.4 mm at 1 m). Returns the point, `JᵀJ` at the last
+/// that leaves an error of about 1e-6 m or less (a step shorter than `sqrt(2 z · 1e-6 m)`
+/// with `z` the smallest depth: 1.4 mm at 1 m; the estimate holds for well-spread views —
+/// along the depth of a narrow-angle point the error grows roughly as 1/sin of the ray
+/// angle). Returns the point, `JᵀJ` at the last
 /// linearization and the iterations, or `None` when the normal matrix is singular or the
 /// point falls behind a camera.
 pub fn refine_gauss_newton(
@@ -379,6 +381,9 @@ struct GaussNewton {
     /// The last step, when it was taken whole from the linearization kept in `lin` (so the
     /// residuals at `point` follow from it to second order in the step).
     last_step: Option<DVec3>,
+    /// Whether it stopped by the convergence rule (not on a step that no halving made
+    /// descend, nor after the last iteration).
+    converged: bool,
 }
 
 fn gauss_newton(
@@ -449,6 +454,7 @@ fn gauss_newton(
                     jtj,
                     iterations: iteration,
                     last_step: None,
+                    converged: false,
                 });
             }
         }
@@ -456,8 +462,9 @@ fn gauss_newton(
         // Gauss–Newton on a small-residual problem contracts the error by about
         // ‖r‖·‖∂²π‖/‖J‖² ≈ σ/f (≈1e-4) per step, plus a term of about |step|²/(2 z) from the
         // projection's curvature (z the smallest depth): a step with |step|² < 2 z ε leaves
-        // an error below ε = 1e-6 m, two orders below the centroid-noise error of a marker
-        // (a step under 1.4 mm at 1 m, 2.4 mm at 3 m).
+        // an error of about ε = 1e-6 m, two orders below the centroid-noise error of a marker
+        // (a step under 1.4 mm at 1 m, 2.4 mm at 3 m; more along the depth of a point whose
+        // rays meet at a narrow angle).
         let z_min = lin
             .iter()
             .map(|l| l.point_in_camera.z)
@@ -468,6 +475,7 @@ fn gauss_newton(
                 jtj,
                 iterations: iteration,
                 last_step: whole.then_some(step),
+                converged: true,
             });
         }
     }
@@ -476,6 +484,7 @@ fn gauss_newton(
         jtj,
         iterations: max_iterations,
         last_step: None,
+        converged: false,
     })
 }
 
@@ -483,8 +492,9 @@ fn gauss_newton(
 /// comment at its use); marker errors are of order 1e-4 m.
 const CONVERGED_ERROR_M: f64 = 1e-6;
 /// A start (see [`triangulate_robust_with`]) farther than this from the minimum found from
-/// it is discarded for the DLT's, metres: 2 cm is an acceleration of 2900 m/s² away from
-/// constant velocity at 120 Hz.
+/// it is discarded for the DLT's, metres. At 120 Hz, 2 cm off a constant-velocity prediction
+/// is an acceleration of 288 m/s² (29 g); a start from the last point alone (no velocity yet)
+/// holds for speeds up to 2.4 m/s, faster markers take the DLT.
 const MAX_START_ERROR_M: f64 = 0.02;
 /// Steps longer than this are checked against the cost before being taken.
 const STEP_CHECK_M: f64 = 1e-2;
@@ -700,8 +710,11 @@ pub fn triangulate_robust(
 ///
 /// `start`, when given, is a prediction of the point (from the previous frames of a
 /// trajectory): Gauss–Newton starts from it instead of from the DLT, and falls back to the
-/// DLT when it fails from there. The solution is the same minimum of the reprojection
-/// error either way, to within the convergence tolerance of [`refine_gauss_newton`].
+/// DLT when it fails or does not converge from there, or ends more than 2 cm from it (then
+/// the result is exactly that of no start). The solution is normally the same minimum of
+/// the reprojection error either way, to within the convergence tolerance of
+/// [`refine_gauss_newton`]; a view at the residual gate, or a point at the edge of being
+/// rejected, may be decided differently.
 pub fn triangulate_robust_with(
     projectors: &[Projector],
     obs: &[Observation],
@@ -721,12 +734,15 @@ pub fn triangulate_robust_with(
     let inliers = &mut out.inliers;
     inliers.clear();
     inliers.extend(0..obs.len());
-    // A start that Gauss–Newton had to move far is a poor prediction (a gap, a swapped
-    // label): its minimum is not trusted, and the DLT's is found instead.
+    // A start from which Gauss–Newton did not converge, or that it had to move far, is a
+    // poor prediction (a gap, a swapped label): its result is not trusted, and the DLT's is
+    // found instead.
     let predicted = start.and_then(|x0| {
         fit_with(projectors, obs, inliers, Some(x0), config, lin)
             .ok()
-            .filter(|g| g.point.distance_squared(x0) <= MAX_START_ERROR_M * MAX_START_ERROR_M)
+            .filter(|g| {
+                g.converged && g.point.distance_squared(x0) <= MAX_START_ERROR_M * MAX_START_ERROR_M
+            })
     });
     let g = match predicted {
         Some(g) => g,
@@ -1061,7 +1077,33 @@ mod tests {
             )
             .expect("far start");
             assert_eq!(out, cold);
+            // Nor is one from which Gauss–Newton cannot descend: next to a camera centre.
+            for cam in &cams {
+                let c = cam.center_in_world();
+                let at = c + (p - c) * 0.005;
+                triangulate_robust_with(&cams, &obs, Some(at), &cfg, &mut ws, &mut out)
+                    .expect("start at a camera");
+                assert_eq!(out, cold, "{k}");
+            }
         }
+    }
+
+    #[test]
+    fn linearization_matches_the_projectors_gradients() {
+        let cams = rig();
+        let p = DVec3::new(0.3, -0.2, 1.2);
+        for cam in &cams {
+            let (px, ju, jv, pc) = cam
+                .project_with_point_gradients_in_camera(p)
+                .expect("in front");
+            let (lpx, [jx, jy, jz], lpc) = linearize(cam, p).expect("in front");
+            assert!((lpx - px).length() < 1e-9 && (lpc - pc).length() < 1e-12);
+            let (lu, lv) = (DVec3::new(jx.x, jy.x, jz.x), DVec3::new(jx.y, jy.y, jz.y));
+            assert!((lu - ju).length() < 1e-9 * ju.length(), "{lu} vs {ju}");
+            assert!((lv - jv).length() < 1e-9 * jv.length(), "{lv} vs {jv}");
+        }
+        let behind = cams[0].center_in_world() - (p - cams[0].center_in_world());
+        assert!(linearize(&cams[0], behind).is_none());
     }
 
     #[test]

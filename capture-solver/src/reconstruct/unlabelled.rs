@@ -4,8 +4,9 @@
 //! Per frame:
 //! 1. **Tracking** (when predictions are given): each predicted point is projected into every
 //!    camera and takes the nearest unused centroid within `prediction_gate_px`; the group is
-//!    triangulated robustly ([`triangulate_robust`]), which drops views beyond the residual
-//!    gate. Two views suffice for a tracked point.
+//!    triangulated robustly, Gauss–Newton starting from the prediction
+//!    ([`triangulate_robust_with`]), which drops views beyond the residual gate. Two views
+//!    suffice for a tracked point.
 //! 2. **Cold start** on the centroids left: for every camera pair, each centroid's epipolar
 //!    line selects candidates in the other camera (within `epipolar_gate_px`); each candidate
 //!    pair's two-view point is projected into every other camera to collect support (nearest
