@@ -148,12 +148,7 @@ fn to_marker_take(
         bail!(
             "{what}: markers not in the skeleton's marker set: {} (the skeleton has {})",
             unknown.join(", "),
-            skeleton
-                .markers
-                .iter()
-                .map(|m| m.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+            skeleton.marker_names().join(", ")
         );
     }
     let count = skeleton.markers.len();

@@ -466,15 +466,11 @@ pub fn relabel_with_skeleton(
         .map_or(0, |l| l.iter().flatten().count());
     if seeds < IkConfig::default().min_markers {
         bail!(
-            "the first frame has {seeds} labelled samples of the skeleton's markers; fitting              the skeleton needs at least {} (the take names {}; the skeleton {})",
+            "the first frame has {seeds} labelled samples of the skeleton's markers; fitting \
+             the skeleton needs at least {} (the take names {}; the skeleton {})",
             IkConfig::default().min_markers,
             t.names.join(", "),
-            skeleton
-                .markers
-                .iter()
-                .map(|m| m.name.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
+            skeleton.marker_names().join(", ")
         );
     }
     let (tracks, lr) = link(&cloud, &LinkConfig::default())?;

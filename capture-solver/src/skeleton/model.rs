@@ -633,6 +633,11 @@ impl Skeleton {
         self.markers.iter().position(|m| m.name == name)
     }
 
+    /// The markers' names in order.
+    pub fn marker_names(&self) -> Vec<&str> {
+        self.markers.iter().map(|m| m.name.as_str()).collect()
+    }
+
     /// The coordinates of one segment within `q`.
     pub fn segment_coordinates<'q>(&self, segment: usize, q: &'q [f64]) -> &'q [f64] {
         self.segments
