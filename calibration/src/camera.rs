@@ -79,13 +79,21 @@ impl Distortion {
     /// fold the division into later arithmetic save it.
     #[inline]
     pub fn undistort_step(self, d: DVec2) -> (DVec2, f64) {
+        let (tangential, radial) = self.tangential_and_radial(d);
+        (d - tangential, radial)
+    }
+
+    /// The tangential offset and the radial factor at normalized coordinates `xy`
+    /// (`distort(xy) = xy · radial + tangential`), the terms of the fixed-point undistortion.
+    #[inline]
+    fn tangential_and_radial(self, xy: DVec2) -> (DVec2, f64) {
         let Distortion { k1, k2, p1, p2, k3 } = self;
-        let (x, y) = (d.x, d.y);
+        let (x, y) = (xy.x, xy.y);
         let r2 = x * x + y * y;
         let radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
         let tx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
         let ty = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-        (DVec2::new(x - tx, y - ty), radial)
+        (DVec2::new(tx, ty), radial)
     }
 
     /// Distorts normalized coordinates `(x, y)` (without the Jacobian).
@@ -519,15 +527,10 @@ impl Projector {
     pub fn undistort_approx(&self, px: DVec2, iterations: usize) -> DVec2 {
         let Intrinsics { fx, fy, cx, cy } = self.intrinsics;
         let target = DVec2::new((px.x - cx) / fx, (px.y - cy) / fy);
-        let Distortion { k1, k2, p1, p2, k3 } = self.distortion;
         let mut xy = target;
         for _ in 0..iterations {
-            let (x, y) = (xy.x, xy.y);
-            let r2 = x * x + y * y;
-            let inv_radial = 1.0 / (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)));
-            let tx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x);
-            let ty = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y;
-            xy = DVec2::new((target.x - tx) * inv_radial, (target.y - ty) * inv_radial);
+            let (tangential, radial) = self.distortion.tangential_and_radial(xy);
+            xy = (target - tangential) * (1.0 / radial);
         }
         xy
     }
@@ -622,6 +625,11 @@ mod tests {
             let (n, s) = p.distortion.undistort_step(d);
             let approx = p.undistort_approx(px, 1);
             assert!((n / s - approx).length() < 1e-14, "{} vs {approx}", n / s);
+            // Iterated, the steps converge to the exact (Newton) undistortion.
+            if let Some(exact) = p.undistort(px) {
+                let many = p.undistort_approx(px, 200);
+                assert!((many - exact).length() < 1e-9, "{many} vs {exact}");
+            }
         }
     }
 

@@ -207,18 +207,6 @@ impl Sym3Lanes {
         m[5] += wz * z;
     }
 
-    /// [`Sym3Lanes::add`] with unit weight.
-    #[inline]
-    fn add_unit(&mut self, [x, y, z]: [DVec2; 3]) {
-        let m = &mut self.0;
-        m[0] += x * x;
-        m[1] += x * y;
-        m[2] += x * z;
-        m[3] += y * y;
-        m[4] += y * z;
-        m[5] += z * z;
-    }
-
     /// The sum over the lanes.
     #[inline]
     fn reduce(self) -> Sym3 {
@@ -409,6 +397,7 @@ fn gauss_newton(
         let mut lanes = Sym3Lanes::default();
         let mut jtr = [DVec2::ZERO; 3];
         let mut cost = 0.0;
+        let mut z_min = f64::INFINITY;
         lin.clear();
         for &i in use_obs {
             let o = obs.get(i)?;
@@ -416,7 +405,8 @@ fn gauss_newton(
             let (px, j, pc) = linearize(p, x)?;
             let r = px - o.px;
             cost += r.length_squared();
-            lanes.add_unit(j);
+            z_min = z_min.min(pc.z);
+            lanes.add(j, 1.0);
             for (acc, jk) in jtr.iter_mut().zip(j) {
                 *acc += jk * r;
             }
@@ -465,10 +455,6 @@ fn gauss_newton(
         // an error of about ε = 1e-6 m, two orders below the centroid-noise error of a marker
         // (a step under 1.4 mm at 1 m, 2.4 mm at 3 m; more along the depth of a point whose
         // rays meet at a narrow angle).
-        let z_min = lin
-            .iter()
-            .map(|l| l.point_in_camera.z)
-            .fold(f64::INFINITY, f64::min);
         if step.length_squared() < 2.0 * z_min * CONVERGED_ERROR_M {
             return Some(GaussNewton {
                 point: x,
