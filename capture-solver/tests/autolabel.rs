@@ -6,11 +6,37 @@
 mod common;
 
 use capture_solver::synthetic;
-use capture_solver::track::autolabel::{apply_seeds, find_seeds, AutoSeedConfig};
+use capture_solver::track::autolabel::{apply_seeds, find_seeds, AutoSeed, AutoSeedConfig};
 use capture_solver::track::cloud::PointCloudTake;
-use capture_solver::track::label::{label, LabelConfig, LabelModel};
-use capture_solver::track::link::{link, LinkConfig};
+use capture_solver::track::label::{LabelConfig, LabelModel};
 use capture_solver::track::metrics::score;
+
+/// Seeds for `cloud` from `model` with the default options, and how many of their labels
+/// are wrong by `truth`.
+fn default_seeds(
+    cloud: &PointCloudTake,
+    model: &LabelModel,
+    truth: &[Option<u32>],
+) -> (AutoSeed, usize) {
+    let seed = find_seeds(
+        cloud,
+        model,
+        &LabelConfig::default(),
+        &AutoSeedConfig::default(),
+    )
+    .expect("valid")
+    .expect("seeds found");
+    let wrong = wrong_seed_labels(&seed, truth);
+    (seed, wrong)
+}
+
+/// How many of the seed's labels `truth` contradicts.
+fn wrong_seed_labels(seed: &AutoSeed, truth: &[Option<u32>]) -> usize {
+    seed.labels
+        .iter()
+        .filter(|(i, l)| truth[*i] != Some(*l))
+        .count()
+}
 
 #[test]
 fn labels_the_default_scene_from_scratch() {
@@ -18,19 +44,7 @@ fn labels_the_default_scene_from_scratch() {
     cloud.labels.iter_mut().for_each(|l| *l = None);
     // The model: a separate labelled take of the same subject (other seed).
     let model = common::trained_model(3.0);
-    let seed = find_seeds(
-        &cloud,
-        &model,
-        &LabelConfig::default(),
-        &AutoSeedConfig::default(),
-    )
-    .expect("valid")
-    .expect("seeds found");
-    let wrong = seed
-        .labels
-        .iter()
-        .filter(|(i, l)| truth[*i] != Some(*l))
-        .count();
+    let (seed, wrong) = default_seeds(&cloud, &model, &truth);
     println!(
         "seed frame {}: {} labels, {wrong} wrong, {} hypotheses, runner-up {}, mean z² {:.3}",
         seed.frame,
@@ -41,15 +55,10 @@ fn labels_the_default_scene_from_scratch() {
     );
     assert_eq!(wrong, 0);
     apply_seeds(&mut cloud, &seed);
-    let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
-    let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+    let (out, _) = common::link_and_label(&cloud, &model);
     let s = score(&cloud, &truth, &out.point_labels);
     println!("score {s:?}");
-    let accuracy = s.accuracy.expect("samples");
-    let f1 = s.macro_f1.expect("classes");
-    assert!(accuracy >= 0.999, "accuracy {accuracy}");
-    assert!(f1 >= 0.995, "macro F1 {f1}");
-    assert_eq!(s.unresolved_swaps, 0);
+    common::assert_labelled_well(&s);
 }
 
 #[test]
@@ -71,36 +80,18 @@ fn labels_real_takes_from_scratch() {
             search_frames: second,
             ..AutoSeedConfig::default()
         };
-        let name = path
-            .strip_prefix(common::SHARED)
-            .unwrap_or(&path)
-            .display()
-            .to_string();
+        let name = common::shared_name(&path);
         let seed = find_seeds(&cloud, &model, &LabelConfig::default(), &config).expect("valid");
         let Some(seed) = seed else {
             rows.push((name, take.markers(), 0, 0, None));
             continue;
         };
-        let right = seed
-            .labels
-            .iter()
-            .filter(|(i, l)| truth[*i] == Some(*l))
-            .count();
+        let right = seed.labels.len() - wrong_seed_labels(&seed, &truth);
         seeds_right += right;
         seeds_all += seed.labels.len();
         apply_seeds(&mut cloud, &seed);
-        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
-        let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
-        let from = cloud.frame(second.min(cloud.frames())).start;
-        let mut after = PointCloudTake::new(cloud.rate_hz);
-        for f in second..cloud.frames() {
-            after.push_frame(
-                cloud
-                    .frame(f)
-                    .map(|i| (cloud.positions_m[i], cloud.provenance[i], None)),
-            );
-        }
-        let s = score(&after, &truth[from..], &out.point_labels[from..]);
+        let (out, _) = common::link_and_label(&cloud, &model);
+        let s = common::score_from(&cloud, &truth, &out.point_labels, second);
         pooled.0 += s.correct;
         pooled.1 += s.samples;
         rows.push((name, take.markers(), seed.labels.len(), right, s.accuracy));
@@ -175,19 +166,7 @@ fn labels_two_subjects_from_scratch() {
     let take = two_subjects(8, 3.0);
     let truth = PointCloudTake::from_marker_take(&take, take.frames).labels;
     let mut cloud = PointCloudTake::from_marker_take(&take, 0);
-    let seed = find_seeds(
-        &cloud,
-        &model,
-        &LabelConfig::default(),
-        &AutoSeedConfig::default(),
-    )
-    .expect("valid")
-    .expect("seeds found");
-    let wrong = seed
-        .labels
-        .iter()
-        .filter(|(i, l)| truth[*i] != Some(*l))
-        .count();
+    let (seed, wrong) = default_seeds(&cloud, &model, &truth);
     println!(
         "two subjects: frame {} names {} of {} markers, {wrong} wrong",
         seed.frame,
@@ -204,8 +183,7 @@ fn labels_two_subjects_from_scratch() {
         assert!(named * 10 >= take.markers() / 2 * 9, "{subject} {named}");
     }
     apply_seeds(&mut cloud, &seed);
-    let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
-    let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+    let (out, _) = common::link_and_label(&cloud, &model);
     let s = score(&cloud, &truth, &out.point_labels);
     println!("two subjects: {s:?}");
     let accuracy = s.accuracy.expect("samples");

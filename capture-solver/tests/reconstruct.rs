@@ -4,11 +4,14 @@
 // Helpers here panic on a broken setup, which is a test failure, as in the tests themselves.
 #![allow(clippy::expect_used)]
 
+mod common;
+
 use calibration::Camera;
 use capture_solver::reconstruct::labelled::{camera_map, PointFrame};
 use capture_solver::reconstruct::metrics::{Accuracy, AccuracyAccumulator};
 use capture_solver::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
 use capture_solver::synthetic::{generate, Scene, SceneConfig};
+use common::config;
 
 fn scene(seed: u64, secs: f64, tweak: impl FnOnce(&mut SceneConfig)) -> Scene {
     let mut cfg = SceneConfig {
@@ -26,28 +29,11 @@ fn run(scene: &Scene, config: &ReconstructConfig) -> (Vec<PointFrame>, Accuracy)
     let mut acc =
         AccuracyAccumulator::new(projectors, camera_of, scene.config.noise.centroid_sigma_px);
     let mut out = Vec::new();
-    let mut frames = scene.frames.iter();
-    reconstruct_stream(
-        &scene.rig,
-        &scene.info,
-        || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
-        config,
-        |f, p| {
-            acc.add(f, &p, scene.truth_at(f.frame as usize));
-            out.push(p);
-            Ok(())
-        },
-    )
-    .expect("reconstructs");
+    common::stream(scene, config, |f, p| {
+        acc.add(f, &p, scene.truth_at(f.frame as usize));
+        out.push(p);
+    });
     (out, acc.finish())
-}
-
-fn config(mode: Mode, scene: &Scene) -> ReconstructConfig {
-    ReconstructConfig {
-        mode,
-        ..ReconstructConfig::default()
-    }
-    .with_sigma(scene.config.noise.centroid_sigma_px)
 }
 
 fn ratio(a: &Accuracy) -> f64 {

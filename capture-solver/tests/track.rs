@@ -6,7 +6,8 @@
 mod common;
 
 use common::{
-    c3d_files, leading, perturbed_default_scene, real_take, reconstruct, trained_model, SHARED,
+    assert_labelled_well, c3d_files, leading, link_and_label, perturbed_default_scene, real_take,
+    reconstruct, score_from, shared_name, trained_model,
 };
 
 use capture_solver::reconstruct::pipeline::Mode;
@@ -14,7 +15,7 @@ use capture_solver::skeleton::ik::IkConfig;
 use capture_solver::synthetic::{self, SceneConfig};
 use capture_solver::track::cloud::{labelled_take, PointCloudTake};
 use capture_solver::track::fill::{fill_gap, fill_gap_with, FillConfig, SkeletonSolution};
-use capture_solver::track::label::{label, LabelConfig, LabelModel};
+use capture_solver::track::label::LabelModel;
 use capture_solver::track::link::{link, LinkConfig};
 use capture_solver::track::metrics::score;
 use capture_solver::track::skeleton_label::{
@@ -26,17 +27,12 @@ use capture_solver::track::take::{FillMethod, Gap};
 fn labels_default_scene_with_ghosts_and_gaps() {
     let (cloud, truth, _) = perturbed_default_scene();
     let model = trained_model(3.0);
-    let (tracks, link_report) = link(&cloud, &LinkConfig::default()).expect("links");
-    let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+    let (out, link_report) = link_and_label(&cloud, &model);
     let s = score(&cloud, &truth, &out.point_labels);
     println!("link {link_report:?}");
     println!("label {:?}", out.report);
     println!("score {s:?}");
-    let accuracy = s.accuracy.expect("samples");
-    let f1 = s.macro_f1.expect("classes");
-    assert!(accuracy >= 0.999, "accuracy {accuracy}");
-    assert!(f1 >= 0.995, "macro F1 {f1}");
-    assert_eq!(s.unresolved_swaps, 0);
+    assert_labelled_well(&s);
 }
 
 #[test]
@@ -68,11 +64,7 @@ fn labels_default_scene_by_fitting_the_skeleton() {
     println!("label {:?}", out.report);
     println!("per-frame {sf:?}, {solved} frames solved");
     println!("score {s:?}");
-    let accuracy = s.accuracy.expect("samples");
-    let f1 = s.macro_f1.expect("classes");
-    assert!(accuracy >= 0.999, "accuracy {accuracy}");
-    assert!(f1 >= 0.995, "macro F1 {f1}");
-    assert_eq!(s.unresolved_swaps, 0);
+    assert_labelled_well(&s);
 }
 
 /// Fill RMSE per method and gap length on the default scene: every marker, gaps cut one at
@@ -216,27 +208,18 @@ fn relabels_real_takes_from_a_model_of_their_first_second() {
             let all = PointCloudTake::from_marker_take(&take, take.frames);
             all.labels
         };
-        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
-        let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+        let (out, _) = link_and_label(&cloud, &model);
         // Scored over the samples whose labels were stripped.
-        let from = cloud.frame(second).start;
-        let mut after = PointCloudTake::new(cloud.rate_hz);
-        for f in second..cloud.frames() {
-            after.push_frame(
-                cloud
-                    .frame(f)
-                    .map(|i| (cloud.positions_m[i], cloud.provenance[i], None)),
-            );
-        }
-        let s = score(&after, &truth[from..], &out.point_labels[from..]);
+        let s = score_from(&cloud, &truth, &out.point_labels, second);
         pooled.0 += s.correct;
         pooled.1 += s.samples;
-        let name = path
-            .strip_prefix(SHARED)
-            .unwrap_or(&path)
-            .display()
-            .to_string();
-        rows.push((name, take.markers(), take.frames, take.rate_hz, s));
+        rows.push((
+            shared_name(&path),
+            take.markers(),
+            take.frames,
+            take.rate_hz,
+            s,
+        ));
     }
     println!("| file | markers | frames | rate (Hz) | accuracy | unlabelled | swaps |");
     println!("|---|---|---|---|---|---|---|");

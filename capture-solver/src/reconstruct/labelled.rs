@@ -415,13 +415,26 @@ mod tests {
     use super::*;
     use crate::take::Centroid;
 
-    #[test]
-    fn a_whole_take_matches_the_streaming_frame_loop() {
+    /// The default scene over `duration_secs`, its projectors and its camera map.
+    fn default_scene(duration_secs: f64) -> (crate::synthetic::Scene, Vec<Projector>, Vec<usize>) {
         let cfg = crate::synthetic::SceneConfig {
-            duration_secs: 1.0,
+            duration_secs,
             ..crate::synthetic::SceneConfig::default()
         };
         let s = crate::synthetic::generate(&cfg, None).expect("scene");
+        let projectors = s
+            .rig
+            .cameras
+            .iter()
+            .map(calibration::Camera::projector)
+            .collect();
+        let camera_of = camera_map(&s.rig, &s.info).expect("cameras");
+        (s, projectors, camera_of)
+    }
+
+    #[test]
+    fn a_whole_take_matches_the_streaming_frame_loop() {
+        let (s, _, _) = default_scene(1.0);
         let tc = TriangulationConfig::default();
         let (points, report) =
             reconstruct_labelled(&s.rig, &s.info, &s.frames, &tc).expect("reconstructs");
@@ -473,18 +486,7 @@ mod tests {
 
     #[test]
     fn predicted_starts_change_points_only_within_the_convergence_tolerance() {
-        let cfg = crate::synthetic::SceneConfig {
-            duration_secs: 1.0,
-            ..crate::synthetic::SceneConfig::default()
-        };
-        let s = crate::synthetic::generate(&cfg, None).expect("scene");
-        let projectors: Vec<Projector> = s
-            .rig
-            .cameras
-            .iter()
-            .map(calibration::Camera::projector)
-            .collect();
-        let camera_of = camera_map(&s.rig, &s.info).expect("cameras");
+        let (s, projectors, camera_of) = default_scene(1.0);
         let tc = TriangulationConfig::default();
         let (chunk, chunk_report) = reconstruct_chunk(&projectors, &camera_of, &s.frames, &tc);
         let mut cold_report = LabelledReport::default();
@@ -510,18 +512,7 @@ mod tests {
 
     #[test]
     fn nan_and_out_of_image_centroids_are_counted_not_used() {
-        let cfg = crate::synthetic::SceneConfig {
-            duration_secs: 0.05,
-            ..crate::synthetic::SceneConfig::default()
-        };
-        let s = crate::synthetic::generate(&cfg, None).expect("scene");
-        let projectors: Vec<Projector> = s
-            .rig
-            .cameras
-            .iter()
-            .map(calibration::Camera::projector)
-            .collect();
-        let camera_of = camera_map(&s.rig, &s.info).expect("cameras");
+        let (s, projectors, camera_of) = default_scene(0.05);
         let mut frame = s.frames[0].clone();
         let clean = reconstruct_frame(
             &projectors,

@@ -473,6 +473,19 @@ mod tests {
     use crate::track::link::{link, LinkConfig};
     use crate::track::take::Provenance;
 
+    /// Links `cloud` and labels it by fitting `skeleton`, default options.
+    fn link_and_label(cloud: &PointCloudTake, skeleton: &Skeleton) -> Labelling {
+        let (tracks, _) = link(cloud, &LinkConfig::default()).expect("links");
+        label_with_skeleton(
+            cloud,
+            &tracks,
+            skeleton,
+            &SkeletonLabelConfig::default(),
+            &IkConfig::default(),
+        )
+        .expect("labels")
+    }
+
     #[test]
     fn a_ghost_beside_an_occluded_marker_is_left_alone_and_the_marker_is_named_again() {
         let motion = crate::synthetic::body::procedural_walk(1.5, 120.0);
@@ -510,15 +523,7 @@ mod tests {
             }
             cloud.push_frame(pts);
         }
-        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
-        let out = label_with_skeleton(
-            &cloud,
-            &tracks,
-            &body.skeleton,
-            &SkeletonLabelConfig::default(),
-            &IkConfig::default(),
-        )
-        .expect("labels");
+        let out = link_and_label(&cloud, &body.skeleton);
         let wrong: Vec<(usize, Option<u32>, Option<u32>)> = out
             .point_labels
             .iter()
@@ -561,15 +566,7 @@ mod tests {
                 (p, Provenance::MEASURED_UNKNOWN, label)
             }));
         }
-        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
-        let out = label_with_skeleton(
-            &cloud,
-            &tracks,
-            &body.skeleton,
-            &SkeletonLabelConfig::default(),
-            &IkConfig::default(),
-        )
-        .expect("labels");
+        let out = link_and_label(&cloud, &body.skeleton);
         // No label is wrong; every marker is named in every frame but LTOE: LHEE is the
         // left foot's only seed, and with the ankle it leaves the foot's turn about their
         // line open, so the toe is never placed closely enough to be taken.

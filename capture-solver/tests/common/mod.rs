@@ -5,32 +5,48 @@
 use capture_solver::reconstruct::labelled::PointFrame;
 use capture_solver::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
 use capture_solver::synthetic::{self, Scene, SceneConfig};
+use capture_solver::take::CentroidFrame;
 use capture_solver::track::cloud::{labelled_take, PointCloudTake};
-use capture_solver::track::label::LabelModel;
-use capture_solver::track::metrics::truth_by_distance;
+use capture_solver::track::label::{label, LabelConfig, LabelModel, Labelling};
+use capture_solver::track::link::{link, LinkConfig, LinkReport};
+use capture_solver::track::metrics::{score, truth_by_distance, LabelScore};
 use capture_solver::track::perturb::{perturb, PerturbConfig};
 use capture_solver::track::take::MarkerTake;
 
-/// Every frame of a synthetic scene reconstructed in `mode`.
-pub fn reconstruct(scene: &Scene, mode: Mode) -> Vec<PointFrame> {
-    let config = ReconstructConfig {
+/// The default reconstruction options in `mode`, at the scene's centroid noise.
+pub fn config(mode: Mode, scene: &Scene) -> ReconstructConfig {
+    ReconstructConfig {
         mode,
         ..ReconstructConfig::default()
     }
-    .with_sigma(scene.config.noise.centroid_sigma_px);
-    let mut out = Vec::new();
+    .with_sigma(scene.config.noise.centroid_sigma_px)
+}
+
+/// Streams every frame of a synthetic scene through reconstruction, handing each frame and
+/// its points to `sink` in frame order.
+pub fn stream(
+    scene: &Scene,
+    config: &ReconstructConfig,
+    mut sink: impl FnMut(&CentroidFrame, PointFrame),
+) {
     let mut frames = scene.frames.iter();
     reconstruct_stream(
         &scene.rig,
         &scene.info,
         || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
-        &config,
-        |_, p| {
-            out.push(p);
+        config,
+        |f, p| {
+            sink(f, p);
             Ok(())
         },
     )
     .expect("reconstructs");
+}
+
+/// Every frame of a synthetic scene reconstructed in `mode`.
+pub fn reconstruct(scene: &Scene, mode: Mode) -> Vec<PointFrame> {
+    let mut out = Vec::new();
+    stream(scene, &config(mode, scene), |_, p| out.push(p));
     out
 }
 
@@ -81,6 +97,14 @@ pub fn perturbed_default_scene() -> (PointCloudTake, Vec<Option<u32>>, Scene) {
 }
 
 pub const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data");
+
+/// A shared-data file's path below [`SHARED`], for tables.
+pub fn shared_name(path: &std::path::Path) -> String {
+    path.strip_prefix(SHARED)
+        .unwrap_or(path)
+        .display()
+        .to_string()
+}
 
 pub fn c3d_files() -> Vec<std::path::PathBuf> {
     let root = std::path::Path::new(SHARED).join("c3d-samples");
@@ -175,4 +199,41 @@ pub fn leading(t: &MarkerTake, frames: usize) -> MarkerTake {
         }
     }
     out
+}
+
+/// Links `cloud` into trajectories and labels them with `model`, default options.
+pub fn link_and_label(cloud: &PointCloudTake, model: &LabelModel) -> (Labelling, LinkReport) {
+    let (tracks, report) = link(cloud, &LinkConfig::default()).expect("links");
+    let out = label(cloud, &tracks, model, &LabelConfig::default()).expect("labels");
+    (out, report)
+}
+
+/// The score of `labels` (one per point of `cloud`) against `truth` over the samples of
+/// frames `from..`.
+pub fn score_from(
+    cloud: &PointCloudTake,
+    truth: &[Option<u32>],
+    labels: &[Option<u32>],
+    from: usize,
+) -> LabelScore {
+    let start = cloud.frame(from.min(cloud.frames())).start;
+    let mut after = PointCloudTake::new(cloud.rate_hz);
+    for f in from..cloud.frames() {
+        after.push_frame(
+            cloud
+                .frame(f)
+                .map(|i| (cloud.positions_m[i], cloud.provenance[i], None)),
+        );
+    }
+    score(&after, &truth[start..], &labels[start..])
+}
+
+/// The labelling targets on a synthetic take: accuracy ≥ 99.9 %, macro F1 ≥ 0.995 and no
+/// swap left unresolved.
+pub fn assert_labelled_well(s: &LabelScore) {
+    let accuracy = s.accuracy.expect("samples");
+    let f1 = s.macro_f1.expect("classes");
+    assert!(accuracy >= 0.999, "accuracy {accuracy}");
+    assert!(f1 >= 0.995, "macro F1 {f1}");
+    assert_eq!(s.unresolved_swaps, 0);
 }
