@@ -146,25 +146,17 @@ pub fn run(
             ));
         }
     }
-    if only.is_none_or(|o| o == "track_label") && cameras_only.is_none_or(|c| c == 12) {
-        // Linking + labelling one take (12 cameras, 5 % ghosts, 30 % of markers gapped).
-        let (t1, markers, points) = super::track::bench_track_label(FRAMES, 1, repeats, false)?;
-        let (t2, _, _) = super::track::bench_track_label(FRAMES, 2, repeats, false)?;
+    // Linking + labelling one take (12 cameras, 5 % ghosts, 30 % of markers gapped), with the
+    // distance model and by fitting the subject's skeleton.
+    for (stage, by_skeleton) in [("track_label", false), ("track_label_skeleton", true)] {
+        if only.is_some_and(|o| o != stage) || cameras_only.is_some_and(|c| c != 12) {
+            continue;
+        }
+        let (t1, markers, points) =
+            super::track::bench_track_label(FRAMES, 1, repeats, by_skeleton)?;
+        let (t2, _, _) = super::track::bench_track_label(FRAMES, 2, repeats, by_skeleton)?;
         figures.push(StageFigure::from_times(
-            "track_label",
-            12,
-            markers,
-            FRAMES,
-            (t1, t2),
-            points,
-        ));
-    }
-    if only.is_none_or(|o| o == "track_label_skeleton") && cameras_only.is_none_or(|c| c == 12) {
-        // The same take labelled by fitting the subject's skeleton.
-        let (t1, markers, points) = super::track::bench_track_label(FRAMES, 1, repeats, true)?;
-        let (t2, _, _) = super::track::bench_track_label(FRAMES, 2, repeats, true)?;
-        figures.push(StageFigure::from_times(
-            "track_label_skeleton",
+            stage,
             12,
             markers,
             FRAMES,
