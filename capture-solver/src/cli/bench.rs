@@ -109,6 +109,16 @@ fn time_reconstruct(
     Ok(((best[0], best[1]), points))
 }
 
+/// The stages measured.
+pub const STAGES: [&str; 6] = [
+    "reconstruct_labelled",
+    "reconstruct_unlabelled",
+    "track_label",
+    "track_label_skeleton",
+    "ik",
+    "calibrate",
+];
+
 /// Runs the benchmark and prints JSON (or a table).
 pub fn run(
     json: bool,
@@ -116,6 +126,12 @@ pub fn run(
     only: Option<&str>,
     cameras_only: Option<usize>,
 ) -> Result<()> {
+    if let Some(stage) = only.filter(|o| !STAGES.contains(o)) {
+        anyhow::bail!(
+            "--stage {stage:?} is not a stage; the stages are {}",
+            STAGES.join(", ")
+        );
+    }
     let repeats = repeats.max(1);
     let mut figures = Vec::new();
     for cameras in CAMERA_COUNTS
@@ -189,6 +205,15 @@ pub fn run(
             observations,
         ));
     }
+    if figures.is_empty() {
+        anyhow::bail!(
+            "nothing measures {} at --cameras {}: reconstruction runs at {:?} cameras, tracking \
+             and calibration at 12, ik without --cameras",
+            only.unwrap_or("any stage"),
+            cameras_only.map_or("-".to_owned(), |c| c.to_string()),
+            CAMERA_COUNTS
+        );
+    }
     let report = BenchReport {
         schema: "capture-solver/bench/v1",
         repeats,
@@ -213,4 +238,16 @@ pub fn run(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn an_unknown_stage_or_a_camera_count_nothing_runs_at_is_an_error() {
+        let e = super::run(false, 1, Some("reconstruct"), None).expect_err("unknown stage");
+        assert!(e.to_string().contains("reconstruct_labelled"), "{e}");
+        let e = super::run(false, 1, Some("reconstruct_labelled"), Some(7)).expect_err("7");
+        assert!(e.to_string().contains("--cameras 7"), "{e}");
+        assert!(super::run(false, 1, Some("ik"), Some(12)).is_err());
+    }
 }
