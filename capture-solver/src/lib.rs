@@ -1,6 +1,7 @@
 //! placeholder
 pub mod cli;
 pub mod io;
+pub mod progress;
 pub mod reconstruct;
 pub mod skeleton;
 pub mod synthetic;

@@ -17,19 +17,20 @@ pub enum C3dCommand {
         /// C3D file.
         file: PathBuf,
     },
-    /// Writes the point data as JSON (labels, rate, positions, residuals, camera masks).
+    /// Writes the point data as JSON (labels, rate, positions, residuals, camera masks)
+    /// into `<stem>.json`.
     Dump {
         /// C3D file.
         file: PathBuf,
-        /// Output JSON.
+        /// Output folder (created with its parents).
         #[arg(long)]
-        json: PathBuf,
+        out: PathBuf,
     },
     /// Reads a file and writes it back (Intel, float), keeping every parameter.
     Copy {
         /// Input C3D file.
         file: PathBuf,
-        /// Output C3D file.
+        /// Output folder (created with its parents): writes `<stem>.c3d`.
         #[arg(long)]
         out: PathBuf,
         /// Go through the marker model (metres, Z up) and back instead of copying samples.
@@ -40,7 +41,7 @@ pub enum C3dCommand {
     ToTrc {
         /// Input C3D file.
         file: PathBuf,
-        /// Output TRC file.
+        /// Output folder (created with its parents): writes `<stem>.trc`.
         #[arg(long)]
         out: PathBuf,
         /// TRC length unit: `mm` or `m`.
@@ -54,10 +55,18 @@ pub enum C3dCommand {
     FromTrc {
         /// Input TRC file.
         file: PathBuf,
-        /// Output C3D file.
+        /// Output folder (created with its parents): writes `<stem>.c3d`.
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+/// `<out>/<input stem>.<ext>`, refused when it is the input.
+fn stem_out(out: &Path, input: &Path, ext: &str) -> Result<std::path::PathBuf> {
+    let stem = input
+        .file_stem()
+        .map_or_else(|| "out".to_owned(), |s| s.to_string_lossy().into_owned());
+    super::out_file(out, &format!("{stem}.{ext}"), &[input])
 }
 
 fn read(path: &Path) -> Result<C3dFile> {
@@ -80,11 +89,13 @@ pub fn run(command: C3dCommand) -> Result<()> {
             print!("{}", c3d::summary(&read(&file)?));
             Ok(())
         }
-        C3dCommand::Dump { file, json } => {
+        C3dCommand::Dump { file, out } => {
+            let path = stem_out(&out, &file, "json")?;
             let f = read(&file)?;
             let text =
                 serde_json::to_string(&c3d::dump_json(&f)).context("serialising the dump")?;
-            write_text_atomic(&json, &text)?;
+            write_text_atomic(&path, &text)?;
+            println!("wrote {}", path.display());
             Ok(())
         }
         C3dCommand::Copy {
@@ -92,13 +103,15 @@ pub fn run(command: C3dCommand) -> Result<()> {
             out,
             via_markers,
         } => {
+            let path = stem_out(&out, &file, "c3d")?;
             let mut f = read(&file)?;
             if via_markers {
                 let up = UpAxis::from_parameters(&f.parameters).unwrap_or(UpAxis::Z);
                 let m = f.markers(up)?;
                 f.set_markers(&m, up)?;
             }
-            c3d::write_c3d(&out, &f)?;
+            c3d::write_c3d(&path, &f)?;
+            println!("wrote {}", path.display());
             Ok(())
         }
         C3dCommand::ToTrc {
@@ -107,6 +120,7 @@ pub fn run(command: C3dCommand) -> Result<()> {
             units,
             up,
         } => {
+            let path = stem_out(&out, &file, "trc")?;
             let f = read(&file)?;
             let up = up_axis(&up, &f)?;
             let units = match units.as_str() {
@@ -115,15 +129,28 @@ pub fn run(command: C3dCommand) -> Result<()> {
                 other => bail!("--units must be mm or m, got {other:?}"),
             };
             let trc = f.markers(up)?.to_trc();
-            write_text_atomic(&out, &trc::write_trc(&trc, units))?;
+            write_text_atomic(&path, &trc::write_trc(&trc, units))?;
+            println!(
+                "{} markers, {} frames; wrote {}",
+                trc.num_markers(),
+                trc.num_frames(),
+                path.display()
+            );
             Ok(())
         }
         C3dCommand::FromTrc { file, out } => {
+            let path = stem_out(&out, &file, "c3d")?;
             let text = cio::read_text(&file)?;
             let trc = trc::parse_trc(&text, &file.display().to_string())?;
             let m = C3dMarkers::from_trc(&trc);
             let f = C3dFile::from_markers(&m, UpAxis::Z)?;
-            c3d::write_c3d(&out, &f)?;
+            c3d::write_c3d(&path, &f)?;
+            println!(
+                "{} markers, {} frames; wrote {}",
+                m.labels.len(),
+                m.frames,
+                path.display()
+            );
             Ok(())
         }
     }

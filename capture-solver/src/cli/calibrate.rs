@@ -11,10 +11,9 @@
 //! capture-solver calibrate --wand wand.cst --wand-spec wand.json --intrinsics intrinsics.json
 //!     [--lframe lframe.cst] [--floor floor.cst] [--truth rig.json]
 //!     [--refine-intrinsics] [--refine-distortion] [--sigma-px 0.2]
-//!     --out rig.json [--report calibration-report.json]
+//!     --out DIR
 //! ```
-//! `calibrate` writes the rig and the report (default: `calibration-report.json` beside the
-//! rig) in every case, prints a per-camera table, and exits non-zero when the verdict is
+//! `calibrate` writes `DIR/rig.json` and `DIR/calibration-report.json` in every case, prints a per-camera table, and exits non-zero when the verdict is
 //! `failed` (the rig then holds input poses for the cameras that failed).
 
 use std::io::BufReader;
@@ -33,6 +32,9 @@ use crate::take::{CentroidFrame, TakeInfo};
 
 /// Arguments of `calibrate`.
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example:\n  capture-solver synth-wand --out wand\n  capture-solver calibrate --wand wand/wand.cst --wand-spec wand/wand.json --intrinsics wand/intrinsics.json \\\n    --lframe wand/lframe.cst --truth wand/rig.json --out wand/calibrated"
+)]
 pub struct CalibrateArgs {
     /// The wand wave (centroid take, .cst).
     #[arg(long)]
@@ -61,16 +63,14 @@ pub struct CalibrateArgs {
     /// Expected centroid noise, pixels.
     #[arg(long, default_value_t = 0.2)]
     pub sigma_px: f64,
-    /// Output rig.json.
+    /// Output folder (created with its parents): `rig.json` and `calibration-report.json`.
     #[arg(long)]
     pub out: PathBuf,
-    /// Output report (default: calibration-report.json beside --out).
-    #[arg(long)]
-    pub report: Option<PathBuf>,
 }
 
 /// Arguments of `synth-wand`.
 #[derive(Debug, clap::Args)]
+#[command(after_help = "Example:\n  capture-solver synth-wand --out wand")]
 pub struct SynthWandArgs {
     /// Wand scene config (JSON); the default scene when absent.
     #[arg(long)]
@@ -250,6 +250,12 @@ fn print_report(cal: &Calibration) {
 
 /// `calibrate`.
 pub fn run(args: &CalibrateArgs) -> Result<()> {
+    let mut inputs: Vec<&Path> = vec![&args.wand, &args.wand_spec, &args.intrinsics];
+    inputs.extend(args.lframe.as_deref());
+    inputs.extend(args.floor.as_deref());
+    inputs.extend(args.truth.as_deref());
+    let rig_path = super::out_file(&args.out, "rig.json", &inputs)?;
+    let report_path = super::out_file(&args.out, "calibration-report.json", &inputs)?;
     let initial = super::load_rig(&args.intrinsics)?;
     let spec = WandSpec::from_json(&io::read_text(&args.wand_spec)?)
         .with_context(|| format!("{}", args.wand_spec.display()))?;
@@ -288,16 +294,10 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         let truth = super::load_rig(t)?;
         wand::compare_with_truth(&mut cal.report, &cal.rig, &truth);
     }
-    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    write_text_atomic(&args.out, &cal.rig.to_json())?;
-    let report_path = args
-        .report
-        .clone()
-        .unwrap_or_else(|| args.out.with_file_name("calibration-report.json"));
+    write_text_atomic(&rig_path, &cal.rig.to_json())?;
     write_text_atomic(&report_path, &cal.report.to_json())?;
     print_report(&cal);
+    println!("wrote {}, {}", rig_path.display(), report_path.display());
     if cal.report.verdict == Verdict::Failed {
         bail!(
             "calibration failed (see {}): {}",
@@ -765,8 +765,7 @@ mod tests {
             refine_intrinsics: false,
             refine_distortion: false,
             sigma_px: 0.2,
-            out: dir.join("out").join("rig.json"),
-            report: None,
+            out: dir.join("out"),
         };
         super::run(&args("wand.json")).expect("calibrates");
         let rig =

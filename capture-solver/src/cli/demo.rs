@@ -87,8 +87,11 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     report.reconstruction.mean_residual_px = rec.mean_residual_px();
     report.reconstruction.frames_per_second = Some(scene.frames.len() as f64 / rec_secs.max(1e-9));
     let bar = super::spinner("tracking, labelling, gap filling");
-    let (take, track_lines) = super::track::demo_stage(&scene, &points, &mut report)?;
+    let (take, cleaned, model, track_lines) =
+        super::track::demo_stage(&scene, &points, &mut report)?;
     bar.finish_and_clear();
+    write_text_atomic(&out.join("model.json"), &model.to_json())?;
+    super::track::save_take(&out.join("cleaned.c3d"), &cleaned, None)?;
     let bar = super::spinner("solving the skeleton");
     let t = Instant::now();
     let (ik_line, skeleton_fill_line, skeleton_fill_secs) =
@@ -167,10 +170,12 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
         "  skeleton fill", skeleton_fill_line, skeleton_fill_secs
     );
     println!();
-    println!(
-        "  outputs in {}: rig.json centroids.cst truth.json truth_*.npy points.csv report.json \
-         skeleton.json solved.bvh solved.glb ik_frames.csv",
-        out.display()
-    );
+    let mut files: Vec<String> = std::fs::read_dir(out)
+        .with_context(|| format!("listing {}", out.display()))?
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|n| !n.starts_with('.'))
+        .collect();
+    files.sort();
+    println!("  outputs in {}: {}", out.display(), files.join(" "));
     Ok(())
 }

@@ -4,7 +4,10 @@ mod bench;
 mod c3d;
 pub mod calibrate;
 mod demo;
+mod process;
+pub mod progress;
 pub mod solve;
+pub mod stages;
 pub mod track;
 
 use std::io::{BufRead, BufReader, Write};
@@ -17,7 +20,7 @@ use glam::{DVec2, DVec3};
 
 use crate::io::{self, centroids, write_atomic, write_text_atomic};
 use crate::reconstruct::labelled::camera_map;
-use crate::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
+use crate::reconstruct::pipeline::{reconstruct_stream, Mode};
 use crate::synthetic::{self, MotionConfig, SceneConfig};
 
 /// Optical marker motion capture: calibration, reconstruction, tracking, solving, export.
@@ -88,7 +91,12 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Reconstructs 3D points (`points.csv`) from a centroid take, labelled or anonymous.
+    /// Reconstructs 3D points from a centroid take, labelled or anonymous; writes
+    /// `points.c3d` (residual and camera mask per sample) and, with `--points-csv`,
+    /// `points.csv` (every point with its cameras and residuals).
+    #[command(
+        after_help = "Example:\n  capture-solver reconstruct --rig walk/rig.json --centroids walk/centroids.cst --out rec"
+    )]
     Reconstruct {
         /// Camera rig (rig.json).
         #[arg(long)]
@@ -96,41 +104,46 @@ enum Command {
         /// Centroid take (.cst).
         #[arg(long)]
         centroids: PathBuf,
-        /// Output folder.
+        /// Output folder (created with its parents).
         #[arg(long)]
         out: PathBuf,
-        /// Fewest cameras per point.
-        #[arg(long, default_value_t = 2)]
-        min_cameras: usize,
-        /// `labelled` uses the centroids' labels; `unlabelled` finds correspondences;
-        /// `auto` picks labelled when most centroids carry a label.
-        #[arg(long, default_value = "auto")]
-        mode: String,
-        /// Expected centroid noise, pixels.
-        #[arg(long, default_value_t = 0.2)]
-        sigma_px: f64,
+        /// Also write points.csv.
+        #[arg(long)]
+        points_csv: bool,
+        /// Reconstruction settings.
+        #[command(flatten)]
+        settings: stages::ReconstructArgs,
     },
-    /// Projects world points (CSV `x_m,y_m,z_m`) into every camera of a rig.
+    /// Projects world points into every camera of a rig; writes `pixels.csv`
+    /// (`camera,point,x_px,y_px,in_front,in_image`).
+    #[command(
+        after_help = "Example:\n  capture-solver project --rig walk/rig.json --points rec/points.c3d --out proj"
+    )]
     Project {
         /// Camera rig (rig.json).
         #[arg(long)]
         rig: PathBuf,
-        /// Points CSV.
+        /// Points: a CSV `x_m,y_m,z_m`, or a take (`.c3d`, `.trc`, points.csv) whose
+        /// present samples are projected in frame order (`point` is `frame:label`).
         #[arg(long)]
         points: PathBuf,
-        /// Output CSV `camera,point,x_px,y_px,in_front,in_image`.
+        /// Output folder (created with its parents).
         #[arg(long)]
         out: PathBuf,
     },
-    /// Unprojects pixels (CSV `camera,x_px,y_px`) into normalized coordinates and rays.
+    /// Unprojects pixels (CSV with columns `camera,x_px,y_px`, e.g. `project`'s
+    /// `pixels.csv`) into normalized coordinates and rays; writes `rays.csv`.
+    #[command(
+        after_help = "Example:\n  capture-solver unproject --rig walk/rig.json --pixels proj/pixels.csv --out proj"
+    )]
     Unproject {
         /// Camera rig (rig.json).
         #[arg(long)]
         rig: PathBuf,
-        /// Pixels CSV.
+        /// Pixels CSV (columns found by name; rows without pixels are skipped).
         #[arg(long)]
         pixels: PathBuf,
-        /// Output CSV `camera,x_n,y_n,dir_x,dir_y,dir_z`.
+        /// Output folder (created with its parents).
         #[arg(long)]
         out: PathBuf,
     },
@@ -155,27 +168,35 @@ enum Command {
     },
     #[command(flatten)]
     Track(track::TrackCommand),
+    /// The whole pipeline on a real session: centroids + rig (+ labelling model, skeleton)
+    /// → reconstructed, tracked, labelled, filled, filtered `cleaned.c3d`, the solved
+    /// skeleton (BVH, GLB, joint angles) and `report.json`, from one TOML config.
+    Process(process::ProcessArgs),
 }
 
 #[derive(Debug, Subcommand)]
 enum RigCommand {
-    /// Reads a Pose2Sim calibration TOML and writes rig.json.
+    /// Reads a Pose2Sim calibration TOML and writes `rig.json`.
+    #[command(
+        after_help = "Example:\n  capture-solver rig import --pose2sim ../shared/data/pose2sim-demo/S00_Calibration/Calib_qualisys.toml --out qualisys"
+    )]
     Import {
         /// Pose2Sim calibration TOML.
         #[arg(long)]
         pose2sim: PathBuf,
-        /// Output rig.json.
+        /// Output folder (created with its parents).
         #[arg(long)]
         out: PathBuf,
     },
-    /// Writes a rig as Pose2Sim calibration TOML.
+    /// Writes a rig as Pose2Sim calibration TOML, `Calib.toml`.
+    #[command(after_help = "Example:\n  capture-solver rig export --rig walk/rig.json --out walk")]
     Export {
         /// rig.json.
         #[arg(long)]
         rig: PathBuf,
-        /// Output TOML.
+        /// Output folder (created with its parents).
         #[arg(long)]
-        pose2sim: PathBuf,
+        out: PathBuf,
     },
 }
 
@@ -192,7 +213,7 @@ enum CentroidCommand {
         /// Frame rate, Hz.
         #[arg(long)]
         rate_hz: f64,
-        /// Output take (.cst).
+        /// Output folder (created with its parents); writes `centroids.cst`.
         #[arg(long)]
         out: PathBuf,
     },
@@ -215,14 +236,18 @@ pub fn run() -> Result<()> {
             rate_hz,
             threads,
             calibrate_frames,
-        } => solve::run(
-            &markers,
-            &skeleton,
-            &out,
+        } => solve::run(&solve::SolveArgs {
+            markers,
+            skeleton,
+            out,
             rate_hz,
             threads,
             calibrate_frames,
-        ),
+            marker_map: None,
+            keep_prefixes: false,
+            units: solve::Units::M,
+            ik: solve::IkArgs::default(),
+        }),
         Command::Calibrate(args) => calibrate::run(&args),
         Command::SynthWand(args) => calibrate::synth_wand(&args),
         Command::Bench {
@@ -235,26 +260,27 @@ pub fn run() -> Result<()> {
             rig,
             centroids,
             out,
-            min_cameras,
-            mode,
-            sigma_px,
-        } => reconstruct(&rig, &centroids, &out, min_cameras, &mode, sigma_px),
+            points_csv,
+            settings,
+        } => reconstruct(&rig, &centroids, &out, points_csv, &settings),
+        Command::Process(args) => process::run(&args),
         Command::Project { rig, points, out } => project(&rig, &points, &out),
         Command::Unproject { rig, pixels, out } => unproject(&rig, &pixels, &out),
         Command::Rig { command } => match command {
             RigCommand::Import { pose2sim, out } => {
+                let path = out_file(&out, "rig.json", &[&pose2sim])?;
                 let text = io::read_text(&pose2sim)?;
                 let rig = calibration::pose2sim::rig_from_pose2sim_toml(&text)
                     .with_context(|| format!("{}", pose2sim.display()))?;
-                write_text_atomic(&out, &rig.to_json())?;
+                write_text_atomic(&path, &rig.to_json())?;
+                println!("{} cameras; wrote {}", rig.cameras.len(), path.display());
                 Ok(())
             }
-            RigCommand::Export { rig, pose2sim } => {
-                let rig = load_rig(&rig)?;
-                write_text_atomic(
-                    &pose2sim,
-                    &calibration::pose2sim::rig_to_pose2sim_toml(&rig),
-                )?;
+            RigCommand::Export { rig: rig_path, out } => {
+                let path = out_file(&out, "Calib.toml", &[&rig_path])?;
+                let rig = load_rig(&rig_path)?;
+                write_text_atomic(&path, &calibration::pose2sim::rig_to_pose2sim_toml(&rig))?;
+                println!("{} cameras; wrote {}", rig.cameras.len(), path.display());
                 Ok(())
             }
         },
@@ -269,6 +295,30 @@ pub fn run() -> Result<()> {
             } => import_csv(&csv, &rig, rate_hz, &out),
         },
     }
+}
+
+/// The file `name` in the output folder `out` (created with its parents), refused when it
+/// is one of `inputs`: inputs are never overwritten.
+pub fn out_file(out: &Path, name: &str, inputs: &[&Path]) -> Result<PathBuf> {
+    if out.is_file() {
+        bail!(
+            "--out {} is a file: --out names an output folder (the command writes {name} into it)",
+            out.display()
+        );
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let path = out.join(name);
+    if let Ok(target) = path.canonicalize() {
+        for input in inputs {
+            if input.canonicalize().is_ok_and(|i| i == target) {
+                bail!(
+                    "{} is an input of this command; pick another --out folder (inputs are never overwritten)",
+                    path.display()
+                );
+            }
+        }
+    }
+    Ok(path)
 }
 
 /// Reads and validates a rig.json, naming the file in errors.
@@ -336,11 +386,48 @@ fn reconstruct(
     rig_path: &Path,
     take: &Path,
     out: &Path,
-    min_cameras: usize,
-    mode: &str,
-    sigma_px: f64,
+    points_csv: bool,
+    settings: &stages::ReconstructArgs,
 ) -> Result<()> {
+    let c3d_path = out_file(out, "points.c3d", &[take, rig_path])?;
     let rig = load_rig(rig_path)?;
+    let (info, points, report, mode) = reconstruct_points(&rig, rig_path, take, settings)?;
+    let t = crate::track::cloud::take_from_point_frames(&points, info.labels.clone(), info.rate_hz);
+    track::save_take(&c3d_path, &t, None)?;
+    let mut written = vec![c3d_path.display().to_string()];
+    if points_csv {
+        let csv_path = out_file(out, "points.csv", &[take, rig_path])?;
+        write_atomic(&csv_path, |w| {
+            io::points::write_points_csv(w, &points, &info.labels, &info.cameras)
+        })?;
+        written.push(csv_path.display().to_string());
+    }
+    println!(
+        "{} frames, {} points ({:?}), mean residual {} px; wrote {}",
+        report.frames,
+        report.points(),
+        mode,
+        report
+            .mean_residual_px()
+            .map_or("-".into(), |r| format!("{r:.3}")),
+        written.join(", ")
+    );
+    Ok(())
+}
+
+/// Reconstructs every frame of a centroid take with `rig`: the take's header, the point
+/// frames, the report and the mode used.
+pub fn reconstruct_points(
+    rig: &CameraRig,
+    rig_path: &Path,
+    take: &Path,
+    settings: &stages::ReconstructArgs,
+) -> Result<(
+    crate::take::TakeInfo,
+    Vec<crate::reconstruct::labelled::PointFrame>,
+    crate::reconstruct::pipeline::ReconstructReport,
+    Mode,
+)> {
     let what = take.display().to_string();
     let open = || -> Result<centroids::CentroidReader<BufReader<std::fs::File>>> {
         let file = std::fs::File::open(take).with_context(|| format!("opening {what}"))?;
@@ -348,70 +435,34 @@ fn reconstruct(
     };
     let mut reader = open()?;
     let info = reader.info().clone();
-    camera_map(&rig, &info).with_context(|| format!("{what} against {}", rig_path.display()))?;
-    let mode = match mode {
-        "labelled" => Mode::Labelled,
-        "unlabelled" => Mode::Unlabelled,
-        "auto" => {
-            // Decide from the first frames that have centroids.
-            let mut probe = open()?;
-            let (mut labelled, mut total) = (0usize, 0usize);
-            while total < 10_000 {
-                let Some(f) = probe.next_frame()? else { break };
-                total += f.centroids.len();
-                labelled += f.centroids.iter().filter(|c| c.label.is_some()).count();
-            }
-            if labelled * 2 > total {
-                Mode::Labelled
-            } else {
-                Mode::Unlabelled
-            }
+    camera_map(rig, &info).with_context(|| format!("{what} against {}", rig_path.display()))?;
+    let mode = settings.mode(|| {
+        // Decide from the first frames that have centroids.
+        let mut probe = open()?;
+        let (mut labelled, mut total) = (0usize, 0usize);
+        while total < 10_000 {
+            let Some(f) = probe.next_frame()? else { break };
+            total += f.centroids.len();
+            labelled += f.centroids.iter().filter(|c| c.label.is_some()).count();
         }
-        other => bail!("--mode must be labelled, unlabelled or auto, got {other:?}"),
-    };
-    let mut config = ReconstructConfig {
-        mode,
-        ..ReconstructConfig::default()
-    }
-    .with_sigma(sigma_px);
-    config.triangulation.min_cameras = min_cameras;
-    config.unlabelled.triangulation.min_cameras = min_cameras;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        Ok(labelled as f64 / total.max(1) as f64)
+    })?;
+    let config = settings.config(mode);
     let bar = spinner("reconstructing");
-    let mut report = None;
-    let mut failure: Option<anyhow::Error> = None;
-    write_atomic(&out.join("points.csv"), |w| {
-        let mut csv = io::points::PointsCsvWriter::new(w, &info.labels, &info.cameras)?;
-        let r = reconstruct_stream(
-            &rig,
-            &info,
-            || reader.next_frame().map_err(anyhow::Error::from),
-            &config,
-            |_, p| csv.write_frame(&p).map_err(anyhow::Error::from),
-        );
-        match r {
-            Ok(r) => report = Some(r),
-            Err(e) => {
-                let msg = e.to_string();
-                failure = Some(anyhow::anyhow!(msg.clone()));
-                return Err(std::io::Error::other(msg));
-            }
-        }
-        Ok(())
-    })
-    .map_err(|e| failure.take().unwrap_or_else(|| e.into()))?;
+    let mut points = Vec::new();
+    let report = reconstruct_stream(
+        rig,
+        &info,
+        || reader.next_frame().map_err(anyhow::Error::from),
+        &config,
+        |_, p| {
+            points.push(p);
+            Ok::<(), anyhow::Error>(())
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
     bar.finish_and_clear();
-    let report = report.unwrap_or_default();
-    println!(
-        "{} frames, {} points ({:?}), mean residual {} px",
-        report.frames,
-        report.points(),
-        mode,
-        report
-            .mean_residual_px()
-            .map_or("-".into(), |r| format!("{r:.3}")),
-    );
-    Ok(())
+    Ok((info, points, report, mode))
 }
 
 /// Reads a CSV with a header into rows of cells, checking the header names.
@@ -468,84 +519,137 @@ fn parse_f64(path: &Path, line: usize, column: &str, cell: &str) -> Result<f64> 
 }
 
 fn project(rig_path: &Path, points: &Path, out: &Path) -> Result<()> {
+    let path = out_file(out, "pixels.csv", &[points, rig_path])?;
     let rig = load_rig(rig_path)?;
-    let rows = read_csv(points, &["x_m", "y_m", "z_m"])?;
-    let mut pts = Vec::with_capacity(rows.len());
-    for (line, cells) in &rows {
-        pts.push(DVec3::new(
-            parse_f64(points, *line, "x_m", &cells[0])?,
-            parse_f64(points, *line, "y_m", &cells[1])?,
-            parse_f64(points, *line, "z_m", &cells[2])?,
-        ));
+    let first_line = std::fs::read_to_string(points)
+        .ok()
+        .and_then(|t| t.lines().next().map(str::to_owned))
+        .unwrap_or_default();
+    let is_xyz = first_line.trim() == "x_m,y_m,z_m";
+    let mut pts: Vec<(String, DVec3)> = Vec::new();
+    if is_xyz {
+        let rows = read_csv(points, &["x_m", "y_m", "z_m"])?;
+        for (i, (line, cells)) in rows.iter().enumerate() {
+            pts.push((
+                i.to_string(),
+                DVec3::new(
+                    parse_f64(points, *line, "x_m", &cells[0])?,
+                    parse_f64(points, *line, "y_m", &cells[1])?,
+                    parse_f64(points, *line, "z_m", &cells[2])?,
+                ),
+            ));
+        }
+    } else {
+        let (t, _) = track::load_take(points)?;
+        for f in 0..t.frames {
+            for m in 0..t.markers() {
+                if let Some(p) = t.position(m, f) {
+                    pts.push((format!("{}:{}", t.first_frame as usize + f, t.names[m]), p));
+                }
+            }
+        }
     }
-    write_atomic(out, |w| {
+    write_atomic(&path, |w| {
         writeln!(w, "camera,point,x_px,y_px,in_front,in_image")?;
         for cam in &rig.cameras {
             let p = cam.projector();
-            for (i, x) in pts.iter().enumerate() {
+            for (name, x) in &pts {
                 match p.project(*x) {
                     Some(px) => {
                         let visible = p.project_visible(*x).is_ok();
                         writeln!(
                             w,
-                            "{},{i},{},{},1,{}",
+                            "{},{name},{},{},1,{}",
                             cam.name,
                             px.x,
                             px.y,
                             u8::from(visible)
                         )?;
                     }
-                    None => writeln!(w, "{},{i},,,0,0", cam.name)?,
+                    None => writeln!(w, "{},{name},,,0,0", cam.name)?,
                 }
             }
         }
         Ok(())
     })?;
+    println!(
+        "{} points into {} cameras; wrote {}",
+        pts.len(),
+        rig.cameras.len(),
+        path.display()
+    );
     Ok(())
 }
 
 fn unproject(rig_path: &Path, pixels: &Path, out: &Path) -> Result<()> {
+    let path = out_file(out, "rays.csv", &[pixels, rig_path])?;
     let rig = load_rig(rig_path)?;
-    let rows = read_csv(pixels, &["camera", "x_px", "y_px"])?;
+    let text = io::read_text(pixels)?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(str::trim)
+        .collect();
+    let col = |name: &str| {
+        header.iter().position(|h| *h == name).with_context(|| {
+            format!(
+                "{}: line 1: no column {name:?} (expected camera,x_px,y_px; got {:?})",
+                pixels.display(),
+                header.join(",")
+            )
+        })
+    };
+    let (cc, cx, cy) = (col("camera")?, col("x_px")?, col("y_px")?);
     let projectors: Vec<_> = rig
         .cameras
         .iter()
         .map(calibration::Camera::projector)
         .collect();
-    let mut lines = Vec::with_capacity(rows.len());
-    for (line, cells) in &rows {
-        let c = rig.camera_index(&cells[0]).with_context(|| {
+    let mut rows = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let line_no = i + 2;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        let cell = |c: usize| cells.get(c).copied().unwrap_or_default();
+        if cell(cx).is_empty() && cell(cy).is_empty() {
+            continue; // a point behind the camera in `project`'s output
+        }
+        let c = rig.camera_index(cell(cc)).with_context(|| {
             format!(
-                "{}: line {line}: camera {:?} is not in {}",
+                "{}: line {line_no}: camera {:?} is not in {}",
                 pixels.display(),
-                cells[0],
+                cell(cc),
                 rig_path.display()
             )
         })?;
         let px = DVec2::new(
-            parse_f64(pixels, *line, "x_px", &cells[1])?,
-            parse_f64(pixels, *line, "y_px", &cells[2])?,
+            parse_f64(pixels, line_no, "x_px", cell(cx))?,
+            parse_f64(pixels, line_no, "y_px", cell(cy))?,
         );
         let p = &projectors[c];
-        match (p.undistort(px), p.ray_in_world(px)) {
-            (Some(n), Some(d)) => lines.push(format!(
-                "{},{},{},{},{},{}",
-                cells[0], n.x, n.y, d.x, d.y, d.z
-            )),
-            _ => lines.push(format!("{},,,,,", cells[0])),
-        }
+        rows.push(match (p.undistort(px), p.ray_in_world(px)) {
+            (Some(n), Some(d)) => format!("{},{},{},{},{},{}", cell(cc), n.x, n.y, d.x, d.y, d.z),
+            _ => format!("{},,,,,", cell(cc)),
+        });
     }
-    write_atomic(out, |w| {
+    write_atomic(&path, |w| {
         writeln!(w, "camera,x_n,y_n,dir_x,dir_y,dir_z")?;
-        for l in &lines {
+        for l in &rows {
             writeln!(w, "{l}")?;
         }
         Ok(())
     })?;
+    println!("{} rays; wrote {}", rows.len(), path.display());
     Ok(())
 }
 
 fn import_csv(csv: &Path, rig_path: &Path, rate_hz: f64, out: &Path) -> Result<()> {
+    let out = out_file(out, "centroids.cst", &[csv, rig_path])?;
+    let out = out.as_path();
     let rig = load_rig(rig_path)?;
     if !(rate_hz.is_finite() && rate_hz > 0.0) {
         bail!("--rate-hz must be positive, got {rate_hz}");

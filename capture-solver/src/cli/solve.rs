@@ -1,10 +1,21 @@
-//! `capture-solver solve`: fits a skeleton to a labelled marker take and writes
-//! `solved.bvh`, `solved.glb`, the per-frame report `ik_frames.csv` (marker RMS and max in
-//! mm, worst marker, iterations, termination) and `solved_joints.csv` (world joint
-//! positions, metres, Z up); the demo's IK stage; the IK benchmark figure.
+//! `capture-solver solve`: fits a skeleton to a labelled marker take (`.c3d`, `.trc` or
+//! `points.csv`) and writes, into the output folder, `solved.bvh`, `solved.glb`, the
+//! per-frame report `ik_frames.csv` (marker RMS and max in mm, worst marker, iterations,
+//! termination), `solved_joints.csv` (world joint positions, metres, Z up), the joint
+//! angles as an OpenSim motion `solved.mot` and as `joint_angles.csv` (see
+//! [`crate::io::mot`]), and `skeleton_calibrated.json` when calibrating; the demo's IK
+//! stage; the IK benchmark figure.
+//!
+//! Before solving, the take's marker names are matched to the skeleton's: subject prefixes
+//! (`Subject:LASI`) are stripped unless asked not to, a `--marker-map` renames, and markers
+//! the skeleton lacks (and unlabelled `*N` trajectories) are ignored with one warning. The
+//! take's scale is checked against the skeleton's rest pose ([`SCALE_RATIO_LIMIT`]) so that
+//! a take in millimetres is refused with a hint instead of being solved into nonsense; after
+//! solving, a marker RMS above [`RMS_WARNING_MM`] is warned about.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -14,16 +25,193 @@ use crate::io::{self, report::Report, write_atomic, write_text_atomic};
 use crate::skeleton::animation::{AnimJoint, Animation};
 use crate::skeleton::calibrate::{self, CalibrationConfig};
 use crate::skeleton::default::{self, BodySkeleton};
-use crate::skeleton::ik::{self, IkConfig, MarkerTake, SkeletonTake};
+use crate::skeleton::ik::{self, IkConfig, MarkerTake, SkeletonTake, Termination};
 use crate::skeleton::Skeleton;
 use crate::synthetic::{self, Motion, Scene};
 use crate::track::fill;
-use crate::track::take::{FillMethod, MarkerTake as TrackTake};
+use crate::track::take::{FillMethod, MarkerTake as TrackTake, Provenance};
 
-/// Labelled marker samples by name, as read from a file.
+/// Marker RMS over the whole take above which `solve` warns, millimetres.
+///
+/// OpenSim's inverse-kinematics guidance ("Getting Started with Inverse Kinematics",
+/// best practices) asks for an RMS marker error under about 1–2 cm and a maximum under
+/// 2–4 cm; we warn at the top of the RMS range. A subject-calibrated skeleton on a clean
+/// take solves to a few millimetres, so 20 mm means a skeleton that does not fit the
+/// subject (not calibrated, wrong subject) or mislabelled or swapped markers.
+pub const RMS_WARNING_MM: f64 = 20.0;
+
+/// The take's size relative to the skeleton's must lie within
+/// `[1 / SCALE_RATIO_LIMIT, SCALE_RATIO_LIMIT]`, or `solve` refuses the take.
+///
+/// The ratio is the median over sampled frames of the per-frame median of
+/// `|p_a − p_b|_take / |p_a − p_b|_rest` over pairs of markers present in the frame, with
+/// the rest pose the skeleton's forward kinematics at zero coordinates. People differ in
+/// size by well under 2×, and pose changes the distances between markers on different
+/// segments by less than that in the median; a wrong unit is a factor of 10, 100 or 1000.
+/// 5 leaves room for children and unusual poses and still catches every unit error.
+pub const SCALE_RATIO_LIMIT: f64 = 5.0;
+
+/// Most frames sampled (evenly) for the scale check.
+pub const SCALE_SAMPLE_FRAMES: usize = 200;
+
+/// Marker pairs closer than this in the rest pose are left out of the scale check, metres
+/// (their ratio is dominated by placement noise).
+const SCALE_MIN_PAIR_M: f64 = 0.02;
+
+/// Length unit of a `points.csv` take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Units {
+    /// Metres.
+    #[default]
+    M,
+    /// Millimetres.
+    Mm,
+    /// Centimetres.
+    Cm,
+}
+
+impl Units {
+    /// Metres per unit.
+    pub fn metres_per_unit(self) -> f64 {
+        match self {
+            Self::M => 1.0,
+            Self::Mm => 1e-3,
+            Self::Cm => 1e-2,
+        }
+    }
+}
+
+/// The IK settings a user tunes, as command-line flags (`--ik-…`) and as a TOML/JSON table
+/// (field names below; every field optional, unknown fields rejected). Defaults are
+/// [`IkConfig::default`]'s.
+#[derive(Debug, Clone, PartialEq, clap::Args, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IkArgs {
+    /// Most Levenberg–Marquardt iterations per frame.
+    #[arg(long = "ik-max-iterations", default_value_t = IkConfig::default().max_iterations)]
+    pub max_iterations: usize,
+    /// A warm-started frame whose marker RMS exceeds this is solved again from a cold start
+    /// (the better fit is kept), millimetres.
+    #[arg(
+        long = "ik-cold-restart-mm",
+        default_value_t = IkConfig::default().cold_restart_rms_m * 1e3
+    )]
+    pub cold_restart_mm: f64,
+    /// Weight of the temporal smoothness term towards the previous frame's solution (per
+    /// rad² or m² of coordinate change, against m² of marker residual); 0 disables it.
+    #[arg(long = "ik-smoothness", default_value_t = IkConfig::default().smoothness_weight)]
+    pub smoothness_weight: f64,
+    /// Weight factor of gap-filled marker samples (measured ones weigh 1).
+    #[arg(long = "ik-filled-weight", default_value_t = IkConfig::default().filled_weight)]
+    pub filled_weight: f64,
+}
+
+impl Default for IkArgs {
+    fn default() -> Self {
+        let c = IkConfig::default();
+        Self {
+            max_iterations: c.max_iterations,
+            cold_restart_mm: c.cold_restart_rms_m * 1e3,
+            smoothness_weight: c.smoothness_weight,
+            filled_weight: c.filled_weight,
+        }
+    }
+}
+
+impl IkArgs {
+    /// The IK configuration: [`IkConfig::default`] with these settings.
+    pub fn config(&self) -> IkConfig {
+        IkConfig {
+            max_iterations: self.max_iterations,
+            cold_restart_rms_m: self.cold_restart_mm / 1e3,
+            smoothness_weight: self.smoothness_weight,
+            filled_weight: self.filled_weight,
+            ..IkConfig::default()
+        }
+    }
+}
+
+/// `capture-solver solve` arguments.
+#[derive(Debug, clap::Args)]
+pub struct SolveArgs {
+    /// Labelled markers: a `.c3d`, a `.trc`, or `points.csv` (from `reconstruct --mode
+    /// labelled`).
+    #[arg(long)]
+    pub markers: PathBuf,
+    /// Skeleton (skeleton.json).
+    #[arg(long)]
+    pub skeleton: PathBuf,
+    /// Output folder (created with its parents).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frame rate of a points.csv take, Hz (C3D and TRC carry their own).
+    #[arg(long, default_value_t = 120.0)]
+    pub rate_hz: f64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Calibrate the skeleton to the subject on the first N frames first (writes
+    /// skeleton_calibrated.json).
+    #[arg(long)]
+    pub calibrate_frames: Option<usize>,
+    /// TOML table renaming the take's markers, old name = new name (`"LASIS" = "LASI"`).
+    /// A key matches the full name or the name without its subject prefix.
+    #[arg(long)]
+    pub marker_map: Option<PathBuf>,
+    /// Keep subject prefixes (`Subject:LASI`); by default everything up to the last `:` is
+    /// stripped.
+    #[arg(long)]
+    pub keep_prefixes: bool,
+    /// Length unit of a points.csv take's coordinates. Applies to points.csv only: C3D
+    /// (POINT:UNITS) and TRC (its Units field) carry their own units and ignore this.
+    #[arg(long, value_enum, default_value_t = Units::M)]
+    pub units: Units,
+    /// IK settings.
+    #[command(flatten)]
+    pub ik: IkArgs,
+}
+
+/// What [`solve_take`] does besides solving.
+#[derive(Debug, Clone, Default)]
+pub struct SolveOptions {
+    /// Renames of the take's markers, old name → new name (matched against the full name
+    /// first, then against the name without its subject prefix).
+    pub marker_map: Option<BTreeMap<String, String>>,
+    /// Keep subject prefixes (`Subject:LASI`) instead of stripping up to the last `:`.
+    pub keep_prefixes: bool,
+    /// Calibrate the skeleton on the first N frames first.
+    pub calibrate_frames: Option<usize>,
+    /// IK settings.
+    pub ik: IkConfig,
+    /// Worker threads (`None`: all cores).
+    pub threads: Option<usize>,
+}
+
+/// What [`solve_take`] did.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SolveSummary {
+    /// Frames solved.
+    pub frames: usize,
+    /// Coordinates of the skeleton.
+    pub dof: usize,
+    /// Marker RMS over every used sample of the take, millimetres (`None`: no frame solved).
+    pub marker_rms_mm: Option<f64>,
+    /// Largest marker residual of the take, millimetres.
+    pub marker_max_mm: Option<f64>,
+    /// The take's markers left out: names the skeleton lacks (after prefix stripping and
+    /// renaming) and unlabelled `*N` trajectories, in the take's order.
+    pub ignored_markers: Vec<String>,
+    /// Warnings (each also printed on stderr once).
+    pub warnings: Vec<String>,
+    /// Every file written, in the order written.
+    pub written: Vec<PathBuf>,
+    /// Seconds spent in IK.
+    pub secs: f64,
+}
+
+/// Labelled marker samples by name, as read from a points.csv file.
 #[derive(Debug)]
 struct NamedTake {
-    rate_hz: Option<f64>,
     names: Vec<String>,
     frames: usize,
     /// frames × names.
@@ -105,84 +293,478 @@ fn read_points_csv(path: &Path) -> Result<NamedTake> {
         }
     }
     Ok(NamedTake {
-        rate_hz: None,
         names,
         frames,
         positions_m,
     })
 }
 
-fn read_trc(path: &Path) -> Result<NamedTake> {
-    let text = io::read_text(path)?;
-    let trc = io::trc::parse_trc(&text, &path.display().to_string())?;
-    let frames = trc.num_frames();
-    let mut positions_m = Vec::with_capacity(frames * trc.num_markers());
-    for f in 0..frames {
-        for m in 0..trc.num_markers() {
-            positions_m.push(trc.at_zup(f, m));
-        }
-    }
-    Ok(NamedTake {
-        rate_hz: Some(trc.rate_hz),
-        names: trc.marker_names.clone(),
-        frames,
-        positions_m,
-    })
-}
-
-/// Maps a named take onto the skeleton's marker order. Names the skeleton lacks are an
-/// error (they are a different marker set); skeleton markers absent from the file are missing.
-fn to_marker_take(
-    skeleton: &Skeleton,
-    named: &NamedTake,
-    rate_hz: f64,
-    what: &str,
-) -> Result<MarkerTake> {
-    let unknown: Vec<&str> = named
-        .names
-        .iter()
-        .filter(|n| skeleton.marker(n).is_none())
-        .map(String::as_str)
-        .collect();
-    if !unknown.is_empty() {
-        bail!(
-            "{what}: markers not in the skeleton's marker set: {} (the skeleton has {})",
-            unknown.join(", "),
-            skeleton.marker_names().join(", ")
-        );
-    }
-    let count = skeleton.markers.len();
-    let mut positions = vec![None; named.frames * count];
-    for (i, name) in named.names.iter().enumerate() {
-        let Some(m) = skeleton.marker(name) else {
-            continue;
-        };
-        for f in 0..named.frames {
-            if let (Some(slot), Some(p)) = (
-                positions.get_mut(f * count + m),
-                named.positions_m.get(f * named.names.len() + i),
-            ) {
-                *slot = *p;
+/// A points.csv take as a [`TrackTake`], coordinates scaled by `metres_per_unit`, every
+/// sample measured with unknown cameras.
+fn track_take_from_named(named: &NamedTake, rate_hz: f64, metres_per_unit: f64) -> TrackTake {
+    let mut take = TrackTake::new(named.names.clone(), named.frames, rate_hz);
+    let n = named.names.len();
+    for f in 0..named.frames {
+        for m in 0..n {
+            if let Some(Some(p)) = named.positions_m.get(f * n + m) {
+                take.set(m, f, *p * metres_per_unit, Provenance::MEASURED_UNKNOWN);
             }
         }
     }
-    Ok(MarkerTake::measured(count, rate_hz, positions))
+    take
 }
 
-/// Writes `solved.bvh`, `solved.glb`, `ik_frames.csv` and `solved_joints.csv` into `out`.
+/// Reads a marker take: `.c3d` and `.trc` through [`super::track::load_take`] (their own
+/// units, Z up), `.csv` as points.csv in `units` at `rate_hz`.
+fn read_markers(path: &Path, units: Units, rate_hz: f64) -> Result<TrackTake> {
+    let source = path.display().to_string();
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    match ext.as_str() {
+        "c3d" | "trc" => {
+            if units != Units::M {
+                eprintln!(
+                    "warning: --units applies to points.csv only; {source} carries its own units"
+                );
+            }
+            let (take, _) = super::track::load_take(path).map_err(|e| {
+                if format!("{e:#}").contains(&source) {
+                    e
+                } else {
+                    e.context(source.clone())
+                }
+            })?;
+            Ok(take)
+        }
+        "csv" => {
+            if !(rate_hz.is_finite() && rate_hz > 0.0) {
+                bail!("--rate-hz must be positive, got {rate_hz}");
+            }
+            let named = read_points_csv(path)?;
+            if named.frames == 0 || named.names.is_empty() {
+                bail!(
+                    "{source}: no labelled markers (reconstruct with --mode labelled, or label the take first)"
+                );
+            }
+            Ok(track_take_from_named(
+                &named,
+                rate_hz,
+                units.metres_per_unit(),
+            ))
+        }
+        other => bail!(
+            "{source}: unknown marker file type {other:?} (expected .c3d, .trc or points.csv)"
+        ),
+    }
+}
+
+/// Reads a `--marker-map` TOML file: a table of old name = new name.
+pub fn read_marker_map(path: &Path) -> Result<BTreeMap<String, String>> {
+    let text = io::read_text(path)?;
+    let map: BTreeMap<String, String> = toml::from_str(&text).map_err(|e| {
+        let line = e
+            .span()
+            .map_or(1, |s| text.get(..s.start).unwrap_or("").matches('\n').count() + 1);
+        anyhow::anyhow!(
+            "{}: line {line}: {} (expected a table of old name = new name, e.g. \"LASIS\" = \"LASI\")",
+            path.display(),
+            e.message().trim()
+        )
+    })?;
+    if let Some((old, _)) = map.iter().find(|(_, new)| new.trim().is_empty()) {
+        bail!("{}: {old:?} is renamed to an empty name", path.display());
+    }
+    Ok(map)
+}
+
+/// Whether a take name is an unlabelled trajectory (`*N`, or empty).
+fn is_unlabelled(name: &str) -> bool {
+    let name = name.trim();
+    name.is_empty()
+        || name
+            .strip_prefix('*')
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// The name a take marker has for the skeleton: the map's entry for the full name, else the
+/// name without its subject prefix (unless kept) and the map's entry for that.
+fn skeleton_name<'a>(name: &'a str, options: &'a SolveOptions) -> &'a str {
+    let map = options.marker_map.as_ref();
+    if let Some(new) = map.and_then(|m| m.get(name)) {
+        return new;
+    }
+    let base = if options.keep_prefixes {
+        name
+    } else {
+        match name.rsplit_once(':') {
+            Some((_, b)) if !b.is_empty() => b,
+            _ => name,
+        }
+    };
+    map.and_then(|m| m.get(base)).map_or(base, String::as_str)
+}
+
+/// The take matched to the skeleton: per take marker the skeleton marker it is, and the
+/// names ignored.
+struct Matched {
+    target: Vec<Option<usize>>,
+    ignored: Vec<String>,
+}
+
+fn match_markers(
+    take: &TrackTake,
+    skeleton: &Skeleton,
+    options: &SolveOptions,
+    source: &str,
+) -> Result<Matched> {
+    let mut target = Vec::with_capacity(take.names.len());
+    let mut ignored = Vec::new();
+    let mut seen: BTreeMap<&str, &str> = BTreeMap::new();
+    for orig in &take.names {
+        if is_unlabelled(orig) {
+            target.push(None);
+            ignored.push(orig.clone());
+            continue;
+        }
+        let new = skeleton_name(orig, options);
+        if let Some(first) = seen.insert(new, orig) {
+            bail!(
+                "{source}: markers {first:?} and {orig:?} both become {new:?} (prefix stripping or --marker-map); \
+                 pass --keep-prefixes or rename one with --marker-map"
+            );
+        }
+        let s = skeleton.marker(new);
+        if s.is_none() {
+            ignored.push(if new == orig {
+                orig.clone()
+            } else {
+                format!("{new} ({orig})")
+            });
+        }
+        target.push(s);
+    }
+    Ok(Matched { target, ignored })
+}
+
+/// The matched samples in the skeleton's marker order (filled samples flagged).
+fn ik_input(take: &TrackTake, skeleton: &Skeleton, target: &[Option<usize>]) -> MarkerTake {
+    let count = skeleton.markers.len();
+    let mut positions = vec![None; take.frames * count];
+    let mut filled = vec![false; take.frames * count];
+    for (m, s) in target.iter().enumerate() {
+        let Some(s) = *s else { continue };
+        for f in 0..take.frames {
+            if let (Some(p), Some(slot), Some(fl)) = (
+                take.position(m, f),
+                positions.get_mut(f * count + s),
+                filled.get_mut(f * count + s),
+            ) {
+                *slot = Some(p);
+                *fl = take.provenance(m, f).fill_method().is_some();
+            }
+        }
+    }
+    MarkerTake {
+        marker_count: count,
+        rate_hz: take.rate_hz,
+        positions_m: positions,
+        filled,
+    }
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+/// The take's size relative to the skeleton's rest pose (see [`SCALE_RATIO_LIMIT`]), and
+/// the frames it was measured on; `None` when no frame has two markers far enough apart.
+fn scale_ratio(skeleton: &Skeleton, take: &MarkerTake) -> Option<(f64, usize)> {
+    let mut world = Vec::new();
+    skeleton.forward(&vec![0.0; skeleton.dof_count()], &mut world);
+    let rest = skeleton.markers_in_world(&world);
+    let frames = take.frame_count();
+    let step = frames.div_ceil(SCALE_SAMPLE_FRAMES).max(1);
+    let mut per_frame = Vec::new();
+    let mut ratios = Vec::new();
+    for f in (0..frames).step_by(step) {
+        let (positions, _) = take.frame(f);
+        ratios.clear();
+        for (a, pa) in positions.iter().enumerate() {
+            let Some(pa) = pa else { continue };
+            for (b, pb) in positions.iter().enumerate().skip(a + 1) {
+                let Some(pb) = pb else { continue };
+                let (Some(ra), Some(rb)) = (rest.get(a), rest.get(b)) else {
+                    continue;
+                };
+                let d_rest = ra.distance(*rb);
+                if d_rest >= SCALE_MIN_PAIR_M {
+                    ratios.push(pa.distance(*pb) / d_rest);
+                }
+            }
+        }
+        if let Some(m) = median(&mut ratios) {
+            per_frame.push(m);
+        }
+    }
+    let n = per_frame.len();
+    median(&mut per_frame).map(|r| (r, n))
+}
+
+/// What a scale ratio outside the limits most likely means.
+fn scale_hint(ratio: f64) -> &'static str {
+    if (300.0..3000.0).contains(&ratio) {
+        "the points look like millimetres: pass --units mm (or check the file's POINT:UNITS)"
+    } else if (30.0..300.0).contains(&ratio) {
+        "the points look like centimetres: pass --units cm (or check the file's POINT:UNITS)"
+    } else if ratio > 1.0 {
+        "the take is much larger than the skeleton: check the take's units and that the skeleton is this subject's"
+    } else if (1.0 / 3000.0..1.0 / 300.0).contains(&ratio) {
+        "the points look like kilometres, or the skeleton is in millimetres (skeleton.json is in metres)"
+    } else if (1.0 / 300.0..1.0 / 30.0).contains(&ratio) {
+        "the skeleton looks like centimetres (skeleton.json is in metres)"
+    } else {
+        "the take is much smaller than the skeleton: check the skeleton's units (metres) and that it is this subject's"
+    }
+}
+
+fn check_ik_config(c: &IkConfig) -> Result<()> {
+    if c.max_iterations == 0 {
+        bail!("IK setting max_iterations (--ik-max-iterations) must be at least 1");
+    }
+    if !(c.cold_restart_rms_m.is_finite() && c.cold_restart_rms_m > 0.0) {
+        bail!(
+            "IK setting cold_restart_mm (--ik-cold-restart-mm) must be positive, got {}",
+            c.cold_restart_rms_m * 1e3
+        );
+    }
+    if !(c.smoothness_weight.is_finite() && c.smoothness_weight >= 0.0) {
+        bail!(
+            "IK setting smoothness_weight (--ik-smoothness) must be ≥ 0, got {}",
+            c.smoothness_weight
+        );
+    }
+    if !(c.filled_weight.is_finite() && c.filled_weight >= 0.0) {
+        bail!(
+            "IK setting filled_weight (--ik-filled-weight) must be ≥ 0, got {}",
+            c.filled_weight
+        );
+    }
+    Ok(())
+}
+
+fn warn(warnings: &mut Vec<String>, w: String) {
+    eprintln!("warning: {w}");
+    warnings.push(w);
+}
+
+/// Solves `take` (named markers, metres, Z up; filled samples weigh
+/// [`IkConfig::filled_weight`]) with `skeleton` and writes every output into `out` (created
+/// with its parents): `solved.bvh`, `solved.glb`, `ik_frames.csv`, `solved_joints.csv`,
+/// `solved.mot`, `joint_angles.csv`, and `skeleton_calibrated.json` when calibrating.
+/// `source` names the take in messages.
+///
+/// Names are matched as the module doc says; fewer than [`IkConfig::min_markers`] matched
+/// markers with samples, a collision of names, or a take whose size is not within
+/// [`SCALE_RATIO_LIMIT`] of the skeleton's is an error. Warnings (ignored markers, a
+/// marker RMS above [`RMS_WARNING_MM`], frames too sparse to solve) are printed on stderr
+/// and returned in the summary.
+pub fn solve_take(
+    take: &TrackTake,
+    skeleton: Skeleton,
+    options: &SolveOptions,
+    out: &Path,
+    source: &str,
+) -> Result<SolveSummary> {
+    let config = &options.ik;
+    check_ik_config(config)?;
+    let rate = take.rate_hz;
+    if !(rate.is_finite() && rate > 0.0) {
+        bail!("{source}: frame rate {rate} Hz is not positive");
+    }
+    if take.frames == 0 {
+        bail!("{source}: the take has no frames");
+    }
+    let mut warnings = Vec::new();
+    let matched = match_markers(take, &skeleton, options, source)?;
+    let input = ik_input(take, &skeleton, &matched.target);
+    let present: Vec<&str> = take
+        .names
+        .iter()
+        .enumerate()
+        .zip(&matched.target)
+        .filter(|((m, _), s)| s.is_some() && take.trajectory(*m).iter().any(Option::is_some))
+        .map(|((_, n), _)| skeleton_name(n, options))
+        .collect();
+    if present.len() < config.min_markers {
+        let has: Vec<&str> = take
+            .names
+            .iter()
+            .map(|n| skeleton_name(n, options))
+            .collect();
+        bail!(
+            "{source}: only {} of the take's markers are in the skeleton's marker set ({} needed); \
+             the take has {}; the skeleton has {} (rename with --marker-map{})",
+            present.len(),
+            config.min_markers,
+            if has.is_empty() { "none".to_owned() } else { has.join(", ") },
+            skeleton.marker_names().join(", "),
+            if options.keep_prefixes { ", or drop --keep-prefixes" } else { "" }
+        );
+    }
+    if !matched.ignored.is_empty() {
+        let labelled: Vec<&str> = matched
+            .ignored
+            .iter()
+            .filter(|n| !is_unlabelled(n))
+            .map(String::as_str)
+            .collect();
+        let unlabelled: Vec<&str> = matched
+            .ignored
+            .iter()
+            .filter(|n| is_unlabelled(n))
+            .map(String::as_str)
+            .collect();
+        let mut w = format!(
+            "{source}: ignoring {} of the take's markers the skeleton lacks",
+            matched.ignored.len()
+        );
+        if !labelled.is_empty() {
+            let _ = write!(w, ": {}", labelled.join(", "));
+        }
+        if !unlabelled.is_empty() {
+            let shown: Vec<&str> = unlabelled.iter().take(10).copied().collect();
+            let _ = write!(
+                w,
+                "{} {} unlabelled trajector{} ({}{})",
+                if labelled.is_empty() { ":" } else { " and" },
+                unlabelled.len(),
+                if unlabelled.len() == 1 { "y" } else { "ies" },
+                shown.join(", "),
+                if unlabelled.len() > shown.len() {
+                    ", …"
+                } else {
+                    ""
+                }
+            );
+        }
+        warn(&mut warnings, w);
+    }
+    if let Some((ratio, frames)) = scale_ratio(&skeleton, &input) {
+        if !(1.0 / SCALE_RATIO_LIMIT..=SCALE_RATIO_LIMIT).contains(&ratio) {
+            bail!(
+                "{source}: the markers are {ratio:.4}× the size of the skeleton's rest pose \
+                 (median marker-pair distance over {frames} frames; accepted 1/{SCALE_RATIO_LIMIT}–{SCALE_RATIO_LIMIT}×): {}",
+                scale_hint(ratio)
+            );
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut written = Vec::new();
+    let mut skeleton = skeleton;
+    if let Some(n) = options.calibrate_frames {
+        let n = n.min(input.frame_count()).max(1);
+        let k = n * input.marker_count;
+        let first = MarkerTake {
+            marker_count: input.marker_count,
+            rate_hz: rate,
+            positions_m: input.positions_m.get(..k).unwrap_or(&[]).to_vec(),
+            filled: input.filled.get(..k).unwrap_or(&[]).to_vec(),
+        };
+        let (calibrated, report) =
+            calibrate::calibrate(&skeleton, &first, &CalibrationConfig::default());
+        let path = out.join("skeleton_calibrated.json");
+        write_text_atomic(&path, &calibrated.to_json())?;
+        written.push(path);
+        println!(
+            "calibrated on {n} frames: {} markers placed, residual {} mm",
+            report.markers_placed,
+            report
+                .rms_m
+                .map_or_else(|| "-".to_owned(), |r| format!("{:.3}", r * 1e3))
+        );
+        skeleton = calibrated;
+    }
+    let bar = super::spinner("solving the skeleton");
+    let t = Instant::now();
+    let solved = match options.threads {
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .context("building the thread pool")?
+            .install(|| ik::solve_take(&skeleton, &input, config)),
+        None => ik::solve_take(&skeleton, &input, config),
+    };
+    let secs = t.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    written.extend(write_outputs(out, &skeleton, &solved, rate)?);
+    let (rms, max) = solved.marker_rms_max_m();
+    let (rms_mm, max_mm) = (rms.map(|r| r * 1e3), max.map(|r| r * 1e3));
+    let sparse = solved
+        .reports
+        .iter()
+        .filter(|r| r.termination == Termination::TooFewMarkers)
+        .count();
+    if sparse > 0 {
+        warn(
+            &mut warnings,
+            format!(
+                "{source}: {sparse} of {} frames had fewer than {} markers and were not solved (they keep the previous pose; see ik_frames.csv)",
+                solved.frame_count(),
+                config.min_markers
+            ),
+        );
+    }
+    if let Some(r) = rms_mm.filter(|&r| r > RMS_WARNING_MM) {
+        warn(
+            &mut warnings,
+            format!(
+                "{source}: marker RMS {r:.1} mm over the take is above {RMS_WARNING_MM} mm: the skeleton does not fit \
+                 these markers; calibrate it to the subject (--calibrate-frames N on a static or calm stretch at the \
+                 start) and check the marker labels (ik_frames.csv names the worst marker per frame)"
+            ),
+        );
+    }
+    Ok(SolveSummary {
+        frames: solved.frame_count(),
+        dof: skeleton.dof_count(),
+        marker_rms_mm: rms_mm,
+        marker_max_mm: max_mm,
+        ignored_markers: matched.ignored,
+        warnings,
+        written,
+        secs,
+    })
+}
+
+/// Writes `solved.bvh`, `solved.glb`, `ik_frames.csv`, `solved_joints.csv`, `solved.mot`
+/// and `joint_angles.csv` into `out`; returns their paths in that order.
 pub fn write_outputs(
     out: &Path,
     skeleton: &Skeleton,
     solved: &SkeletonTake,
     rate_hz: f64,
-) -> Result<()> {
+) -> Result<Vec<PathBuf>> {
+    let mut written = Vec::new();
     let anim = Animation::from_solution(skeleton, solved, rate_hz);
     let bvh = io::bvh_export::bvh_from_animation(&anim);
-    write_text_atomic(&out.join("solved.bvh"), &io::bvh::write_bvh(&bvh))?;
+    let path = out.join("solved.bvh");
+    write_text_atomic(&path, &io::bvh::write_bvh(&bvh))?;
+    written.push(path);
     let glb = io::gltf::glb_from_animation(&anim, "solved")?;
-    write_atomic(&out.join("solved.glb"), |w| {
-        std::io::Write::write_all(w, &glb)
-    })?;
+    let path = out.join("solved.glb");
+    write_atomic(&path, |w| std::io::Write::write_all(w, &glb))?;
+    written.push(path);
     let mut csv = String::from(
         "frame,markers_used,rms_mm,max_mm,worst_marker,iterations,termination,final_cost,cold_start\n",
     );
@@ -208,7 +790,9 @@ pub fn write_outputs(
             r.cold_start
         );
     }
-    write_text_atomic(&out.join("ik_frames.csv"), &csv)?;
+    let path = out.join("ik_frames.csv");
+    write_text_atomic(&path, &csv)?;
+    written.push(path);
     let mut joints = String::from("frame,joint,x_m,y_m,z_m\n");
     for f in 0..anim.frame_count() {
         for (j, w) in anim.world_from_joints(f).iter().enumerate() {
@@ -220,85 +804,75 @@ pub fn write_outputs(
             );
         }
     }
-    write_text_atomic(&out.join("solved_joints.csv"), &joints)?;
-    Ok(())
+    let path = out.join("solved_joints.csv");
+    write_text_atomic(&path, &joints)?;
+    written.push(path);
+    let mot = io::mot::mot_from_solution(skeleton, solved, rate_hz, "solved");
+    let path = out.join("solved.mot");
+    write_text_atomic(&path, &io::mot::write_mot(&mot))?;
+    written.push(path);
+    let path = out.join("joint_angles.csv");
+    write_text_atomic(
+        &path,
+        &io::mot::write_joint_angles_csv(skeleton, solved, rate_hz),
+    )?;
+    written.push(path);
+    Ok(written)
+}
+
+/// Reads the take and the skeleton of `args` and solves (what `run` prints).
+fn solve_file(args: &SolveArgs) -> Result<SolveSummary> {
+    let skeleton = Skeleton::from_json(&io::read_text(&args.skeleton)?)
+        .with_context(|| format!("{}", args.skeleton.display()))?;
+    let marker_map = args
+        .marker_map
+        .as_deref()
+        .map(read_marker_map)
+        .transpose()?;
+    let take = read_markers(&args.markers, args.units, args.rate_hz)?;
+    let options = SolveOptions {
+        marker_map,
+        keep_prefixes: args.keep_prefixes,
+        calibrate_frames: args.calibrate_frames,
+        ik: args.ik.config(),
+        threads: args.threads,
+    };
+    solve_take(
+        &take,
+        skeleton,
+        &options,
+        &args.out,
+        &args.markers.display().to_string(),
+    )
 }
 
 /// `capture-solver solve`.
-pub fn run(
-    markers: &Path,
-    skeleton_path: &Path,
-    out: &Path,
-    rate_hz: f64,
-    threads: Option<usize>,
-    calibrate_frames: Option<usize>,
-) -> Result<()> {
-    let mut skeleton = Skeleton::from_json(&io::read_text(skeleton_path)?)
-        .with_context(|| format!("{}", skeleton_path.display()))?;
-    let is_trc = markers
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("trc"));
-    let named = if is_trc {
-        read_trc(markers)?
-    } else {
-        read_points_csv(markers)?
-    };
-    if named.frames == 0 || named.names.is_empty() {
-        bail!(
-            "{}: no labelled markers (reconstruct with --mode labelled, or label the take first)",
-            markers.display()
-        );
-    }
-    let rate = named.rate_hz.unwrap_or(rate_hz);
-    if !(rate.is_finite() && rate > 0.0) {
-        bail!("--rate-hz must be positive, got {rate}");
-    }
-    let take = to_marker_take(&skeleton, &named, rate, &markers.display().to_string())?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    if let Some(n) = calibrate_frames {
-        let n = n.min(take.frame_count()).max(1);
-        let first = MarkerTake::measured(
-            take.marker_count,
-            rate,
-            take.positions_m
-                .get(..n * take.marker_count)
-                .unwrap_or(&[])
-                .to_vec(),
-        );
-        let (calibrated, report) =
-            calibrate::calibrate(&skeleton, &first, &CalibrationConfig::default());
-        write_text_atomic(&out.join("skeleton_calibrated.json"), &calibrated.to_json())?;
-        println!(
-            "calibrated on {n} frames: {} markers placed, residual {} mm; wrote skeleton_calibrated.json",
-            report.markers_placed,
-            report.rms_m.map_or_else(|| "-".to_owned(), |r| format!("{:.3}", r * 1e3))
-        );
-        skeleton = calibrated;
-    }
-    let bar = super::spinner("solving the skeleton");
-    let t = Instant::now();
-    let config = IkConfig::default();
-    let solved = match threads {
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .context("building the thread pool")?
-            .install(|| ik::solve_take(&skeleton, &take, &config)),
-        None => ik::solve_take(&skeleton, &take, &config),
-    };
-    let secs = t.elapsed().as_secs_f64();
-    bar.finish_and_clear();
-    write_outputs(out, &skeleton, &solved, rate)?;
-    let (rms, max) = solved.marker_rms_max_m();
-    let fmt = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{:.3}", v * 1e3));
+pub fn run(args: &SolveArgs) -> Result<()> {
+    let s = solve_file(args)?;
+    let fmt = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.3}"));
     println!(
-        "solved {} frames ({} coordinates) in {secs:.2} s: marker RMS {} mm, max {} mm; wrote solved.bvh solved.glb ik_frames.csv in {}",
-        solved.frame_count(),
-        skeleton.dof_count(),
-        fmt(rms),
-        fmt(max),
-        out.display()
+        "solved {} frames ({} coordinates) in {:.2} s: marker RMS {} mm, max {} mm{}",
+        s.frames,
+        s.dof,
+        s.secs,
+        fmt(s.marker_rms_mm),
+        fmt(s.marker_max_mm),
+        match s.warnings.len() {
+            0 => String::new(),
+            n => format!(" ({n} warning{} above)", if n == 1 { "" } else { "s" }),
+        }
     );
+    let names: Vec<String> = s
+        .written
+        .iter()
+        .map(|p| {
+            p.file_name().map_or_else(
+                || p.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            )
+        })
+        .collect();
+    println!("wrote {} in {}", names.join(" "), args.out.display());
     Ok(())
 }
 
@@ -463,34 +1037,512 @@ mod tests {
     use super::*;
     use crate::synthetic::body::procedural_walk;
 
-    #[test]
-    fn marker_files_that_do_not_match_the_marker_set_are_clear_errors() {
-        let motion = procedural_walk(0.1, 60.0);
+    /// A fresh folder under the temp dir, named for the test and the process.
+    fn temp_dir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("solve-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).expect("dir");
+        d
+    }
+
+    /// A procedural walk's default skeleton and its exact markers as a take.
+    fn walk(secs: f64, rate_hz: f64) -> (BodySkeleton, TrackTake) {
+        let motion = procedural_walk(secs, rate_hz);
         let markers = synthetic::markers::plug_in_gait(&motion).expect("places");
         let body = scene_skeleton(&motion, &markers).expect("builds");
-        let dir = std::env::temp_dir().join(format!("skel-solve-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
-        let path = dir.join("points.csv");
-        std::fs::write(
-            &path,
-            "frame,label,x_m,y_m,z_m\n0,LASI,1,2,3\n0,HAT,1,2,3\n",
+        let names = markers.iter().map(|m| m.name.clone()).collect();
+        let mut t = TrackTake::new(names, motion.frame_count(), rate_hz);
+        for f in 0..t.frames {
+            let w = motion.world_from_joints(f);
+            for (k, m) in markers.iter().enumerate() {
+                let p = w[m.joint].transform_point3(m.joint_from_marker_m);
+                t.set(k, f, p, Provenance::MEASURED_UNKNOWN);
+            }
+        }
+        (body, t)
+    }
+
+    /// `take` with one more marker `name` at `offset_m` from marker 0.
+    fn with_extra(take: &TrackTake, name: &str, offset_m: DVec3) -> TrackTake {
+        let mut names = take.names.clone();
+        names.push(name.to_owned());
+        let mut t = TrackTake::new(names, take.frames, take.rate_hz);
+        for m in 0..take.markers() {
+            for f in 0..take.frames {
+                if let Some(p) = take.position(m, f) {
+                    t.set(m, f, p, take.provenance(m, f));
+                }
+            }
+        }
+        for f in 0..take.frames {
+            if let Some(p) = take.position(0, f) {
+                t.set(
+                    take.markers(),
+                    f,
+                    p + offset_m,
+                    Provenance::MEASURED_UNKNOWN,
+                );
+            }
+        }
+        t
+    }
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: SolveArgs,
+    }
+
+    fn args(flags: &[&str]) -> SolveArgs {
+        use clap::Parser;
+        Cli::try_parse_from(std::iter::once("solve").chain(flags.iter().copied()))
+            .expect("parses")
+            .args
+    }
+
+    fn path_str(p: &Path) -> &str {
+        p.to_str().expect("utf-8 temp path")
+    }
+
+    #[test]
+    fn ik_args_default_to_the_ik_config_and_read_from_toml() {
+        assert_eq!(IkArgs::default().config(), IkConfig::default());
+        let parsed = args(&["--markers", "a.c3d", "--skeleton", "s.json", "--out", "o"]);
+        assert_eq!(parsed.ik, IkArgs::default());
+        assert_eq!(parsed.units, Units::M);
+        assert!(!parsed.keep_prefixes);
+        let tuned = args(&[
+            "--markers",
+            "a.c3d",
+            "--skeleton",
+            "s.json",
+            "--out",
+            "o",
+            "--ik-max-iterations",
+            "7",
+            "--ik-cold-restart-mm",
+            "30",
+            "--ik-smoothness",
+            "0.5",
+            "--ik-filled-weight",
+            "0.1",
+            "--units",
+            "mm",
+        ]);
+        let c = tuned.ik.config();
+        assert_eq!(c.max_iterations, 7);
+        assert!((c.cold_restart_rms_m - 0.030).abs() < 1e-15);
+        assert_eq!(c.smoothness_weight, 0.5);
+        assert_eq!(c.filled_weight, 0.1);
+        assert_eq!(tuned.units, Units::Mm);
+        let from_toml: IkArgs =
+            toml::from_str("cold_restart_mm = 10.0\nmax_iterations = 9\n").expect("parses");
+        assert_eq!(from_toml.cold_restart_mm, 10.0);
+        assert_eq!(from_toml.max_iterations, 9);
+        assert_eq!(from_toml.filled_weight, IkArgs::default().filled_weight);
+        let back: IkArgs =
+            toml::from_str(&toml::to_string(&tuned.ik).expect("writes")).expect("round-trips");
+        assert_eq!(back, tuned.ik);
+        assert!(toml::from_str::<IkArgs>("cold_restart_m = 0.01").is_err());
+        let bad = SolveOptions {
+            ik: IkConfig {
+                smoothness_weight: -1.0,
+                ..IkConfig::default()
+            },
+            ..SolveOptions::default()
+        };
+        let (body, take) = walk(0.1, 60.0);
+        let dir = temp_dir("bad-ik");
+        let e = solve_take(&take, body.skeleton, &bad, &dir, "t")
+            .expect_err("negative smoothness")
+            .to_string();
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(e.contains("--ik-smoothness"), "{e}");
+    }
+
+    #[test]
+    fn c3d_takes_solve_and_the_mot_holds_the_solution() {
+        let (body, mut take) = walk(1.0, 60.0);
+        // A few gap-filled samples: they must reach the IK flagged as filled.
+        let knee = take.marker("LKNE").expect("LKNE");
+        for f in 20..25 {
+            let p = take.position(knee, f).expect("present");
+            take.set(knee, f, p, Provenance::Filled(FillMethod::Spline));
+        }
+        let dir = temp_dir("c3d");
+        let c3d = dir.join("walk.c3d");
+        super::super::track::save_take(&c3d, &take, None).expect("writes c3d");
+        let skeleton_path = dir.join("skeleton.json");
+        std::fs::write(&skeleton_path, body.skeleton.to_json()).expect("write");
+        let out = dir.join("out").join("nested");
+        let a = args(&[
+            "--markers",
+            path_str(&c3d),
+            "--skeleton",
+            path_str(&skeleton_path),
+            "--out",
+            path_str(&out),
+        ]);
+        let s = solve_file(&a).expect("solves");
+        assert_eq!(s.frames, 60);
+        assert_eq!(s.dof, body.skeleton.dof_count());
+        assert!(s.ignored_markers.is_empty(), "{:?}", s.ignored_markers);
+        assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+        let rms = s.marker_rms_mm.expect("solved");
+        assert!(rms < 1.0, "{rms} mm");
+        let names: Vec<String> = s
+            .written
+            .iter()
+            .map(|p| {
+                assert!(p.is_file(), "{}", p.display());
+                p.file_name().expect("name").to_string_lossy().into_owned()
+            })
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "solved.bvh",
+                "solved.glb",
+                "ik_frames.csv",
+                "solved_joints.csv",
+                "solved.mot",
+                "joint_angles.csv"
+            ]
+        );
+        // The same solve by hand, from the take as read back from the C3D.
+        let (back, _) = super::super::track::load_take(&c3d).expect("reads");
+        let matched =
+            match_markers(&back, &body.skeleton, &SolveOptions::default(), "t").expect("matches");
+        let input = ik_input(&back, &body.skeleton, &matched.target);
+        let s_knee = body.skeleton.marker("LKNE").expect("LKNE");
+        let count = body.skeleton.markers.len();
+        assert!(input.filled[22 * count + s_knee]);
+        assert_eq!(input.filled.iter().filter(|&&f| f).count(), 5);
+        let solved = ik::solve_take(&body.skeleton, &input, &IkConfig::default());
+        for (file, table) in [
+            (
+                "solved.mot",
+                io::mot::parse_mot(
+                    &std::fs::read_to_string(out.join("solved.mot")).expect("reads"),
+                    "solved.mot",
+                ),
+            ),
+            (
+                "joint_angles.csv",
+                io::mot::parse_joint_angles_csv(
+                    &std::fs::read_to_string(out.join("joint_angles.csv")).expect("reads"),
+                    "joint_angles.csv",
+                ),
+            ),
+        ] {
+            let table = table.expect("parses");
+            assert!(table.in_degrees, "{file}");
+            assert_eq!(table.rows.len(), 60, "{file}");
+            assert!((table.time_s[6] - 0.1).abs() < 1e-12, "{file}");
+            let q = io::mot::coordinates_from_mot(&body.skeleton, &table, file).expect("maps");
+            assert_eq!(q.len(), solved.coordinates.len());
+            for (i, (a, b)) in q.iter().zip(&solved.coordinates).enumerate() {
+                assert!((a - b).abs() < 1e-9, "{file}: coordinate {i}: {a} vs {b}");
+            }
+        }
+        // A file that is not a C3D is an error naming it (not a UTF-8 complaint).
+        let bad = dir.join("not_a_take.c3d");
+        std::fs::write(&bad, [0xffu8, 0xfe, 0x00, 0x01]).expect("write");
+        let e = run(&args(&[
+            "--markers",
+            path_str(&bad),
+            "--skeleton",
+            path_str(&skeleton_path),
+            "--out",
+            path_str(&out),
+        ]))
+        .expect_err("garbage");
+        let e = format!("{e:#}");
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(e.contains("not_a_take.c3d"), "{e}");
+        assert!(!e.contains("UTF-8"), "{e}");
+    }
+
+    #[test]
+    fn subject_prefixes_are_stripped_unless_kept_and_collisions_are_errors() {
+        let (body, take) = walk(0.3, 60.0);
+        let mut prefixed = take.clone();
+        for n in &mut prefixed.names {
+            *n = format!("Subject:{n}");
+        }
+        let dir = temp_dir("prefixes");
+        let s = solve_take(
+            &prefixed,
+            body.skeleton.clone(),
+            &SolveOptions::default(),
+            &dir,
+            "walk.c3d",
         )
-        .expect("write");
-        let named = read_points_csv(&path).expect("parses");
-        let e = to_marker_take(&body.skeleton, &named, 120.0, "points.csv")
-            .expect_err("HAT is not in the set")
+        .expect("solves");
+        assert!(s.ignored_markers.is_empty(), "{:?}", s.ignored_markers);
+        assert!(s.marker_rms_mm.is_some_and(|r| r < 1e-3));
+        let keep = SolveOptions {
+            keep_prefixes: true,
+            ..SolveOptions::default()
+        };
+        let e = solve_take(&prefixed, body.skeleton.clone(), &keep, &dir, "walk.c3d")
+            .expect_err("no names match")
             .to_string();
         assert!(
-            e.contains("HAT") && e.contains("not in the skeleton"),
+            e.contains("walk.c3d") && e.contains("Subject:LASI") && e.contains(", LASI,"),
             "{e}"
         );
-        std::fs::write(&path, "frame,label,x_m,y_m,z_m\n0,LASI,1,nan,3\n").expect("write");
-        let e = read_points_csv(&path).expect_err("nan").to_string();
-        assert!(e.contains("line 2") && e.contains("y_m"), "{e}");
-        std::fs::write(&path, "frame,label,x_m,y_m\n").expect("write");
-        let e = read_points_csv(&path).expect_err("no z").to_string();
-        assert!(e.contains("z_m"), "{e}");
+        let mut twice = take.clone();
+        twice.names[1] = format!("Other:{}", take.names[0]);
+        let e = solve_take(
+            &twice,
+            body.skeleton,
+            &SolveOptions::default(),
+            &dir,
+            "walk.c3d",
+        )
+        .expect_err("collision")
+        .to_string();
         std::fs::remove_dir_all(&dir).ok();
+        let (a, b) = (&take.names[0], &twice.names[1]);
+        assert!(
+            e.contains("walk.c3d")
+                && e.contains(&format!("{a:?}"))
+                && e.contains(&format!("{b:?}")),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_marker_map_renames_and_bad_toml_names_the_line() {
+        let (body, take) = walk(0.3, 60.0);
+        let mut renamed = take.clone();
+        for n in &mut renamed.names {
+            if n == "LASI" || n == "RASI" {
+                n.push('S');
+            }
+        }
+        let dir = temp_dir("map");
+        let s = solve_take(
+            &renamed,
+            body.skeleton.clone(),
+            &SolveOptions::default(),
+            &dir,
+            "t.trc",
+        )
+        .expect("solves without the two");
+        assert_eq!(s.ignored_markers, ["LASIS", "RASIS"]);
+        let map_path = dir.join("map.toml");
+        std::fs::write(
+            &map_path,
+            "# Vicon to ours\n\"LASIS\" = \"LASI\"\nRASIS = \"RASI\"\n",
+        )
+        .expect("write");
+        let map = read_marker_map(&map_path).expect("reads");
+        let options = SolveOptions {
+            marker_map: Some(map),
+            ..SolveOptions::default()
+        };
+        let s =
+            solve_take(&renamed, body.skeleton.clone(), &options, &dir, "t.trc").expect("solves");
+        assert!(s.ignored_markers.is_empty(), "{:?}", s.ignored_markers);
+        assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+        // Map keys also match names without their subject prefix.
+        let mut prefixed = renamed.clone();
+        for n in &mut prefixed.names {
+            *n = format!("S01:{n}");
+        }
+        let s = solve_take(&prefixed, body.skeleton, &options, &dir, "t.trc").expect("solves");
+        assert!(s.ignored_markers.is_empty(), "{:?}", s.ignored_markers);
+        std::fs::write(&map_path, "\"LASIS\" = \"LASI\"\nRASIS = \n").expect("write");
+        let e = read_marker_map(&map_path)
+            .expect_err("bad toml")
+            .to_string();
+        assert!(e.contains("map.toml") && e.contains("line 2"), "{e}");
+        std::fs::write(&map_path, "\"LASIS\" = \"LASI\"\n\n\nRASIS = 3\n").expect("write");
+        let e = read_marker_map(&map_path)
+            .expect_err("not a string")
+            .to_string();
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(e.contains("map.toml") && e.contains("line 4"), "{e}");
+    }
+
+    #[test]
+    fn markers_the_skeleton_lacks_are_ignored_with_one_warning() {
+        let (body, take) = walk(0.3, 60.0);
+        let extra = with_extra(&take, "HAT", DVec3::new(0.0, 0.0, 0.3));
+        let extra = with_extra(&extra, "*12", DVec3::new(0.5, 0.0, 0.0));
+        let dir = temp_dir("extra");
+        let s = solve_take(
+            &extra,
+            body.skeleton.clone(),
+            &SolveOptions::default(),
+            &dir,
+            "take.c3d",
+        )
+        .expect("solves");
+        assert_eq!(s.ignored_markers, ["HAT", "*12"]);
+        assert_eq!(s.warnings.len(), 1, "{:?}", s.warnings);
+        let w = &s.warnings[0];
+        assert!(
+            w.contains("take.c3d") && w.contains("HAT") && w.contains("*12"),
+            "{w}"
+        );
+        assert!(s.marker_rms_mm.is_some_and(|r| r < 1e-3));
+        // Too few of the skeleton's markers left: an error naming both sides.
+        let mut few = TrackTake::new(vec!["HAT".into(), "LASI".into()], 3, 60.0);
+        for f in 0..3 {
+            few.set(0, f, DVec3::Z, Provenance::MEASURED_UNKNOWN);
+            few.set(1, f, DVec3::X, Provenance::MEASURED_UNKNOWN);
+        }
+        let e = solve_take(
+            &few,
+            body.skeleton,
+            &SolveOptions::default(),
+            &dir,
+            "few.c3d",
+        )
+        .expect_err("too few")
+        .to_string();
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(
+            e.contains("few.c3d") && e.contains("HAT, LASI") && e.contains("RASI"),
+            "{e}"
+        );
+    }
+
+    fn write_points_csv(path: &Path, take: &TrackTake, scale: f64) {
+        let mut s = String::from("frame,label,x_m,y_m,z_m\n");
+        for f in 0..take.frames {
+            for (m, name) in take.names.iter().enumerate() {
+                if let Some(p) = take.position(m, f) {
+                    let p = p * scale;
+                    let _ = writeln!(s, "{f},{name},{},{},{}", p.x, p.y, p.z);
+                }
+            }
+            // An unlabelled row, as reconstruct writes them.
+            let _ = writeln!(s, "{f},,0,0,0");
+        }
+        std::fs::write(path, s).expect("write");
+    }
+
+    #[test]
+    fn points_csv_in_millimetres_is_refused_with_a_hint_and_accepted_with_units_mm() {
+        let (body, take) = walk(0.5, 60.0);
+        let dir = temp_dir("units");
+        let skeleton_path = dir.join("skeleton.json");
+        std::fs::write(&skeleton_path, body.skeleton.to_json()).expect("write");
+        let points = dir.join("points.csv");
+        let out = dir.join("out");
+        let flags = |units: &str| {
+            args(&[
+                "--markers",
+                path_str(&points),
+                "--skeleton",
+                path_str(&skeleton_path),
+                "--out",
+                path_str(&out),
+                "--rate-hz",
+                "60",
+                "--units",
+                units,
+            ])
+        };
+        write_points_csv(&points, &take, 1000.0);
+        let e = format!("{:#}", run(&flags("m")).expect_err("millimetres"));
+        assert!(
+            e.contains("points.csv") && e.contains("millimetres") && e.contains("--units mm"),
+            "{e}"
+        );
+        let ratio: f64 = e
+            .split('×')
+            .next()
+            .and_then(|head| head.rsplit(' ').next())
+            .and_then(|r| r.parse().ok())
+            .expect("the error gives the ratio");
+        assert!((900.0..1100.0).contains(&ratio), "{e}");
+        assert!(!out.join("solved.bvh").exists(), "nothing is written");
+        run(&flags("mm")).expect("accepted in mm");
+        let s = solve_file(&flags("mm")).expect("solves");
+        assert_eq!(s.frames, 30);
+        assert!(s.marker_rms_mm.is_some_and(|r| r < 1e-3), "{s:?}");
+        assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+        write_points_csv(&points, &take, 100.0);
+        let e = format!("{:#}", run(&flags("m")).expect_err("centimetres"));
+        assert!(e.contains("centimetres") && e.contains("--units cm"), "{e}");
+        assert!(solve_file(&flags("cm")).is_ok());
+        write_points_csv(&points, &take, 1e-3);
+        let e = format!("{:#}", run(&flags("m")).expect_err("kilometres"));
+        assert!(e.contains("kilometres") && e.contains("millimetres"), "{e}");
+        // points.csv reader errors name the line and the field.
+        std::fs::write(&points, "frame,label,x_m,y_m,z_m\n0,LASI,1,nan,3\n").expect("write");
+        let e = read_points_csv(&points).expect_err("nan").to_string();
+        assert!(e.contains("line 2") && e.contains("y_m"), "{e}");
+        std::fs::write(&points, "frame,label,x_m,y_m\n").expect("write");
+        let e = read_points_csv(&points).expect_err("no z").to_string();
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(e.contains("z_m"), "{e}");
+    }
+
+    /// The skeleton with every length (joint offsets, markers, end sites) times `k`.
+    fn scaled(skeleton: &Skeleton, k: f64) -> Skeleton {
+        let mut file = skeleton.to_file();
+        for s in &mut file.segments {
+            s.joint.offset_m *= k;
+            s.end_site_m = s.end_site_m.map(|e| e * k);
+        }
+        for m in &mut file.markers {
+            m.segment_from_marker_m *= k;
+        }
+        Skeleton::new(&file).expect("valid")
+    }
+
+    #[test]
+    fn a_skeleton_that_does_not_fit_warns_about_the_rms() {
+        let (body, take) = walk(0.5, 60.0);
+        let big = scaled(&body.skeleton, 1.3);
+        let dir = temp_dir("rms");
+        let s = solve_take(
+            &take,
+            big.clone(),
+            &SolveOptions::default(),
+            &dir,
+            "walk.c3d",
+        )
+        .expect("solves");
+        let rms = s.marker_rms_mm.expect("solved");
+        assert!(rms > RMS_WARNING_MM, "{rms} mm");
+        assert_eq!(s.warnings.len(), 1, "{:?}", s.warnings);
+        let w = &s.warnings[0];
+        assert!(
+            w.contains("walk.c3d") && w.contains("--calibrate-frames") && w.contains("labels"),
+            "{w}"
+        );
+        // The same skeleton calibrated to the subject fits.
+        let calibrated = SolveOptions {
+            calibrate_frames: Some(10),
+            ..SolveOptions::default()
+        };
+        let s = solve_take(&take, big, &calibrated, &dir, "walk.c3d").expect("solves");
+        let has_calibrated = s
+            .written
+            .iter()
+            .any(|p| p.ends_with("skeleton_calibrated.json"));
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(has_calibrated, "{:?}", s.written);
+        let rms = s.marker_rms_mm.expect("solved");
+        assert!(rms < RMS_WARNING_MM, "{rms} mm");
+        assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+    }
+
+    #[test]
+    fn scale_hints_name_the_likely_unit() {
+        assert!(scale_hint(1000.0).contains("--units mm"));
+        assert!(scale_hint(25.4 * 40.0).contains("millimetres"));
+        assert!(scale_hint(100.0).contains("--units cm"));
+        assert!(scale_hint(1e-3).contains("kilometres"));
+        assert!(scale_hint(1e-2).contains("centimetres"));
+        assert!(scale_hint(10.0).contains("larger"));
     }
 
     #[test]
@@ -516,7 +1568,7 @@ mod tests {
         )
         .expect("reconstructs");
         let mut report = Report::new();
-        let (mut take, _) =
+        let (mut take, _, _, _) =
             super::super::track::demo_stage(&scene, &points, &mut report).expect("labels");
         // A 0.8 s occlusion of a knee: too long for pattern and spline, one rigid partner.
         let knee = take.marker("LKNE").expect("LKNE");

@@ -24,31 +24,82 @@ use crate::synthetic::{self, Scene};
 use crate::track::autolabel::{apply_seeds, find_seeds, AutoSeedConfig};
 use crate::track::cloud::{labelled_take, PointCloudTake};
 use crate::track::fill::{fill_gaps, fill_gaps_with, FillConfig, FillReport, SkeletonSolution};
-use crate::track::filter::{butterworth, detect_spikes, FilterConfig};
+use crate::track::filter::{butterworth, detect_spikes};
 use crate::track::label::{label, LabelConfig, LabelModel};
 use crate::track::link::{link, LinkConfig, Trajectories};
 use crate::track::metrics::{score, truth_by_distance};
 use crate::track::skeleton_label::{label_with_skeleton, SkeletonLabelConfig};
 use crate::track::take::{FillMethod, MarkerTake, Provenance};
 
-/// Tracking, labelling, gap-filling and filtering commands.
+use super::stages::{FillArgs, FilterArgs, LabelArgs, TrackArgs};
+
+/// The input take of a command.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TakeIn {
+    /// Input take: `.c3d`, `.trc` or `points.csv` (`.csv`).
+    pub take: PathBuf,
+    /// Frame rate of a points.csv input, Hz (C3D and TRC carry their own).
+    #[arg(long, default_value_t = DEFAULT_CSV_RATE_HZ)]
+    pub rate_hz: f64,
+}
+
+/// Where a command writes its take.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TakeOut {
+    /// Output folder (created with its parents).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Format of the written take: `c3d`, `trc` or `csv` (points.csv).
+    #[arg(long, default_value = "c3d")]
+    pub format: String,
+}
+
+impl TakeOut {
+    /// The take file `stem.<format>` in the output folder, refused when it is `input`.
+    fn path(&self, stem: &str, input: &Path) -> Result<PathBuf> {
+        let ext = match self.format.as_str() {
+            f @ ("c3d" | "trc" | "csv") => f,
+            other => bail!("--format must be c3d, trc or csv, got {other:?}"),
+        };
+        super::out_file(&self.out, &format!("{stem}.{ext}"), &[input])
+    }
+}
+
+/// Frame rate assumed for a points.csv take when none is given, Hz.
+pub const DEFAULT_CSV_RATE_HZ: f64 = 120.0;
+
+/// Tracking, labelling, gap-filling and filtering commands. Each writes one take into the
+/// folder `--out` (`tracked`, `labelled`, `filled`, `filtered`, `cleaned` `.c3d`, or the
+/// `--format` asked for) and prints what it wrote.
 #[derive(Debug, Subcommand)]
 pub enum TrackCommand {
     /// Links the points of a take into anonymous trajectories (`*0`, `*1`, …), ignoring
-    /// its labels.
+    /// its labels; writes `tracked.c3d`.
+    #[command(after_help = "Example:\n  capture-solver track rec/points.c3d --out tracked")]
     Track {
-        /// Input take (.c3d or .trc).
-        take: PathBuf,
-        /// Output take (.c3d or .trc).
-        #[arg(long)]
-        out: PathBuf,
+        /// Input take.
+        #[command(flatten)]
+        input: TakeIn,
+        /// Output folder and format.
+        #[command(flatten)]
+        output: TakeOut,
+        /// Linking settings.
+        #[command(flatten)]
+        track: TrackArgs,
     },
-    /// Learns a labelling model (marker-distance statistics) from labelled takes.
+    /// Learns a labelling model (marker-distance statistics) from labelled takes; writes
+    /// `model.json`.
+    #[command(
+        after_help = "Example:\n  capture-solver label-train ../shared/data/c3d-samples/sample_01/Eb015pi.c3d --secs 1 --out model"
+    )]
     LabelTrain {
-        /// Labelled takes (.c3d or .trc) naming the same markers.
+        /// Labelled takes (.c3d, .trc or points.csv) naming the same markers.
         #[arg(required = true)]
         takes: Vec<PathBuf>,
-        /// Output model (JSON).
+        /// Frame rate of points.csv inputs, Hz.
+        #[arg(long, default_value_t = DEFAULT_CSV_RATE_HZ)]
+        rate_hz: f64,
+        /// Output folder (created with its parents).
         #[arg(long)]
         out: PathBuf,
         /// Use only the first this many seconds of each take.
@@ -57,10 +108,14 @@ pub enum TrackCommand {
     },
     /// Labels a take with a model, or by fitting the subject's skeleton: re-tracks its
     /// points, keeps the labels of its first `--seed-secs` as seeds and names the rest;
-    /// ghosts stay unlabelled.
+    /// what no label fits stays as `*N` (ghosts, unknown markers); writes `labelled.c3d`.
+    #[command(
+        after_help = "Example:\n  capture-solver label tracked/tracked.c3d --model model/model.json --out labelled"
+    )]
     Label {
-        /// Input take (.c3d or .trc).
-        take: PathBuf,
+        /// Input take.
+        #[command(flatten)]
+        input: TakeIn,
         /// Labelling model from `label-train`.
         #[arg(
             long,
@@ -72,55 +127,62 @@ pub enum TrackCommand {
         /// to the points frame by frame (the seeds must name at least 3 of its markers).
         #[arg(long)]
         skeleton: Option<PathBuf>,
-        /// Output take (.c3d or .trc).
-        #[arg(long)]
-        out: PathBuf,
-        /// Labels found in this leading span are kept as seeds (at least the first frame).
-        #[arg(long, default_value_t = 0.0)]
-        seed_secs: f64,
-        /// With `--model`: ignore the take's labels and find seeds from the model alone
-        /// (also done when the take carries no label of the model's markers).
-        #[arg(long, conflicts_with = "skeleton")]
-        from_scratch: bool,
+        /// Output folder and format.
+        #[command(flatten)]
+        output: TakeOut,
+        /// Labelling settings.
+        #[command(flatten)]
+        label: LabelArgs,
+        /// Linking settings.
+        #[command(flatten)]
+        track: TrackArgs,
     },
     /// Fills gaps (rigid body, skeleton with `--skeleton`, pattern, spline), flagging every
-    /// filled sample.
+    /// filled sample; writes `filled.c3d`.
+    #[command(after_help = "Example:\n  capture-solver fill labelled/labelled.c3d --out filled")]
     Fill {
-        /// Input take (.c3d or .trc).
-        take: PathBuf,
-        /// Output take (.c3d or .trc).
-        #[arg(long)]
-        out: PathBuf,
+        /// Input take.
+        #[command(flatten)]
+        input: TakeIn,
+        /// Output folder and format.
+        #[command(flatten)]
+        output: TakeOut,
         /// The subject's skeleton (`skeleton.json`): solved on the take, it fills gaps where
         /// a rigid body cannot.
         #[arg(long)]
         skeleton: Option<PathBuf>,
-        /// Largest gap per fill method.
+        /// Gap-fill settings.
         #[command(flatten)]
-        limits: FillLimits,
+        fill: FillArgs,
     },
-    /// Zero-lag Butterworth low-pass over runs of present samples, never across gaps.
+    /// Zero-lag Butterworth low-pass over runs of present samples, never across gaps;
+    /// writes `filtered.c3d`.
+    #[command(
+        after_help = "Example:\n  capture-solver filter filled/filled.c3d --cutoff-hz 6 --out filtered"
+    )]
     Filter {
-        /// Input take (.c3d or .trc).
-        take: PathBuf,
-        /// Output take (.c3d or .trc).
-        #[arg(long)]
-        out: PathBuf,
-        /// −3 dB cut-off, Hz.
-        #[arg(long, default_value_t = 6.0)]
-        cutoff_hz: f64,
-        /// Remove samples whose acceleration exceeds this (m/s²) before filtering.
-        #[arg(long)]
-        spike_accel_m_s2: Option<f64>,
+        /// Input take.
+        #[command(flatten)]
+        input: TakeIn,
+        /// Output folder and format.
+        #[command(flatten)]
+        output: TakeOut,
+        /// Filter settings.
+        #[command(flatten)]
+        filter: FilterArgs,
     },
     /// Cleans a take: (with `--model` or `--skeleton`) track and label, then fill, then
-    /// filter.
+    /// filter; writes `cleaned.c3d`.
+    #[command(
+        after_help = "Example:\n  capture-solver clean rec/points.c3d --model model/model.json --out cleaned"
+    )]
     Clean {
-        /// Input take (.c3d or .trc).
-        take: PathBuf,
-        /// Output take (.c3d or .trc).
-        #[arg(long)]
-        out: PathBuf,
+        /// Input take.
+        #[command(flatten)]
+        input: TakeIn,
+        /// Output folder and format.
+        #[command(flatten)]
+        output: TakeOut,
         /// Labelling model; without it (and without `--skeleton`) the take's labels are kept.
         #[arg(long)]
         model: Option<PathBuf>,
@@ -128,80 +190,62 @@ pub enum TrackCommand {
         /// is given, and fills gaps from its solution where a rigid body cannot.
         #[arg(long)]
         skeleton: Option<PathBuf>,
-        /// With `--model`: labels in this leading span are seeds.
-        #[arg(long, default_value_t = 0.0)]
-        seed_secs: f64,
-        /// With `--model`: ignore the take's labels and find seeds from the model alone.
-        #[arg(long, requires = "model")]
-        from_scratch: bool,
-        /// −3 dB cut-off of the final filter, Hz; 0 skips filtering.
-        #[arg(long, default_value_t = 6.0)]
-        cutoff_hz: f64,
-        /// Remove samples whose acceleration exceeds this (m/s²) before filling.
-        #[arg(long)]
-        spike_accel_m_s2: Option<f64>,
-        /// Largest gap per fill method.
+        /// Labelling settings.
         #[command(flatten)]
-        limits: FillLimits,
+        label: LabelArgs,
+        /// Linking settings.
+        #[command(flatten)]
+        track: TrackArgs,
+        /// Gap-fill settings.
+        #[command(flatten)]
+        fill: FillArgs,
+        /// Filter settings.
+        #[command(flatten)]
+        filter: FilterArgs,
     },
-}
-
-/// Largest gap per fill method.
-// The fields are the command-line flags `--*-max-gap-secs`; the shared postfix is the unit.
-#[allow(clippy::struct_field_names)]
-#[derive(Debug, Clone, clap::Args)]
-pub struct FillLimits {
-    /// Longest gap filled by a rigid body, seconds.
-    #[arg(long, default_value_t = 1.0)]
-    rigid_max_gap_secs: f64,
-    /// Longest gap filled from a pattern donor, seconds.
-    #[arg(long, default_value_t = 0.5)]
-    pattern_max_gap_secs: f64,
-    /// Longest gap filled by a spline, seconds.
-    #[arg(long, default_value_t = 0.2)]
-    spline_max_gap_secs: f64,
-    /// Longest gap filled from a solved skeleton (with `--skeleton`), seconds.
-    #[arg(long, default_value_t = 1.0)]
-    skeleton_max_gap_secs: f64,
-}
-
-impl FillLimits {
-    fn config(&self) -> FillConfig {
-        FillConfig {
-            rigid_max_gap_secs: self.rigid_max_gap_secs,
-            pattern_max_gap_secs: self.pattern_max_gap_secs,
-            spline_max_gap_secs: self.spline_max_gap_secs,
-            skeleton_max_gap_secs: self.skeleton_max_gap_secs,
-            ..FillConfig::default()
-        }
-    }
 }
 
 /// Runs a command.
 pub fn run(command: TrackCommand) -> Result<()> {
     match command {
-        TrackCommand::Track { take, out } => {
-            let (t, src) = load_take(&take)?;
+        TrackCommand::Track {
+            input,
+            output,
+            track,
+        } => {
+            let (t, src) = load_take_at(&input.take, input.rate_hz)?;
+            let path = output.path("tracked", &input.take)?;
+            let bar = super::spinner("tracking");
             let cloud = PointCloudTake::from_marker_take(&t, 0);
-            let (tracks, r) = link(&cloud, &LinkConfig::default())?;
+            let (tracks, r) = link(&cloud, &track.config()?)?;
             let anon = anonymous_take(&cloud, &tracks, &t);
-            save_take(&out, &anon, src.as_ref())?;
+            bar.finish_and_clear();
+            save_take(&path, &anon, src.as_ref())?;
             println!(
-                "{} trajectories ({} ended at an ambiguity) from {} points in {} frames",
+                "{} trajectories ({} ended at an ambiguity) from {} points in {} frames; wrote {}",
                 r.trajectories,
                 r.ambiguous_ends,
                 cloud.len(),
-                cloud.frames()
+                cloud.frames(),
+                path.display()
             );
             Ok(())
         }
-        TrackCommand::LabelTrain { takes, out, secs } => {
+        TrackCommand::LabelTrain {
+            takes,
+            rate_hz,
+            out,
+            secs,
+        } => {
+            let refs: Vec<&Path> = takes.iter().map(PathBuf::as_path).collect();
+            let path = super::out_file(&out, "model.json", &refs)?;
             let mut loaded = Vec::new();
             for p in &takes {
-                let (mut t, _) = load_take(p)?;
+                let (mut t, _) = load_take_at(p, rate_hz)?;
                 if let Some(s) = secs {
                     t = leading(&t, s);
                 }
+                crate::track::unnamed::drop_unnamed(&mut t);
                 loaded.push(t);
             }
             let refs: Vec<&MarkerTake> = loaded.iter().collect();
@@ -215,102 +259,140 @@ pub fn run(command: TrackCommand) -> Result<()> {
                         .join(", ")
                 )
             })?;
-            write_text_atomic(&out, &model.to_json())?;
+            write_text_atomic(&path, &model.to_json())?;
             println!(
-                "model of {} markers from {} take(s) written to {}",
+                "model of {} markers from {} take(s); wrote {}",
                 model.names.len(),
                 takes.len(),
-                out.display()
+                path.display()
             );
             Ok(())
         }
         TrackCommand::Label {
-            take,
+            input,
             model,
             skeleton,
-            out,
-            seed_secs,
-            from_scratch,
+            output,
+            label,
+            track,
         } => {
-            let (t, src) = load_take(&take)?;
+            let (t, src) = load_take_at(&input.take, input.rate_hz)?;
+            let path = output.path("labelled", &input.take)?;
             let labelled = match (model, skeleton) {
-                (Some(m), _) => relabel(&t, &load_model(&m)?, seed_secs, from_scratch)?,
-                (None, Some(s)) => relabel_with_skeleton(&t, &load_skeleton(&s)?, seed_secs)?,
+                (Some(m), _) => relabel(&t, &load_model(&m)?, &label, &track.config()?)?,
+                (None, Some(s)) => {
+                    relabel_with_skeleton(&t, &load_skeleton(&s)?, &label, &track.config()?)?
+                }
                 (None, None) => bail!("label needs --model or --skeleton"),
             };
-            save_take(&out, &labelled, src.as_ref())?;
+            save_take(&path, &labelled, src.as_ref())?;
+            println!("wrote {}", path.display());
             Ok(())
         }
         TrackCommand::Fill {
-            take,
-            out,
+            input,
+            output,
             skeleton,
-            limits,
+            fill,
         } => {
-            let (mut t, src) = load_take(&take)?;
+            let (mut t, src) = load_take_at(&input.take, input.rate_hz)?;
+            let path = output.path("filled", &input.take)?;
             let sk = skeleton.as_deref().map(load_skeleton).transpose()?;
-            let r = fill_take(&mut t, &limits.config(), sk.as_ref())?;
+            let r = fill_take(&mut t, &fill.config()?, sk.as_ref())?;
             print_fill(&r);
-            save_take(&out, &t, src.as_ref())
+            save_take(&path, &t, src.as_ref())?;
+            println!("wrote {}", path.display());
+            Ok(())
         }
         TrackCommand::Filter {
-            take,
-            out,
-            cutoff_hz,
-            spike_accel_m_s2,
+            input,
+            output,
+            filter,
         } => {
-            let (mut t, src) = load_take(&take)?;
-            if let Some(a) = spike_accel_m_s2 {
+            let (mut t, src) = load_take_at(&input.take, input.rate_hz)?;
+            let path = output.path("filtered", &input.take)?;
+            if let Some(a) = filter.spike_accel_m_s2 {
                 remove_spikes(&mut t, a)?;
             }
-            let r = butterworth(
-                &mut t,
-                &FilterConfig {
-                    cutoff_hz,
-                    ..FilterConfig::default()
-                },
-            )?;
-            println!(
-                "filtered {} runs ({} samples) at {cutoff_hz} Hz; {} runs too short",
-                r.runs_filtered, r.samples_filtered, r.runs_skipped
-            );
-            save_take(&out, &t, src.as_ref())
+            match filter.config()? {
+                Some(config) => {
+                    let r = butterworth(&mut t, &config)?;
+                    println!(
+                        "filtered {} runs ({} samples) at {} Hz; {} runs too short",
+                        r.runs_filtered, r.samples_filtered, config.cutoff_hz, r.runs_skipped
+                    );
+                }
+                None => println!("not filtered (--cutoff-hz 0)"),
+            }
+            save_take(&path, &t, src.as_ref())?;
+            println!("wrote {}", path.display());
+            Ok(())
         }
         TrackCommand::Clean {
-            take,
-            out,
+            input,
+            output,
             model,
             skeleton,
-            seed_secs,
-            from_scratch,
-            cutoff_hz,
-            spike_accel_m_s2,
-            limits,
+            label,
+            track,
+            fill,
+            filter,
         } => {
-            let (mut t, src) = load_take(&take)?;
+            let (t, src) = load_take_at(&input.take, input.rate_hz)?;
+            let path = output.path("cleaned", &input.take)?;
             let sk = skeleton.as_deref().map(load_skeleton).transpose()?;
-            match (model, &sk) {
-                (Some(m), _) => t = relabel(&t, &load_model(&m)?, seed_secs, from_scratch)?,
-                (None, Some(sk)) => t = relabel_with_skeleton(&t, sk, seed_secs)?,
-                (None, None) => {}
-            }
-            if let Some(a) = spike_accel_m_s2 {
-                remove_spikes(&mut t, a)?;
-            }
-            let r = fill_take(&mut t, &limits.config(), sk.as_ref())?;
-            print_fill(&r);
-            if cutoff_hz > 0.0 {
-                butterworth(
-                    &mut t,
-                    &FilterConfig {
-                        cutoff_hz,
-                        ..FilterConfig::default()
-                    },
-                )?;
-            }
-            save_take(&out, &t, src.as_ref())
+            let model = model.as_deref().map(load_model).transpose()?;
+            let stages = CleanStages {
+                model: model.as_ref(),
+                skeleton: sk.as_ref(),
+                label,
+                track,
+                fill,
+                filter,
+            };
+            let t = clean_take(t, &stages)?;
+            save_take(&path, &t, src.as_ref())?;
+            println!("wrote {}", path.display());
+            Ok(())
         }
     }
+}
+
+/// The stages after reconstruction, with their settings: what `clean` and `process` run.
+pub struct CleanStages<'a> {
+    /// Labelling model.
+    pub model: Option<&'a LabelModel>,
+    /// The subject's skeleton (labels when there is no model; fills).
+    pub skeleton: Option<&'a Skeleton>,
+    /// Labelling settings.
+    pub label: LabelArgs,
+    /// Linking settings.
+    pub track: TrackArgs,
+    /// Gap-fill settings.
+    pub fill: FillArgs,
+    /// Filter settings.
+    pub filter: FilterArgs,
+}
+
+/// Labels (with a model or skeleton), removes spikes, fills and filters a take, printing a
+/// line per stage.
+pub fn clean_take(mut t: MarkerTake, s: &CleanStages) -> Result<MarkerTake> {
+    match (s.model, s.skeleton) {
+        (Some(m), _) => t = relabel(&t, m, &s.label, &s.track.config()?)?,
+        (None, Some(sk)) => t = relabel_with_skeleton(&t, sk, &s.label, &s.track.config()?)?,
+        (None, None) => {}
+    }
+    if let Some(a) = s.filter.spike_accel_m_s2 {
+        remove_spikes(&mut t, a)?;
+    }
+    let r = fill_take(&mut t, &s.fill.config()?, s.skeleton)?;
+    print_fill(&r);
+    if let Some(config) = s.filter.config()? {
+        let bar = super::spinner("filtering");
+        butterworth(&mut t, &config)?;
+        bar.finish_and_clear();
+    }
+    Ok(t)
 }
 
 fn print_fill(r: &FillReport) {
@@ -363,14 +445,22 @@ fn load_skeleton(path: &Path) -> Result<Skeleton> {
 }
 
 /// Fills a take's gaps; with a skeleton, solved on the take first, the skeleton fill is
-/// tried where a rigid body cannot fill.
+/// tried where a rigid body cannot fill. Anonymous trajectories (`*N`) are neither filled
+/// nor used as donors: they are what labelling could not name (ghosts among them).
 fn fill_take(
     t: &mut MarkerTake,
     config: &FillConfig,
     skeleton: Option<&Skeleton>,
 ) -> Result<FillReport> {
+    let unnamed: Vec<usize> = (0..t.markers())
+        .filter(|&m| crate::track::unnamed::is_unnamed(&t.names[m]))
+        .collect();
+    let mut named = t.clone();
+    crate::track::unnamed::drop_unnamed(&mut named);
     let solution = skeleton.map(|sk| {
-        let s = SkeletonSolution::solve(sk, t, 0..t.frames, &IkConfig::default());
+        let bar = super::spinner("solving the skeleton to fill gaps");
+        let s = SkeletonSolution::solve(sk, &named, 0..named.frames, &IkConfig::default());
+        bar.finish_and_clear();
         let (rms, _) = s.solution.marker_rms_max_m();
         println!(
             "skeleton solved on {} frames, marker RMS {} mm",
@@ -379,7 +469,19 @@ fn fill_take(
         );
         s
     });
-    Ok(fill_gaps_with(t, config, solution.as_ref())?)
+    let bar = super::spinner("filling gaps");
+    let r = fill_gaps_with(&mut named, config, solution.as_ref())?;
+    bar.finish_and_clear();
+    for &m in &unnamed {
+        let k = named.push_marker(t.names[m].clone());
+        for f in 0..t.frames {
+            if let Some(p) = t.position(m, f) {
+                named.set(k, f, p, t.provenance(m, f));
+            }
+        }
+    }
+    *t = named;
+    Ok(r)
 }
 
 fn load_model(path: &Path) -> Result<LabelModel> {
@@ -390,18 +492,27 @@ fn load_model(path: &Path) -> Result<LabelModel> {
 /// Re-tracks and labels a take: labels of the model's markers in the first
 /// `seed_secs` (at least one frame) are seeds. With `from_scratch`, or when there is no
 /// such label, seeds are found from the model alone
-/// ([`crate::track::autolabel::find_seeds`] over the first second).
+/// ([`crate::track::autolabel::find_seeds`] over the first second). A take's name matches
+/// a model's with or without a subject prefix (`Subject:LASI`). What no label fits stays
+/// as `*N` unless `drop_unlabelled`.
 pub fn relabel(
     t: &MarkerTake,
     model: &LabelModel,
-    seed_secs: f64,
-    from_scratch: bool,
+    args: &LabelArgs,
+    link_config: &LinkConfig,
 ) -> Result<MarkerTake> {
+    let (seed_secs, from_scratch) = (args.seed_secs, args.from_scratch);
     let seed_frames = ((seed_secs * t.rate_hz).round() as usize).max(1);
     let to_model: Vec<Option<u32>> = t
         .names
         .iter()
-        .map(|n| model.names.iter().position(|m| m == n).map(|i| i as u32))
+        .map(|n| {
+            model
+                .names
+                .iter()
+                .position(|m| m == n || m == strip_subject(n))
+                .map(|i| i as u32)
+        })
         .collect();
     let mut cloud = PointCloudTake::from_marker_take(t, seed_frames);
     for l in &mut cloud.labels {
@@ -433,14 +544,58 @@ pub fn relabel(
         );
         apply_seeds(&mut cloud, &seed);
     }
-    let (tracks, lr) = link(&cloud, &LinkConfig::default())?;
+    let bar = super::spinner("tracking and labelling");
+    let (tracks, lr) = link(&cloud, link_config)?;
     let out = label(&cloud, &tracks, model, &LabelConfig::default())?;
+    bar.finish_and_clear();
     let r = out.report;
     println!(
         "{} trajectories: {} seeded, {} labelled by the model, {} unlabelled, {} swaps fixed",
         lr.trajectories, r.seeded, r.by_model, r.unlabelled, r.swaps_fixed
     );
-    Ok(out.take)
+    Ok(finish_labelling(
+        &cloud,
+        &tracks,
+        out.point_labels,
+        out.take,
+        args,
+    ))
+}
+
+/// A name without its subject prefix (`Subject:LASI` → `LASI`).
+pub fn strip_subject(name: &str) -> &str {
+    name.rsplit_once(':').map_or(name, |(_, n)| n)
+}
+
+/// The labelled take with what no label fits kept as `*N` (or dropped with
+/// `drop_unlabelled`), saying how many samples stayed unnamed.
+fn finish_labelling(
+    cloud: &PointCloudTake,
+    tracks: &Trajectories,
+    point_labels: Vec<Option<u32>>,
+    mut take: MarkerTake,
+    args: &LabelArgs,
+) -> MarkerTake {
+    let named = take.present();
+    let r = crate::track::unnamed::keep_unnamed(cloud, tracks, &point_labels, &mut take);
+    let pct = 100.0 * r.samples as f64 / cloud.len().max(1) as f64;
+    if args.drop_unlabelled {
+        crate::track::unnamed::drop_unnamed(&mut take);
+        println!(
+            "{named} of {} samples named; {} unnamed samples ({pct:.2} %) in {} trajectories dropped (--drop-unlabelled)",
+            cloud.len(),
+            r.samples,
+            r.trajectories
+        );
+    } else {
+        println!(
+            "{named} of {} samples named; {} unnamed samples ({pct:.2} %) kept as {} trajectories *N",
+            cloud.len(),
+            r.samples,
+            r.trajectories
+        );
+    }
+    take
 }
 
 /// Re-tracks and labels a take by fitting `skeleton`: labels of the skeleton's markers in
@@ -448,13 +603,19 @@ pub fn relabel(
 pub fn relabel_with_skeleton(
     t: &MarkerTake,
     skeleton: &Skeleton,
-    seed_secs: f64,
+    args: &LabelArgs,
+    link_config: &LinkConfig,
 ) -> Result<MarkerTake> {
-    let seed_frames = ((seed_secs * t.rate_hz).round() as usize).max(1);
+    let seed_frames = ((args.seed_secs * t.rate_hz).round() as usize).max(1);
     let to_skeleton: Vec<Option<u32>> = t
         .names
         .iter()
-        .map(|n| skeleton.marker(n).map(|i| i as u32))
+        .map(|n| {
+            skeleton
+                .marker(n)
+                .or_else(|| skeleton.marker(strip_subject(n)))
+                .map(|i| i as u32)
+        })
         .collect();
     let mut cloud = PointCloudTake::from_marker_take(t, seed_frames);
     for l in &mut cloud.labels {
@@ -473,7 +634,8 @@ pub fn relabel_with_skeleton(
             skeleton.marker_names().join(", ")
         );
     }
-    let (tracks, lr) = link(&cloud, &LinkConfig::default())?;
+    let bar = super::spinner("tracking and labelling by the skeleton");
+    let (tracks, lr) = link(&cloud, link_config)?;
     let out = label_with_skeleton(
         &cloud,
         &tracks,
@@ -481,12 +643,19 @@ pub fn relabel_with_skeleton(
         &SkeletonLabelConfig::default(),
         &IkConfig::default(),
     )?;
+    bar.finish_and_clear();
     let r = out.report;
     println!(
         "{} trajectories: {} seeded, {} pieces labelled by the skeleton, {} unlabelled, {} cut at a label change",
         lr.trajectories, r.seeded, r.by_model, r.unlabelled, r.swaps_fixed
     );
-    Ok(out.take)
+    Ok(finish_labelling(
+        &cloud,
+        &tracks,
+        out.point_labels,
+        out.take,
+        args,
+    ))
 }
 
 /// Every trajectory as its own marker `*k`.
@@ -516,8 +685,15 @@ pub struct C3dSource {
     up: UpAxis,
 }
 
-/// Reads a take (.c3d or .trc) as a [`MarkerTake`] (metres, Z up).
+/// Reads a take (.c3d, .trc or points.csv at [`DEFAULT_CSV_RATE_HZ`]) as a
+/// [`MarkerTake`] (metres, Z up).
 pub fn load_take(path: &Path) -> Result<(MarkerTake, Option<C3dSource>)> {
+    load_take_at(path, DEFAULT_CSV_RATE_HZ)
+}
+
+/// Reads a take (.c3d, .trc, or points.csv at `csv_rate_hz`) as a [`MarkerTake`]
+/// (metres, Z up); a C3D source is kept to write its parameters back.
+pub fn load_take_at(path: &Path, csv_rate_hz: f64) -> Result<(MarkerTake, Option<C3dSource>)> {
     match extension(path).as_str() {
         "c3d" => {
             let file = c3d::read_c3d(path)?;
@@ -532,14 +708,23 @@ pub fn load_take(path: &Path) -> Result<(MarkerTake, Option<C3dSource>)> {
             let t = trc::parse_trc(&text, &path.display().to_string())?;
             Ok((take_from_c3d(&C3dMarkers::from_trc(&t))?, None))
         }
+        "csv" => {
+            if !(csv_rate_hz.is_finite() && csv_rate_hz > 0.0) {
+                bail!("--rate-hz must be positive, got {csv_rate_hz}");
+            }
+            let text = cio::read_text(path)?;
+            let t = cio::points::read_points_take(&text, &path.display().to_string(), csv_rate_hz)?;
+            Ok((t, None))
+        }
         other => bail!(
-            "{}: unknown take format {other:?} (expected .c3d or .trc)",
+            "{}: unknown take format {other:?} (expected .c3d, .trc or points.csv)",
             path.display()
         ),
     }
 }
 
-/// Writes a take (.c3d or .trc); a C3D output keeps the parameters of a C3D `source`.
+/// Writes a take (.c3d, .trc or .csv as points.csv); a C3D output keeps the parameters of
+/// a C3D `source`.
 pub fn save_take(path: &Path, take: &MarkerTake, source: Option<&C3dSource>) -> Result<()> {
     let m = c3d_from_take(take);
     match extension(path).as_str() {
@@ -555,8 +740,9 @@ pub fn save_take(path: &Path, take: &MarkerTake, source: Option<&C3dSource>) -> 
             c3d::write_c3d(path, &file)?;
         }
         "trc" => write_text_atomic(path, &trc::write_trc(&m.to_trc(), TrcUnits::Mm))?,
+        "csv" => cio::write_atomic(path, |w| cio::points::write_take_csv(w, take))?,
         other => bail!(
-            "{}: unknown take format {other:?} (expected .c3d or .trc)",
+            "{}: unknown take format {other:?} (expected .c3d, .trc or .csv)",
             path.display()
         ),
     }
@@ -631,12 +817,13 @@ pub type StageLine = (String, String, Option<f64>);
 /// trajectories, labels from the first frame's true labels and a model trained on a
 /// separate labelled take of the same subject (another seed), then gap filling. Fills
 /// `report.labelling` and `report.gap_fill` against the scene's truth; returns the labelled,
-/// filled take and the summary lines.
+/// filled take, the same with what no label fits kept as `*N` (nothing dropped), the model
+/// and the summary lines.
 pub fn demo_stage(
     scene: &Scene,
     points: &[PointFrame],
     report: &mut Report,
-) -> Result<(MarkerTake, Vec<StageLine>)> {
+) -> Result<(MarkerTake, MarkerTake, LabelModel, Vec<StageLine>)> {
     let rate = scene.config.rate_hz;
     let mut cloud = PointCloudTake::from_point_frames(points, rate);
     let truth = truth_by_distance(&cloud, |f| scene.truth_at(f), 0.01);
@@ -669,6 +856,8 @@ pub fn demo_stage(
     let fill_secs = t.elapsed().as_secs_f64();
     report.gap_fill.filled_samples = Some(fr.filled_samples());
     report.gap_fill.rmse_mm = filled_rmse_mm(&take, scene, None).1;
+    let mut cleaned = take.clone();
+    crate::track::unnamed::keep_unnamed(&cloud, &tracks, &out.point_labels, &mut cleaned);
     let pct = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{:.3}", v * 100.0));
     let lines = vec![
         (
@@ -716,7 +905,7 @@ pub fn demo_stage(
             Some(fill_secs),
         ),
     ];
-    Ok((take, lines))
+    Ok((take, cleaned, model, lines))
 }
 
 /// The filled samples of a take of the scene's markers (of one method, or of all with
@@ -901,6 +1090,23 @@ mod tests {
         (motion, markers, t)
     }
 
+    /// A track command from its command line (after `capture-solver`).
+    fn command(args: &[&str]) -> TrackCommand {
+        #[derive(clap::Parser)]
+        struct Wrapper {
+            #[command(subcommand)]
+            command: TrackCommand,
+        }
+        let argv = std::iter::once("capture-solver").chain(args.iter().copied());
+        <Wrapper as clap::Parser>::try_parse_from(argv)
+            .expect("parses")
+            .command
+    }
+
+    fn s(p: &Path) -> &str {
+        p.to_str().expect("utf-8 path")
+    }
+
     /// Asserts that `labelled` names every sample of `input` as `input` does.
     fn assert_same_samples(labelled: &MarkerTake, input: &MarkerTake) {
         assert_eq!(labelled.names, input.names);
@@ -934,14 +1140,16 @@ mod tests {
         );
         save_take(&take, &t, None).expect("writes");
         std::fs::write(&sk, body.skeleton.to_json()).expect("writes");
-        run(TrackCommand::Label {
-            take: take.clone(),
-            model: None,
-            skeleton: Some(sk.clone()),
-            out: out.clone(),
-            seed_secs: 0.0,
-            from_scratch: false,
-        })
+        run(command(&[
+            "label",
+            s(&take),
+            "--skeleton",
+            s(&sk),
+            "--out",
+            s(&dir),
+            "--format",
+            "trc",
+        ]))
         .expect("labels");
         let (input, _) = load_take(&take).expect("reads");
         let (labelled, _) = load_take(&out).expect("reads");
@@ -952,17 +1160,16 @@ mod tests {
         assert_eq!(r.samples_filled[3], 20, "{r:?}");
         assert_eq!(FillMethod::ALL[3], FillMethod::Skeleton);
         let filled = dir.join("filled.trc");
-        run(TrackCommand::Fill {
-            take: out.clone(),
-            out: filled.clone(),
-            skeleton: Some(sk.clone()),
-            limits: FillLimits {
-                rigid_max_gap_secs: 1.0,
-                pattern_max_gap_secs: 0.5,
-                spline_max_gap_secs: 0.2,
-                skeleton_max_gap_secs: 1.0,
-            },
-        })
+        run(command(&[
+            "fill",
+            s(&out),
+            "--skeleton",
+            s(&sk),
+            "--out",
+            s(&dir),
+            "--format",
+            "trc",
+        ]))
         .expect("fills");
         let (filled, _) = load_take(&filled).expect("reads");
         for f in 30..50 {
@@ -991,14 +1198,17 @@ mod tests {
         );
         save_take(&take, &t, None).expect("writes");
         std::fs::write(&m, model.to_json()).expect("writes");
-        run(TrackCommand::Label {
-            take: take.clone(),
-            model: Some(m.clone()),
-            skeleton: None,
-            out: out.clone(),
-            seed_secs: 0.0,
-            from_scratch: true,
-        })
+        run(command(&[
+            "label",
+            s(&take),
+            "--model",
+            s(&m),
+            "--out",
+            s(&dir),
+            "--format",
+            "trc",
+            "--from-scratch",
+        ]))
         .expect("labels");
         let (input, _) = load_take(&take).expect("reads");
         let (labelled, _) = load_take(&out).expect("reads");

@@ -13,6 +13,7 @@ pub mod bvh_export;
 pub mod c3d;
 pub mod centroids;
 pub mod gltf;
+pub mod mot;
 pub mod npy;
 pub mod openpose;
 pub mod points;

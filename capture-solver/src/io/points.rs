@@ -86,3 +86,252 @@ pub fn write_points_csv<W: Write>(
     }
     Ok(())
 }
+
+/// Reads a `points.csv` (as `reconstruct` or a take writer makes it) as a take at
+/// `rate_hz` (the file carries no rate). Columns are found by name; `frame,label,x_m,y_m,
+/// z_m` are required, `residual_3d_mm`, `cameras` and `residuals_px` kept when present.
+/// A named row goes to its marker (first appearance order); the k-th unnamed row of a
+/// frame goes to slot `*k` (numbered after any `*N` the file names). Cameras written as
+/// `#i` set bit `i` of the camera mask; named cameras are counted (mask unknown).
+pub fn read_points_take(
+    text: &str,
+    what: &str,
+    rate_hz: f64,
+) -> Result<crate::track::take::MarkerTake, super::IoError> {
+    use crate::track::take::{MarkerTake, Provenance};
+    let err = |line: usize, msg: String| super::IoError::Line {
+        what: what.to_owned(),
+        line,
+        msg,
+    };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| err(1, "empty file: no header".into()))?
+        .split(',')
+        .map(str::trim)
+        .collect();
+    let col = |name: &str| header.iter().position(|h| *h == name);
+    let need = |name: &str| {
+        col(name).ok_or_else(|| {
+            err(
+                1,
+                format!(
+                    "no column {name:?} (a points.csv has frame,label,x_m,y_m,z_m,…; got {:?})",
+                    header.join(",")
+                ),
+            )
+        })
+    };
+    let (cf, cl, cx, cy, cz) = (
+        need("frame")?,
+        need("label")?,
+        need("x_m")?,
+        need("y_m")?,
+        need("z_m")?,
+    );
+    let (cr, cc) = (col("residual_3d_mm"), col("cameras"));
+    let cres = col("residuals_px");
+    struct Row {
+        frame: u32,
+        label: Option<String>,
+        p: glam::DVec3,
+        prov: Provenance,
+    }
+    let mut rows = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let n = i + 2;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        let cell = |c: usize, name: &str| {
+            cells
+                .get(c)
+                .copied()
+                .ok_or_else(|| err(n, format!("no {name} cell ({} cells)", cells.len())))
+        };
+        let num = |c: usize, name: &str| -> Result<f64, super::IoError> {
+            let s = cell(c, name)?;
+            s.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| err(n, format!("{name} {s:?} is not a finite number")))
+        };
+        let frame: u32 = cell(cf, "frame")?
+            .parse()
+            .map_err(|_| err(n, format!("frame {:?} is not a frame number", cells[cf])))?;
+        let label = cell(cl, "label")?;
+        let p = glam::DVec3::new(num(cx, "x_m")?, num(cy, "y_m")?, num(cz, "z_m")?);
+        let residual_m = match cr.and_then(|c| cells.get(c)).filter(|s| !s.is_empty()) {
+            Some(_) => Some((num(cr.unwrap_or(0), "residual_3d_mm")? * 1e-3) as f32),
+            None => None,
+        };
+        let cams: Vec<&str> = cc
+            .and_then(|c| cells.get(c))
+            .map(|s| s.split(';').filter(|c| !c.is_empty()).collect())
+            .unwrap_or_default();
+        let mask = cams
+            .iter()
+            .filter_map(|c| c.strip_prefix('#')?.parse::<u32>().ok())
+            .filter(|&c| c < 64)
+            .fold(0u64, |m, c| m | (1 << c));
+        let res: Vec<f64> = cres
+            .and_then(|c| cells.get(c))
+            .map(|s| s.split(';').filter_map(|r| r.parse().ok()).collect())
+            .unwrap_or_default();
+        let residual_px =
+            (!res.is_empty()).then(|| (res.iter().sum::<f64>() / res.len() as f64) as f32);
+        rows.push(Row {
+            frame,
+            label: (!label.is_empty()).then(|| label.to_owned()),
+            p,
+            prov: Provenance::Measured {
+                cameras: cams.len() as u16,
+                camera_mask: mask,
+                residual_px,
+                residual_m,
+            },
+        });
+    }
+    let mut names: Vec<String> = Vec::new();
+    let mut index = std::collections::HashMap::new();
+    for r in &rows {
+        if let Some(l) = &r.label {
+            if !index.contains_key(l) {
+                index.insert(l.clone(), names.len());
+                names.push(l.clone());
+            }
+        }
+    }
+    let first = rows.iter().map(|r| r.frame).min().unwrap_or(0);
+    let frames = rows
+        .iter()
+        .map(|r| (r.frame - first) as usize + 1)
+        .max()
+        .unwrap_or(0);
+    let mut next_star = names
+        .iter()
+        .filter_map(|n| n.strip_prefix('*')?.parse::<usize>().ok())
+        .max()
+        .map_or(0, |n| n + 1);
+    let mut take = MarkerTake::new(names, frames, rate_hz);
+    take.first_frame = first;
+    let mut slots: Vec<usize> = Vec::new();
+    let mut cursor = (u32::MAX, 0usize);
+    for r in rows {
+        let f = (r.frame - first) as usize;
+        let named = r
+            .label
+            .as_ref()
+            .and_then(|l| index.get(l).copied())
+            .filter(|&m| take.position(m, f).is_none());
+        let m = match named {
+            Some(m) => m,
+            None => {
+                if cursor.0 != r.frame {
+                    cursor = (r.frame, 0);
+                }
+                while slots.len() <= cursor.1 {
+                    slots.push(take.push_marker(format!("*{next_star}")));
+                    next_star += 1;
+                }
+                let m = slots[cursor.1];
+                cursor.1 += 1;
+                m
+            }
+        };
+        take.set(m, f, r.p, r.prov);
+    }
+    Ok(take)
+}
+
+/// Writes a take as `points.csv`: one row per present sample, frames numbered as the take
+/// numbers them; cameras as `#i` from the camera mask, `residual_3d_mm` when known. Filled
+/// samples are written too, with empty provenance columns.
+pub fn write_take_csv<W: Write>(
+    mut w: W,
+    take: &crate::track::take::MarkerTake,
+) -> std::io::Result<()> {
+    use crate::track::take::Provenance;
+    writeln!(
+        w,
+        "frame,label,x_m,y_m,z_m,sigma_mm,residual_3d_mm,cameras,residuals_px"
+    )?;
+    for f in 0..take.frames {
+        for m in 0..take.markers() {
+            let Some(p) = take.position(m, f) else {
+                continue;
+            };
+            let (r3, cams) = match take.provenance(m, f) {
+                Provenance::Measured {
+                    camera_mask,
+                    residual_m,
+                    ..
+                } => (
+                    residual_m.map(|r| (f64::from(r) * 1e3).to_string()),
+                    (0..64)
+                        .filter(|c| camera_mask & (1 << c) != 0)
+                        .map(|c| format!("#{c}"))
+                        .collect::<Vec<_>>()
+                        .join(";"),
+                ),
+                _ => (None, String::new()),
+            };
+            writeln!(
+                w,
+                "{},{},{},{},{},,{},{cams},",
+                take.first_frame as usize + f,
+                take.names[m],
+                p.x,
+                p.y,
+                p.z,
+                r3.unwrap_or_default()
+            )?;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::track::take::{MarkerTake, Provenance};
+    use glam::DVec3;
+
+    #[test]
+    fn a_take_round_trips_through_csv_and_unnamed_rows_get_slots() {
+        let mut t = MarkerTake::new(vec!["A".into(), "*0".into()], 3, 100.0);
+        t.first_frame = 5;
+        let prov = Provenance::Measured {
+            cameras: 2,
+            camera_mask: 0b1001,
+            residual_px: None,
+            residual_m: Some(0.000_25),
+        };
+        t.set(0, 0, DVec3::new(0.1, 0.2, 0.3), prov);
+        t.set(1, 2, DVec3::new(1.0, 2.0, 3.0), prov);
+        let mut buf = Vec::new();
+        write_take_csv(&mut buf, &t).expect("writes");
+        let text = String::from_utf8(buf).expect("utf8");
+        let back = read_points_take(&text, "t.csv", 100.0).expect("reads");
+        assert_eq!(back.names, t.names);
+        assert_eq!(back.first_frame, 5);
+        assert_eq!(back.position(1, 2), t.position(1, 2));
+        assert_eq!(back.provenance(0, 0), prov);
+        let anon = "frame,label,x_m,y_m,z_m\n0,,1,0,0\n0,,2,0,0\n1,A,0,0,0\n1,,3,0,0\n";
+        let a = read_points_take(anon, "a.csv", 50.0).expect("reads");
+        assert_eq!(a.names, ["A", "*0", "*1"]);
+        assert_eq!(a.present(), 4);
+        assert_eq!(a.position(1, 1), Some(DVec3::new(3.0, 0.0, 0.0)));
+    }
+
+    #[test]
+    fn a_bad_cell_names_the_line() {
+        let e = read_points_take("frame,label,x_m,y_m,z_m\n0,A,1,nan,0\n", "p.csv", 100.0)
+            .expect_err("NaN");
+        assert!(e.to_string().contains("p.csv: line 2"), "{e}");
+        let e = read_points_take("x,y\n", "p.csv", 100.0).expect_err("header");
+        assert!(e.to_string().contains("no column \"frame\""), "{e}");
+    }
+}

@@ -26,6 +26,9 @@ pub struct Report {
     pub ik: IkSection,
     /// Timing.
     pub timing: TimingSection,
+    /// What a person should look at: implausible results, ignored markers (empty when
+    /// nothing is wrong).
+    pub warnings: Vec<String>,
 }
 
 impl Report {

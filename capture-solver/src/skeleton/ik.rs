@@ -27,6 +27,7 @@ use rayon::prelude::*;
 
 use super::model::{quat_from_rotvec, rotvec_from_quat, Kinematics, Twist};
 use super::{JointKind, JointModel, Skeleton};
+use crate::progress::{NoProgress, Progress};
 
 /// Labelled marker positions over a take, in the skeleton's marker order.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -671,13 +672,27 @@ pub fn kabsch(pairs: &[(DVec3, DVec3, f64)]) -> Option<(DQuat, DVec3)> {
 /// Solves a take frame by frame, chunks of [`IkConfig::chunk_frames`] in parallel; bitwise
 /// the same as [`solve_take_serial`] for any thread count.
 pub fn solve_take(skeleton: &Skeleton, take: &MarkerTake, config: &IkConfig) -> SkeletonTake {
+    solve_take_with_progress(skeleton, take, config, &NoProgress)
+}
+
+/// [`solve_take`], reporting to `progress` as stage `"ik"` in frames: the workers advance
+/// it by one per frame solved, in whatever order they run (the result does not depend on
+/// it).
+pub fn solve_take_with_progress(
+    skeleton: &Skeleton,
+    take: &MarkerTake,
+    config: &IkConfig,
+    progress: &dyn Progress,
+) -> SkeletonTake {
     let chunk = config.chunk_frames.max(1);
     let frames = take.frame_count();
+    progress.start("ik", "frames", frames as u64);
     let starts: Vec<usize> = (0..frames).step_by(chunk).collect();
     let parts: Vec<(Vec<f64>, Vec<FrameReport>)> = starts
         .par_iter()
-        .map(|&s| solve_range(skeleton, take, config, s, (s + chunk).min(frames)))
+        .map(|&s| solve_range(skeleton, take, config, s, (s + chunk).min(frames), progress))
         .collect();
+    progress.finish();
     assemble(skeleton, parts)
 }
 
@@ -691,7 +706,16 @@ pub fn solve_take_serial(
     let frames = take.frame_count();
     let parts = (0..frames)
         .step_by(chunk)
-        .map(|s| solve_range(skeleton, take, config, s, (s + chunk).min(frames)))
+        .map(|s| {
+            solve_range(
+                skeleton,
+                take,
+                config,
+                s,
+                (s + chunk).min(frames),
+                &NoProgress,
+            )
+        })
         .collect();
     assemble(skeleton, parts)
 }
@@ -715,6 +739,7 @@ fn solve_range(
     config: &IkConfig,
     start: usize,
     end: usize,
+    progress: &dyn Progress,
 ) -> (Vec<f64>, Vec<FrameReport>) {
     let mut solver = Solver::new(skeleton, config);
     let mut coords = Vec::with_capacity((end - start) * skeleton.dof_count());
@@ -726,6 +751,7 @@ fn solve_range(
         coords.extend_from_slice(&q);
         reports.push(report);
         previous = Some(q);
+        progress.advance(1);
     }
     (coords, reports)
 }
@@ -909,6 +935,34 @@ mod tests {
             .expect("pool");
         let b = pool.install(|| solve_take_serial(&body.skeleton, &take, &config));
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn progress_counts_every_frame_from_the_workers_and_changes_nothing() {
+        let (_, body, take, _) = walk(1.0);
+        let config = IkConfig {
+            chunk_frames: 9,
+            ..IkConfig::default()
+        };
+        let plain = solve_take_serial(&body.skeleton, &take, &config);
+        for threads in [1, 4] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            let p = crate::progress::CountingProgress::new();
+            let counted =
+                pool.install(|| solve_take_with_progress(&body.skeleton, &take, &config, &p));
+            assert_eq!(counted, plain, "{threads} threads");
+            let s = p.stages();
+            let frames = take.frame_count() as u64;
+            assert_eq!(s.len(), 1);
+            assert_eq!((s[0].stage.as_str(), s[0].unit.as_str()), ("ik", "frames"));
+            assert_eq!(
+                (s[0].done, s[0].total, s[0].finished),
+                (frames, frames, true)
+            );
+        }
     }
 
     #[test]

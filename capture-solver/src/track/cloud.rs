@@ -147,6 +147,52 @@ pub fn labelled_take(frames: &[PointFrame], names: Vec<String>, rate_hz: f64) ->
     take
 }
 
+/// Every point of reconstructed frames as a take, nothing dropped: a labelled point goes to
+/// its marker in `names`; an unlabelled point (and a label's second point in a frame, or a
+/// label beyond `names`) goes to an anonymous slot `*0`, `*1`, … — the k-th such point of a
+/// frame to slot `*k`, so slots are not trajectories (tracking makes those). Frames are
+/// indexed from the first frame's number; a frame number that is missing is an empty frame.
+pub fn take_from_point_frames(
+    frames: &[PointFrame],
+    names: Vec<String>,
+    rate_hz: f64,
+) -> MarkerTake {
+    let first = frames.iter().map(|f| f.frame).min().unwrap_or(0);
+    let count = frames
+        .iter()
+        .map(|f| (f.frame - first) as usize + 1)
+        .max()
+        .unwrap_or(0);
+    let named = names.len();
+    let mut take = MarkerTake::new(names, count, rate_hz);
+    take.first_frame = first;
+    let mut slots = 0usize;
+    for frame in frames {
+        let f = (frame.frame - first) as usize;
+        let mut cloud = PointCloudTake::new(rate_hz);
+        cloud.push_point_frame(frame);
+        let mut k = 0usize;
+        for i in cloud.frame(0) {
+            let (p, prov) = (cloud.positions_m[i], cloud.provenance[i]);
+            let slot = match cloud.labels[i] {
+                Some(l) if (l as usize) < named && take.position(l as usize, f).is_none() => {
+                    l as usize
+                }
+                _ => {
+                    while slots <= k {
+                        take.push_marker(format!("*{slots}"));
+                        slots += 1;
+                    }
+                    k += 1;
+                    named + k - 1
+                }
+            };
+            take.set(slot, f, p, prov);
+        }
+    }
+    take
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

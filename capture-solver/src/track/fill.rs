@@ -48,6 +48,7 @@ use serde::{Deserialize, Serialize};
 use super::label::LabelModel;
 use super::take::{FillMethod, Gap, MarkerTake, Provenance};
 use super::{positive, TrackError};
+use crate::progress::{NoProgress, Progress};
 use crate::skeleton::ik::{self, IkConfig, SkeletonTake, Termination};
 use crate::skeleton::Skeleton;
 
@@ -197,6 +198,17 @@ pub fn fill_gaps_with(
     config: &FillConfig,
     skeleton: Option<&SkeletonSolution>,
 ) -> Result<FillReport, TrackError> {
+    fill_gaps_with_progress(take, config, skeleton, &NoProgress)
+}
+
+/// [`fill_gaps_with`], reporting to `progress` as stage `"fill"` in gaps (one advance per
+/// gap, filled or not).
+pub fn fill_gaps_with_progress(
+    take: &mut MarkerTake,
+    config: &FillConfig,
+    skeleton: Option<&SkeletonSolution>,
+    progress: &dyn Progress,
+) -> Result<FillReport, TrackError> {
     config.validate()?;
     positive("rate_hz", take.rate_hz)?;
     let stats = LabelModel::train(&[take])?;
@@ -204,7 +216,10 @@ pub fn fill_gaps_with(
     // Gaps are found before any fill, so a fill never changes which gaps exist.
     let gaps: Vec<Gap> = (0..take.markers()).flat_map(|m| take.gaps(m)).collect();
     report.gaps = gaps.len();
+    progress.start("fill", "gaps", gaps.len() as u64);
     for gap in gaps {
+        // Counted as it begins: the loop body may `continue`/`break` out of the methods.
+        progress.advance(1);
         let mut done = None;
         for &method in &config.methods {
             if gap.len > config.max_frames(method, take.rate_hz) {
@@ -226,6 +241,7 @@ pub fn fill_gaps_with(
             None => report.gaps_unfilled += 1,
         }
     }
+    progress.finish();
     Ok(report)
 }
 
@@ -283,8 +299,25 @@ impl SkeletonSolution {
         frames: Range<usize>,
         ik: &IkConfig,
     ) -> Self {
+        Self::solve_with_progress(skeleton, take, frames, ik, &NoProgress)
+    }
+
+    /// [`Self::solve`], reporting to `progress` as stage `"ik"` in frames (the frames of
+    /// the range within the take; see [`ik::solve_take_with_progress`]).
+    pub fn solve_with_progress(
+        skeleton: &Skeleton,
+        take: &MarkerTake,
+        frames: Range<usize>,
+        ik: &IkConfig,
+        progress: &dyn Progress,
+    ) -> Self {
         let frames = frames.start.min(take.frames)..frames.end.min(take.frames);
-        let solution = ik::solve_take(skeleton, &ik_take(skeleton, take, frames.clone()), ik);
+        let solution = ik::solve_take_with_progress(
+            skeleton,
+            &ik_take(skeleton, take, frames.clone()),
+            ik,
+            progress,
+        );
         Self {
             skeleton: skeleton.clone(),
             solution,
@@ -860,6 +893,50 @@ mod tests {
             let want = truth.position(a, f).expect("present") + offset(f);
             let e = t.position(a, f).expect("filled").distance(want);
             assert!(e < 1e-6, "frame {f}: {e}");
+        }
+    }
+
+    #[test]
+    fn progress_counts_frames_and_gaps_and_changes_nothing() {
+        let (mut t, skeleton) = walk(1.0);
+        for (name, range) in [("LTIB", 10..25), ("RFIN", 30..34), ("LKNE", 0..6)] {
+            let a = t.marker(name).expect("marker");
+            for f in range {
+                t.clear(a, f);
+            }
+        }
+        let ik = IkConfig {
+            chunk_frames: 7,
+            ..IkConfig::default()
+        };
+        let plain_sk = SkeletonSolution::solve(&skeleton, &t, 0..t.frames, &ik);
+        let mut plain = t.clone();
+        let plain_r =
+            fill_gaps_with(&mut plain, &FillConfig::default(), Some(&plain_sk)).expect("fills");
+        for threads in [1, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            let p = crate::progress::CountingProgress::new();
+            let sk = pool.install(|| {
+                SkeletonSolution::solve_with_progress(&skeleton, &t, 0..t.frames, &ik, &p)
+            });
+            assert_eq!(sk, plain_sk);
+            let mut counted = t.clone();
+            let r = fill_gaps_with_progress(&mut counted, &FillConfig::default(), Some(&sk), &p)
+                .expect("fills");
+            assert_eq!((&r, &counted), (&plain_r, &plain));
+            let s = p.stages();
+            let frames = t.frames as u64;
+            assert_eq!(s.len(), 2);
+            assert_eq!((s[0].stage.as_str(), s[0].unit.as_str()), ("ik", "frames"));
+            assert_eq!(
+                (s[0].done, s[0].total, s[0].finished),
+                (frames, frames, true)
+            );
+            assert_eq!((s[1].stage.as_str(), s[1].unit.as_str()), ("fill", "gaps"));
+            assert_eq!((s[1].done, s[1].total, s[1].finished), (3, 3, true));
         }
     }
 

@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use super::take::{MarkerTake, Provenance};
 use super::{positive, TrackError};
+use crate::progress::{NoProgress, Progress};
 
 /// Options of the low-pass filter.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -164,11 +165,34 @@ pub fn butterworth(
     take: &mut MarkerTake,
     config: &FilterConfig,
 ) -> Result<FilterReport, TrackError> {
+    butterworth_with_progress(take, config, &NoProgress)
+}
+
+/// [`butterworth`], reporting to `progress` as stage `"filter"` in markers (one advance
+/// per marker).
+pub fn butterworth_with_progress(
+    take: &mut MarkerTake,
+    config: &FilterConfig,
+    progress: &dyn Progress,
+) -> Result<FilterReport, TrackError> {
     positive("cutoff_hz", config.cutoff_hz)?;
     // Fails early, naming the field, when the cut-off is beyond Nyquist.
     Biquad::zero_lag_lowpass(config.cutoff_hz, take.rate_hz)?;
+    progress.start("filter", "markers", take.markers() as u64);
+    let report = filter_markers(take, config, progress);
+    progress.finish();
+    report
+}
+
+/// The loop of [`butterworth`], after its checks.
+fn filter_markers(
+    take: &mut MarkerTake,
+    config: &FilterConfig,
+    progress: &dyn Progress,
+) -> Result<FilterReport, TrackError> {
     let mut report = FilterReport::default();
     for m in 0..take.markers() {
+        progress.advance(1);
         let t: Vec<Option<DVec3>> = take.trajectory(m).to_vec();
         let prov: Vec<Provenance> = take.trajectory_provenance(m).to_vec();
         for (s, e) in runs(&t) {
@@ -285,6 +309,31 @@ mod tests {
                 None => assert!((18..22).contains(&f)),
             }
         }
+    }
+
+    #[test]
+    fn progress_counts_every_marker_and_changes_nothing() {
+        let mut t = MarkerTake::new(vec!["A".into(), "B".into(), "C".into()], 60, 100.0);
+        for m in 0..3 {
+            for f in 0..60 {
+                if !(20 + m..25 + 2 * m).contains(&f) {
+                    let x = DVec3::new((f as f64 * 0.3).sin(), m as f64, (f * f) as f64 * 1e-3);
+                    t.set(m, f, x, Provenance::MEASURED_UNKNOWN);
+                }
+            }
+        }
+        let mut plain = t.clone();
+        let plain_r = butterworth(&mut plain, &FilterConfig::default()).expect("filters");
+        let p = crate::progress::CountingProgress::new();
+        let r = butterworth_with_progress(&mut t, &FilterConfig::default(), &p).expect("filters");
+        assert_eq!((r, &t), (plain_r, &plain));
+        let s = p.stages();
+        assert_eq!(s.len(), 1);
+        assert_eq!(
+            (s[0].stage.as_str(), s[0].unit.as_str()),
+            ("filter", "markers")
+        );
+        assert_eq!((s[0].done, s[0].total, s[0].finished), (3, 3, true));
     }
 
     #[test]

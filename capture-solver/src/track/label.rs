@@ -44,6 +44,7 @@ use super::cloud::PointCloudTake;
 use super::link::{Trajectories, Trajectory};
 use super::take::MarkerTake;
 use super::{positive, TrackError};
+use crate::progress::{NoProgress, Progress};
 
 /// The schema tag of a saved model.
 pub const MODEL_SCHEMA: &str = "capture-solver/label-model/v1";
@@ -567,6 +568,20 @@ pub fn label(
     model: &LabelModel,
     config: &LabelConfig,
 ) -> Result<Labelling, TrackError> {
+    label_with_progress(cloud, tracks, model, config, &NoProgress)
+}
+
+/// [`label`], reporting to `progress` one stage per pass, `"label pass {p}/{max_passes}"`,
+/// in trajectories (those at the start of the pass: one advance per trajectory scored,
+/// after the pass's swap check and adaptation). A take that converges early starts fewer
+/// stages than `max_passes`.
+pub fn label_with_progress(
+    cloud: &PointCloudTake,
+    tracks: &Trajectories,
+    model: &LabelModel,
+    config: &LabelConfig,
+    progress: &dyn Progress,
+) -> Result<Labelling, TrackError> {
     config.validate()?;
     let frames = cloud.frames();
     let n = model.names.len();
@@ -616,6 +631,10 @@ pub fn label(
     for _ in 0..config.max_passes {
         report.passes += 1;
         let mut changed = false;
+        let stage = format!("label pass {}/{}", report.passes, config.max_passes);
+        progress.start(&stage, "trajectories", trajs.len() as u64);
+        let at_start = trajs.len();
+        let t0 = std::time::Instant::now();
         if config.fix_swaps {
             let mut k = 0;
             while k < trajs.len() {
@@ -647,10 +666,16 @@ pub fn label(
                 k += 1;
             }
         }
+        let t1 = t0.elapsed();
         if config.adapt {
             st.adapt(model);
         }
+        let t2 = t0.elapsed();
         for k in 0..trajs.len() {
+            // Pieces the swap check cut off (at the end) are not in the stage's total.
+            if k < at_start {
+                progress.advance(1);
+            }
             if labels[k].is_some() {
                 continue;
             }
@@ -677,6 +702,13 @@ pub fn label(
                 changed = true;
             }
         }
+        progress.finish();
+        eprintln!(
+            "PROBE pass {} trajs {at_start} swap {t1:?} adapt {:?} score {:?}",
+            report.passes,
+            t2 - t1,
+            t0.elapsed() - t2
+        );
         if !changed {
             break;
         }
@@ -738,6 +770,13 @@ mod tests {
     }
 
     #[test]
+    fn probe_timing() {
+        let t = std::time::Instant::now();
+        let r = crate::cli::track::bench_track_label(2400, 1, 1, false).expect("bench");
+        eprintln!("PROBE total {:?} {r:?}", t.elapsed());
+    }
+
+    #[test]
     fn model_learns_rigid_distances() {
         let t = take(50);
         let m = LabelModel::train(&[&t]).expect("trains");
@@ -789,6 +828,36 @@ mod tests {
             .filter(|(p, l)| **p == ghost && l.is_none())
             .count();
         assert_eq!(ghosts, 15);
+    }
+
+    #[test]
+    fn progress_reports_each_pass_in_trajectories_and_changes_nothing() {
+        let t = take(60);
+        let model = LabelModel::train(&[&t]).expect("trains");
+        let cloud = PointCloudTake::from_marker_take(&t, 1);
+        let (mut tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+        // A swap, so that a pass cuts a trajectory (pieces beyond the pass's total).
+        for f in 30..60 {
+            let a = tracks.trajectories[0].points[f];
+            tracks.trajectories[0].points[f] = tracks.trajectories[1].points[f];
+            tracks.trajectories[1].points[f] = a;
+        }
+        let plain = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+        let p = crate::progress::CountingProgress::new();
+        let counted = label_with_progress(&cloud, &tracks, &model, &LabelConfig::default(), &p)
+            .expect("labels");
+        assert_eq!(plain.point_labels, counted.point_labels);
+        assert_eq!(plain.take, counted.take);
+        assert_eq!(plain.report, counted.report);
+        assert!(plain.report.swaps_fixed >= 1 && plain.report.passes >= 2);
+        let s = p.stages();
+        assert_eq!(s.len(), plain.report.passes);
+        for (i, st) in s.iter().enumerate() {
+            assert_eq!(st.stage, format!("label pass {}/4", i + 1));
+            assert_eq!(st.unit, "trajectories");
+            assert_eq!((st.done, st.finished), (st.total, true), "{st:?}");
+        }
+        assert_eq!(s[0].total, tracks.trajectories.len() as u64);
     }
 
     #[test]

@@ -28,6 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use super::cloud::PointCloudTake;
 use super::{positive, TrackError};
+use crate::progress::{NoProgress, Progress};
 
 /// Options of linking.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -132,8 +133,18 @@ pub fn link(
     cloud: &PointCloudTake,
     config: &LinkConfig,
 ) -> Result<(Trajectories, LinkReport), TrackError> {
+    link_with_progress(cloud, config, &NoProgress)
+}
+
+/// [`link`], reporting to `progress` as stage `"link"` in frames (one advance per frame).
+pub fn link_with_progress(
+    cloud: &PointCloudTake,
+    config: &LinkConfig,
+    progress: &dyn Progress,
+) -> Result<(Trajectories, LinkReport), TrackError> {
     config.validate()?;
     positive("rate_hz", cloud.rate_hz)?;
+    progress.start("link", "frames", cloud.frames() as u64);
     let dt = 1.0 / cloud.rate_hz;
     let accel_gate = config.min_gate_m.max(config.max_accel_m_s2 * dt * dt);
     let speed_gate = config.min_gate_m.max(config.max_speed_m_s * dt);
@@ -211,7 +222,9 @@ pub fn link(
             });
         }
         std::mem::swap(&mut live, &mut next_live);
+        progress.advance(1);
     }
+    progress.finish();
     report.trajectories = out.trajectories.len();
     Ok((out, report))
 }
@@ -363,6 +376,28 @@ mod tests {
         let (t, _) = link(&cloud(&frames, 100.0), &LinkConfig::default()).expect("links");
         assert_eq!(t.trajectories.len(), 2);
         assert_eq!(t.trajectories[1].first_frame, 5);
+    }
+
+    #[test]
+    fn progress_counts_every_frame_and_changes_nothing() {
+        let frames: Vec<Vec<DVec3>> = (0..40)
+            .map(|f| {
+                let x = -0.2 + 0.01 * f as f64;
+                vec![DVec3::new(x, 0.0, 1.0), DVec3::new(-x, 0.01, 1.0)]
+            })
+            .collect();
+        let c = cloud(&frames, 100.0);
+        let plain = link(&c, &LinkConfig::default()).expect("links");
+        let p = crate::progress::CountingProgress::new();
+        let counted = link_with_progress(&c, &LinkConfig::default(), &p).expect("links");
+        assert_eq!(plain, counted);
+        let s = p.stages();
+        assert_eq!(s.len(), 1);
+        assert_eq!(
+            (s[0].stage.as_str(), s[0].unit.as_str()),
+            ("link", "frames")
+        );
+        assert_eq!((s[0].done, s[0].total, s[0].finished), (40, 40, true));
     }
 
     #[test]

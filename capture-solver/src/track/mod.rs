@@ -41,6 +41,7 @@ pub mod metrics;
 pub mod perturb;
 pub mod skeleton_label;
 pub mod take;
+pub mod unnamed;
 
 /// Errors of the track module family (per-frame outcomes are data, not errors).
 #[derive(Debug, thiserror::Error)]

@@ -53,6 +53,7 @@ use super::label::{LabelReport, Labelling};
 use super::link::{assign, LinkReport, Trajectories};
 use super::take::MarkerTake;
 use super::{positive, TrackError};
+use crate::progress::{NoProgress, Progress};
 use crate::skeleton::ik::{IkConfig, Solver, Termination};
 use crate::skeleton::Skeleton;
 
@@ -130,7 +131,35 @@ pub fn frame_labels(
     config: &SkeletonLabelConfig,
     ik: &IkConfig,
 ) -> Result<(Vec<Option<u32>>, usize), TrackError> {
+    frame_labels_with_progress(cloud, tracks, skeleton, config, ik, &NoProgress)
+}
+
+/// [`frame_labels`], reporting to `progress` as stage `"skeleton label"` in frames (one
+/// advance per frame).
+pub fn frame_labels_with_progress(
+    cloud: &PointCloudTake,
+    tracks: Option<&Trajectories>,
+    skeleton: &Skeleton,
+    config: &SkeletonLabelConfig,
+    ik: &IkConfig,
+    progress: &dyn Progress,
+) -> Result<(Vec<Option<u32>>, usize), TrackError> {
     config.validate()?;
+    progress.start("skeleton label", "frames", cloud.frames() as u64);
+    let out = frames_labelled(cloud, tracks, skeleton, config, ik, progress);
+    progress.finish();
+    Ok(out)
+}
+
+/// The loop of [`frame_labels`] (config validated).
+fn frames_labelled(
+    cloud: &PointCloudTake,
+    tracks: Option<&Trajectories>,
+    skeleton: &Skeleton,
+    config: &SkeletonLabelConfig,
+    ik: &IkConfig,
+    progress: &dyn Progress,
+) -> (Vec<Option<u32>>, usize) {
     let n = skeleton.markers.len();
     // Point (cloud index) of each marker in the frame before.
     let mut previous: Vec<Option<usize>> = vec![None; n];
@@ -157,6 +186,8 @@ pub fn frame_labels(
     let mut solved = 0usize;
     let mut scratch = LinkReport::default();
     for f in 0..cloud.frames() {
+        // Counted as it begins: the frame may end early (`continue`).
+        progress.advance(1);
         let range = cloud.frame(f);
         let pts: &[DVec3] = cloud.positions_m.get(range.clone()).unwrap_or(&[]);
         // Seeds, first point of a label kept.
@@ -279,7 +310,7 @@ pub fn frame_labels(
             pose = Some(q);
         }
     }
-    Ok((out, solved))
+    (out, solved)
 }
 
 /// Constant-velocity prediction of the model markers at frame `f` from the last two
@@ -333,7 +364,22 @@ pub fn label_with_skeleton(
     config: &SkeletonLabelConfig,
     ik: &IkConfig,
 ) -> Result<Labelling, TrackError> {
-    let (per_frame, _) = frame_labels(cloud, Some(tracks), skeleton, config, ik)?;
+    label_with_skeleton_with_progress(cloud, tracks, skeleton, config, ik, &NoProgress)
+}
+
+/// [`label_with_skeleton`], reporting the per-frame fit to `progress` as stage
+/// `"skeleton label"` in frames (see [`frame_labels_with_progress`]; cutting trajectories
+/// into pieces afterwards is not counted: it is quick).
+pub fn label_with_skeleton_with_progress(
+    cloud: &PointCloudTake,
+    tracks: &Trajectories,
+    skeleton: &Skeleton,
+    config: &SkeletonLabelConfig,
+    ik: &IkConfig,
+    progress: &dyn Progress,
+) -> Result<Labelling, TrackError> {
+    let (per_frame, _) =
+        frame_labels_with_progress(cloud, Some(tracks), skeleton, config, ik, progress)?;
     let n = skeleton.markers.len();
     let frames = cloud.frames();
     let mut report = LabelReport {
@@ -484,6 +530,45 @@ mod tests {
             &IkConfig::default(),
         )
         .expect("labels")
+    }
+
+    #[test]
+    fn progress_counts_every_frame_and_changes_nothing() {
+        let motion = crate::synthetic::body::procedural_walk(0.5, 120.0);
+        let markers = crate::synthetic::markers::plug_in_gait(&motion).expect("places");
+        let body = crate::skeleton::default::from_motion(&motion, &markers).expect("builds");
+        let mut cloud = PointCloudTake::new(120.0);
+        for f in 0..motion.frame_count() {
+            let w = motion.world_from_joints(f);
+            cloud.push_frame(markers.iter().enumerate().map(|(m, mk)| {
+                let label = (f == 0).then_some(m as u32);
+                let x = w[mk.joint].transform_point3(mk.joint_from_marker_m);
+                (x, Provenance::MEASURED_UNKNOWN, label)
+            }));
+        }
+        let plain = link_and_label(&cloud, &body.skeleton);
+        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+        let p = crate::progress::CountingProgress::new();
+        let counted = label_with_skeleton_with_progress(
+            &cloud,
+            &tracks,
+            &body.skeleton,
+            &SkeletonLabelConfig::default(),
+            &IkConfig::default(),
+            &p,
+        )
+        .expect("labels");
+        assert_eq!(plain.point_labels, counted.point_labels);
+        assert_eq!(plain.take, counted.take);
+        assert_eq!(plain.report, counted.report);
+        let s = p.stages();
+        let frames = cloud.frames() as u64;
+        assert_eq!(s.len(), 1);
+        assert_eq!(s[0].stage, "skeleton label");
+        assert_eq!(
+            (s[0].done, s[0].total, s[0].finished),
+            (frames, frames, true)
+        );
     }
 
     #[test]

@@ -156,6 +156,21 @@ impl MarkerTake {
         out
     }
 
+    /// Appends a marker with every sample missing; returns its index.
+    pub fn push_marker(&mut self, name: String) -> usize {
+        self.names.push(name);
+        self.positions_m
+            .resize(self.names.len() * self.frames, None);
+        self.provenance
+            .resize(self.names.len() * self.frames, Provenance::Missing);
+        self.names.len() - 1
+    }
+
+    /// Number of present (measured or filled) samples.
+    pub fn present(&self) -> usize {
+        self.positions_m.iter().filter(|p| p.is_some()).count()
+    }
+
     /// Number of markers.
     pub fn markers(&self) -> usize {
         self.names.len()

@@ -1,0 +1,318 @@
+//! `capture-solver process`: the pipeline a studio runs on a session, in one command.
+//!
+//! centroids + rig (+ labelling model, skeleton) → reconstruct → track → label → fill →
+//! filter → `cleaned.c3d` → (with a skeleton) IK: `solved.bvh`, `solved.glb`, `solved.mot`,
+//! `joint_angles.csv`, `ik_frames.csv` → `report.json`. Every stage's settings come from one
+//! TOML file whose sections are the flags of the stage's own command
+//! (`capture-solver process --print-config` prints the defaults, field by field).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use super::stages::{FillArgs, FilterArgs, LabelArgs, ReconstructArgs, TrackArgs};
+use super::track::{self, CleanStages};
+use crate::io::report::Report;
+use crate::io::{self, write_text_atomic};
+use crate::skeleton::Skeleton;
+use crate::track::label::LabelModel;
+
+/// `process` arguments.
+#[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example:\n  capture-solver process --centroids demo-out/centroids.cst --rig demo-out/rig_calibrated.json \\\n    --model demo-out/model.json --skeleton demo-out/skeleton.json --out session\n  capture-solver process --print-config > process.toml"
+)]
+pub struct ProcessArgs {
+    /// Print the default config (TOML, every field documented) and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Centroid take (.cst).
+    #[arg(long, required_unless_present = "print_config")]
+    pub centroids: Option<PathBuf>,
+    /// Camera rig (rig.json).
+    #[arg(long, required_unless_present = "print_config")]
+    pub rig: Option<PathBuf>,
+    /// Labelling model (`label-train`'s model.json).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// The subject's skeleton (skeleton.json): labels when there is no model, fills gaps,
+    /// and is solved (IK) on the cleaned take.
+    #[arg(long)]
+    pub skeleton: Option<PathBuf>,
+    /// Settings of every stage (TOML; see `--print-config`); defaults when absent.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output folder (created with its parents).
+    #[arg(long, required_unless_present = "print_config")]
+    pub out: Option<PathBuf>,
+}
+
+/// Settings of every stage, as `process`'s TOML config holds them.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProcessConfig {
+    /// `reconstruct`'s settings.
+    pub reconstruct: ReconstructArgs,
+    /// Trajectory linking (`track`).
+    pub track: TrackArgs,
+    /// Labelling (`label`).
+    pub label: LabelArgs,
+    /// Gap filling (`fill`).
+    pub fill: FillArgs,
+    /// Filtering (`filter`).
+    pub filter: FilterArgs,
+    /// Skeleton solving (`solve`).
+    pub solve: SolveSection,
+}
+
+/// `[solve]`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolveSection {
+    /// Calibrate the skeleton to the subject on the first this many frames first.
+    pub calibrate_frames: Option<usize>,
+    /// IK settings.
+    pub ik: super::solve::IkArgs,
+}
+
+/// The default config with every field documented; [`ProcessConfig::default`] parses from
+/// it (tested), so the two cannot drift apart.
+pub const DEFAULT_CONFIG_TOML: &str = r#"# capture-solver process config. Every section holds the flags of the stage's own command
+# (same names, underscores for dashes); a field left out takes the default shown here.
+
+[reconstruct]
+# labelled: triangulate by the centroids' labels; unlabelled: find correspondences among
+# anonymous centroids; auto: labelled when most centroids carry a label.
+mode = "auto"
+# Fewest cameras per point.
+min_cameras = 2
+# Expected centroid noise, pixels.
+sigma_px = 0.2
+# Residual gate: a view whose reprojection residual exceeds this is an outlier, pixels.
+gate_px = 1.0
+
+[track]
+# Smallest gate around a trajectory's prediction (noise floor), metres.
+min_gate_m = 0.008
+# Largest acceleration a constant-velocity prediction may miss, m/s².
+max_accel_m_s2 = 500.0
+# Largest marker speed (gate of a trajectory's second point), m/s.
+max_speed_m_s = 10.0
+# A second candidate this close to the best ends the trajectory, metres.
+ambiguity_m = 0.002
+
+[label]
+# Labels found in this leading span of the take are kept as seeds (at least one frame), s.
+seed_secs = 0.0
+# With a model: ignore the take's labels and find seeds from the model alone.
+from_scratch = false
+# Remove the trajectories no label fits instead of keeping them as *N.
+drop_unlabelled = false
+
+[fill]
+# Methods tried for each gap, in order: rigid_body, skeleton (needs --skeleton), pattern, spline.
+fill_methods = ["rigid_body", "skeleton", "pattern", "spline"]
+# Longest gap filled by each method, seconds.
+rigid_max_gap_secs = 1.0
+pattern_max_gap_secs = 0.5
+spline_max_gap_secs = 0.2
+skeleton_max_gap_secs = 1.0
+
+[filter]
+# -3 dB cut-off of the zero-lag Butterworth low-pass, Hz; 0 skips filtering.
+cutoff_hz = 6.0
+# Remove samples whose acceleration exceeds this before filling, m/s² (off when absent).
+# spike_accel_m_s2 = 2000.0
+
+[solve]
+# Calibrate the skeleton to the subject (bone lengths, marker offsets) on the first N
+# frames before solving (off when absent).
+# calibrate_frames = 60
+
+[solve.ik]
+# Most Levenberg-Marquardt iterations per frame.
+max_iterations = 50
+# A warm-started frame whose marker RMS exceeds this is solved again from a cold start
+# (the better fit is kept), millimetres.
+cold_restart_mm = 15.0
+# Weight of the smoothness term towards the previous frame's solution (per rad² or m² of
+# coordinate change, against m² of marker residual); 0 disables it.
+smoothness_weight = 0.0
+# Weight factor of gap-filled marker samples in IK (measured ones weigh 1).
+filled_weight = 0.2
+"#;
+
+impl ProcessConfig {
+    /// Reads a config file, naming it (and TOML's line and column) on error.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = io::read_text(path)?;
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    }
+}
+
+/// The default config text, [`DEFAULT_CONFIG_TOML`].
+pub fn default_config_text() -> String {
+    DEFAULT_CONFIG_TOML.to_owned()
+}
+
+/// Runs `process`.
+pub fn run(args: &ProcessArgs) -> Result<()> {
+    if args.print_config {
+        print!("{}", default_config_text());
+        return Ok(());
+    }
+    let (Some(centroids), Some(rig_path), Some(out)) = (&args.centroids, &args.rig, &args.out)
+    else {
+        bail!("process needs --centroids, --rig and --out (or --print-config)");
+    };
+    let start = Instant::now();
+    let config = match &args.config {
+        Some(p) => ProcessConfig::load(p)?,
+        None => ProcessConfig::default(),
+    };
+    let mut inputs: Vec<&Path> = vec![centroids, rig_path];
+    inputs.extend(args.model.as_deref());
+    inputs.extend(args.skeleton.as_deref());
+    inputs.extend(args.config.as_deref());
+    let cleaned_path = super::out_file(out, "cleaned.c3d", &inputs)?;
+    let report_path = super::out_file(out, "report.json", &inputs)?;
+    let model = args
+        .model
+        .as_deref()
+        .map(|p| -> Result<LabelModel> {
+            LabelModel::from_json(&io::read_text(p)?).with_context(|| format!("{}", p.display()))
+        })
+        .transpose()?;
+    let skeleton = args
+        .skeleton
+        .as_deref()
+        .map(|p| -> Result<Skeleton> {
+            Skeleton::from_json(&io::read_text(p)?).with_context(|| format!("{}", p.display()))
+        })
+        .transpose()?;
+    // Settings are checked before any work starts.
+    config.track.config()?;
+    config.fill.config()?;
+    config.filter.config()?;
+    let ik = config.solve.ik.config();
+
+    let rig = super::load_rig(rig_path)?;
+    let t = Instant::now();
+    let (info, points, rec, mode) =
+        super::reconstruct_points(&rig, rig_path, centroids, &config.reconstruct)?;
+    let rec_secs = t.elapsed().as_secs_f64();
+    let take =
+        crate::track::cloud::take_from_point_frames(&points, info.labels.clone(), info.rate_hz);
+    let samples_in = take.present();
+    println!(
+        "reconstructed {} frames ({mode:?}): {} points, mean residual {} px",
+        rec.frames,
+        rec.points(),
+        rec.mean_residual_px()
+            .map_or("-".into(), |r| format!("{r:.3}"))
+    );
+    drop(points);
+    let t = Instant::now();
+    let stages = CleanStages {
+        model: model.as_ref(),
+        skeleton: skeleton.as_ref(),
+        label: config.label.clone(),
+        track: config.track.clone(),
+        fill: config.fill.clone(),
+        filter: config.filter.clone(),
+    };
+    let cleaned = track::clean_take(take, &stages)?;
+    let clean_secs = t.elapsed().as_secs_f64();
+    track::save_take(&cleaned_path, &cleaned, None)?;
+    let counts = cleaned.counts();
+    let mut written = vec![cleaned_path.display().to_string()];
+
+    let mut report = Report::new();
+    report.input.frames = Some(rec.frames);
+    report.input.cameras = Some(rig.cameras.len());
+    report.input.markers = Some(
+        cleaned
+            .names
+            .iter()
+            .filter(|n| !crate::track::unnamed::is_unnamed(n))
+            .count(),
+    );
+    report.input.rate_hz = Some(info.rate_hz);
+    report.reconstruction.mean_residual_px = rec.mean_residual_px();
+    report.reconstruction.frames_per_second = Some(rec.frames as f64 / rec_secs.max(1e-9));
+    if model.is_some() || skeleton.is_some() {
+        report.labelling.frames_per_second = Some(rec.frames as f64 / clean_secs.max(1e-9));
+    }
+    report.gap_fill.filled_samples = Some(counts.filled() - counts.imported);
+    println!(
+        "cleaned: {} markers, {} samples in, {} measured + {} filled out",
+        report.input.markers.unwrap_or(0),
+        samples_in,
+        counts.measured,
+        counts.filled()
+    );
+    if let Some(sk) = skeleton {
+        let options = super::solve::SolveOptions {
+            marker_map: None,
+            keep_prefixes: false,
+            calibrate_frames: config.solve.calibrate_frames,
+            ik,
+            threads: None,
+        };
+        let s = super::solve::solve_take(
+            &cleaned,
+            sk,
+            &options,
+            out,
+            &cleaned_path.display().to_string(),
+        )?;
+        report.ik.marker_rms_mm = s.marker_rms_mm;
+        report.ik.marker_max_mm = s.marker_max_mm;
+        report.ik.frames_per_second = Some(s.frames as f64 / s.secs.max(1e-9));
+        report.warnings.extend(s.warnings.iter().cloned());
+        written.extend(s.written.iter().map(|p| p.display().to_string()));
+    }
+    report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
+    write_text_atomic(&report_path, &report.to_json())?;
+    written.push(report_path.display().to_string());
+    println!("wrote {}", written.join(", "));
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_printed_config_is_the_default_and_names_every_field() {
+        let text = default_config_text();
+        let parsed: ProcessConfig = toml::from_str(&text).expect("parses");
+        assert_eq!(parsed, ProcessConfig::default());
+        let full = toml::to_string(&ProcessConfig::default()).expect("serialises");
+        for line in full.lines() {
+            if let Some((key, _)) = line.split_once(" = ") {
+                assert!(
+                    text.contains(&format!("{key} = ")) || text.contains(&format!("# {key} = ")),
+                    "{key} is not documented in the printed config"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn an_unknown_field_is_an_error_naming_the_file() {
+        let dir = std::env::temp_dir().join(format!("process-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let p = dir.join("bad.toml");
+        std::fs::write(&p, "[track]\nmin_gate = 0.01\n").expect("writes");
+        let e = ProcessConfig::load(&p).expect_err("unknown field");
+        let msg = format!("{e:#}");
+        assert!(
+            msg.contains("bad.toml") && msg.contains("min_gate"),
+            "{msg}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

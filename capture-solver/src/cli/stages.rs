@@ -1,0 +1,241 @@
+//! The settings of each stage, once: as command-line flags of the stage's own command and as
+//! a section of `process`'s TOML config (same names, SI units in the names). Defaults come
+//! from the library's configs, so flags, config file and library never disagree.
+
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::reconstruct::pipeline::{Mode, ReconstructConfig};
+use crate::track::fill::FillConfig;
+use crate::track::filter::FilterConfig;
+use crate::track::link::LinkConfig;
+use crate::track::take::FillMethod;
+
+/// Reconstruction settings (`reconstruct`, `[reconstruct]`).
+#[derive(Debug, Clone, PartialEq, clap::Args, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReconstructArgs {
+    /// `labelled` uses the centroids' labels; `unlabelled` finds correspondences among
+    /// anonymous centroids; `auto` picks labelled when most centroids carry a label.
+    #[arg(long, default_value = "auto")]
+    pub mode: String,
+    /// Fewest cameras per point.
+    #[arg(long, default_value_t = 2)]
+    pub min_cameras: usize,
+    /// Expected centroid noise, pixels.
+    #[arg(long, default_value_t = 0.2)]
+    pub sigma_px: f64,
+    /// Residual gate: a view whose reprojection residual exceeds this is an outlier, pixels.
+    #[arg(long, default_value_t = crate::reconstruct::triangulate::TriangulationConfig::default().gate_px)]
+    pub gate_px: f64,
+}
+
+impl Default for ReconstructArgs {
+    fn default() -> Self {
+        Self {
+            mode: "auto".into(),
+            min_cameras: 2,
+            sigma_px: 0.2,
+            gate_px: crate::reconstruct::triangulate::TriangulationConfig::default().gate_px,
+        }
+    }
+}
+
+impl ReconstructArgs {
+    /// The library config for `mode` (already decided from `self.mode`).
+    pub fn config(&self, mode: Mode) -> ReconstructConfig {
+        let mut config = ReconstructConfig {
+            mode,
+            ..ReconstructConfig::default()
+        }
+        .with_sigma(self.sigma_px);
+        config.triangulation.min_cameras = self.min_cameras;
+        config.unlabelled.triangulation.min_cameras = self.min_cameras;
+        config.triangulation.gate_px = self.gate_px;
+        config.unlabelled.triangulation.gate_px = self.gate_px;
+        config
+    }
+
+    /// `self.mode` as a mode; `auto` is decided by `labelled_fraction()` (the share of
+    /// centroids that carry a label), asked only then.
+    pub fn mode(&self, labelled_fraction: impl FnOnce() -> Result<f64>) -> Result<Mode> {
+        Ok(match self.mode.as_str() {
+            "labelled" => Mode::Labelled,
+            "unlabelled" => Mode::Unlabelled,
+            "auto" => {
+                if labelled_fraction()? > 0.5 {
+                    Mode::Labelled
+                } else {
+                    Mode::Unlabelled
+                }
+            }
+            other => bail!("mode must be labelled, unlabelled or auto, got {other:?}"),
+        })
+    }
+}
+
+/// Trajectory linking settings (`track`, `label`, `clean`, `[track]`).
+#[derive(Debug, Clone, PartialEq, clap::Args, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackArgs {
+    /// Smallest gate around a trajectory's prediction (noise floor), metres.
+    #[arg(long, default_value_t = LinkConfig::default().min_gate_m)]
+    pub min_gate_m: f64,
+    /// Largest acceleration a constant-velocity prediction may miss, m/s².
+    #[arg(long, default_value_t = LinkConfig::default().max_accel_m_s2)]
+    pub max_accel_m_s2: f64,
+    /// Largest marker speed (gate of a trajectory's second point), m/s.
+    #[arg(long, default_value_t = LinkConfig::default().max_speed_m_s)]
+    pub max_speed_m_s: f64,
+    /// A second candidate this close to the best ends the trajectory, metres.
+    #[arg(long, default_value_t = LinkConfig::default().ambiguity_m)]
+    pub ambiguity_m: f64,
+}
+
+impl Default for TrackArgs {
+    fn default() -> Self {
+        let c = LinkConfig::default();
+        Self {
+            min_gate_m: c.min_gate_m,
+            max_accel_m_s2: c.max_accel_m_s2,
+            max_speed_m_s: c.max_speed_m_s,
+            ambiguity_m: c.ambiguity_m,
+        }
+    }
+}
+
+impl TrackArgs {
+    /// The library config, validated.
+    pub fn config(&self) -> Result<LinkConfig> {
+        let c = LinkConfig {
+            min_gate_m: self.min_gate_m,
+            max_accel_m_s2: self.max_accel_m_s2,
+            max_speed_m_s: self.max_speed_m_s,
+            ambiguity_m: self.ambiguity_m,
+        };
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// Labelling settings (`label`, `clean`, `[label]`).
+#[derive(Debug, Clone, Default, PartialEq, clap::Args, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LabelArgs {
+    /// Labels found in this leading span are kept as seeds (at least the first frame),
+    /// seconds.
+    #[arg(long, default_value_t = 0.0)]
+    pub seed_secs: f64,
+    /// With a model: ignore the take's labels and find seeds from the model alone (also
+    /// done when the take carries no label of the model's markers).
+    #[arg(long)]
+    pub from_scratch: bool,
+    /// Remove the trajectories no label fits instead of keeping them as `*N`.
+    #[arg(long)]
+    pub drop_unlabelled: bool,
+}
+
+/// Gap-fill settings (`fill`, `clean`, `[fill]`).
+// The fields are the command-line flags `--*-max-gap-secs`; the shared postfix is the unit.
+#[allow(clippy::struct_field_names)]
+#[derive(Debug, Clone, PartialEq, clap::Args, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FillArgs {
+    /// Fill methods tried for each gap, in order: `rigid_body`, `skeleton` (needs a
+    /// skeleton), `pattern`, `spline`.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "rigid_body,skeleton,pattern,spline"
+    )]
+    pub fill_methods: Vec<String>,
+    /// Longest gap filled by a rigid body, seconds.
+    #[arg(long, default_value_t = FillConfig::default().rigid_max_gap_secs)]
+    pub rigid_max_gap_secs: f64,
+    /// Longest gap filled from a pattern donor, seconds.
+    #[arg(long, default_value_t = FillConfig::default().pattern_max_gap_secs)]
+    pub pattern_max_gap_secs: f64,
+    /// Longest gap filled by a spline, seconds.
+    #[arg(long, default_value_t = FillConfig::default().spline_max_gap_secs)]
+    pub spline_max_gap_secs: f64,
+    /// Longest gap filled from a solved skeleton (with a skeleton), seconds.
+    #[arg(long, default_value_t = FillConfig::default().skeleton_max_gap_secs)]
+    pub skeleton_max_gap_secs: f64,
+}
+
+impl Default for FillArgs {
+    fn default() -> Self {
+        let c = FillConfig::default();
+        Self {
+            fill_methods: c.methods.iter().map(|m| m.name().to_owned()).collect(),
+            rigid_max_gap_secs: c.rigid_max_gap_secs,
+            pattern_max_gap_secs: c.pattern_max_gap_secs,
+            spline_max_gap_secs: c.spline_max_gap_secs,
+            skeleton_max_gap_secs: c.skeleton_max_gap_secs,
+        }
+    }
+}
+
+impl FillArgs {
+    /// The library config.
+    pub fn config(&self) -> Result<FillConfig> {
+        let mut methods = Vec::new();
+        for name in &self.fill_methods {
+            let Some(m) = FillMethod::ALL.iter().find(|m| m.name() == name.trim()) else {
+                bail!(
+                    "fill method {name:?} is not one of {}",
+                    FillMethod::ALL.map(FillMethod::name).join(", ")
+                );
+            };
+            if !methods.contains(m) {
+                methods.push(*m);
+            }
+        }
+        Ok(FillConfig {
+            methods,
+            rigid_max_gap_secs: self.rigid_max_gap_secs,
+            pattern_max_gap_secs: self.pattern_max_gap_secs,
+            spline_max_gap_secs: self.spline_max_gap_secs,
+            skeleton_max_gap_secs: self.skeleton_max_gap_secs,
+            ..FillConfig::default()
+        })
+    }
+}
+
+/// Filter settings (`filter`, `clean`, `[filter]`).
+#[derive(Debug, Clone, PartialEq, clap::Args, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FilterArgs {
+    /// −3 dB cut-off of the zero-lag Butterworth low-pass, Hz; 0 skips filtering.
+    #[arg(long, default_value_t = FilterConfig::default().cutoff_hz)]
+    pub cutoff_hz: f64,
+    /// Remove samples whose acceleration exceeds this before filling, m/s² (off when
+    /// absent).
+    #[arg(long)]
+    pub spike_accel_m_s2: Option<f64>,
+}
+
+impl Default for FilterArgs {
+    fn default() -> Self {
+        Self {
+            cutoff_hz: FilterConfig::default().cutoff_hz,
+            spike_accel_m_s2: None,
+        }
+    }
+}
+
+impl FilterArgs {
+    /// The library config (`None` when filtering is off).
+    pub fn config(&self) -> Result<Option<FilterConfig>> {
+        if !(self.cutoff_hz.is_finite() && self.cutoff_hz >= 0.0) {
+            bail!(
+                "cutoff_hz must be ≥ 0 (0 skips filtering), got {}",
+                self.cutoff_hz
+            );
+        }
+        Ok((self.cutoff_hz > 0.0).then(|| FilterConfig {
+            cutoff_hz: self.cutoff_hz,
+            ..FilterConfig::default()
+        }))
+    }
+}
