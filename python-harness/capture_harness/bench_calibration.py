@@ -65,15 +65,14 @@ def main() -> None:
                 s / "wand.cst",
                 s / "wand.json",
                 s / "intrinsics.json",
-                folder / "rig.json",
-                folder / "report.json",
+                folder / "calibrated",
                 lframe_take=s / "lframe.cst",
                 truth=s / "rig.json",
             )
             ours_wall.append(time.perf_counter() - t0)
             ours_reported.append(float(report["seconds"]))
         truth = load_rig(s / "rig.json")
-        ours = compare_rigs(load_rig(folder / "rig.json"), truth)
+        ours = compare_rigs(load_rig(folder / "calibrated" / "rig.json"), truth)
         header, records = read_centroids(s / "wand.cst")
         wand_labels = sum(1 for name in header["labels"] if name.startswith("wand_"))
         tracks = tracks_from_records(records[records["label"] < wand_labels])

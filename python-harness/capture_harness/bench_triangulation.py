@@ -15,9 +15,9 @@ config is the one that ``capture-solver bench`` builds in memory: defaults, seed
   field ``us_per_frame_1_thread``. This is the full labelled reconstruction (undistortion,
   DLT, Gauss–Newton refinement, outlier gate, covariance) on the same scene in memory, with a
   one-thread rayon pool, best of ``--repeats``.
-* ours, end to end: the wall time of ``capture-solver reconstruct --mode labelled`` with
-  ``RAYON_NUM_THREADS=1``, best of ``--repeats``. It includes the process start, reading
-  ``rig.json`` and ``centroids.cst`` and writing ``points.csv``.
+* ours, end to end: the wall time of ``capture-solver reconstruct --mode labelled --points-csv``
+  with ``RAYON_NUM_THREADS=1``, best of ``--repeats``. It includes the process start, reading
+  ``rig.json`` and ``centroids.cst`` and writing ``points.c3d`` and ``points.csv``.
 
 Accuracy is the RMS 3D error in mm against ``truth_markers.npy``, taken over the
 ``(frame, label)`` samples that both the numpy DLT and ``reconstruct`` returned, so that the
@@ -69,8 +69,9 @@ NOTE = (
     "has varied by up to 1.8x between runs minutes apart, so read ratios as rough factors. numpy DLT times cover undistortion and the "
     "DLT solve on centroids already in memory, with no refinement and no outlier rejection. 'ours "
     "(bench)' is capture-solver's full labelled reconstruction on the same scene in memory, with one "
-    "thread. 'ours (CLI end to end)' is `capture-solver reconstruct --mode labelled` with "
-    "RAYON_NUM_THREADS=1, including process start, file reading and writing points.csv. Ratios are "
+    "thread. 'ours (CLI end to end)' is `capture-solver reconstruct --mode labelled --points-csv` "
+    "with RAYON_NUM_THREADS=1, including process start, file reading and writing points.c3d and "
+    "points.csv. Ratios are "
     "ours/numpy in frames per second, so more than 1 means ours is faster. They use the fastest "
     "numpy variant; 'ratio_ours_bench_over_numpy_per_frame' compares with numpy streamed one frame at a "
     "time, as ours is."
@@ -113,7 +114,10 @@ def rust_bench(solver: CaptureSolver, cameras: int, repeats: int) -> dict | None
 
 
 def time_cli_reconstruct(solver: CaptureSolver, take: Path, out_dir: Path, repeats: int) -> float:
-    """Best wall time of ``capture-solver reconstruct --mode labelled`` on one thread."""
+    """Best wall time of ``capture-solver reconstruct --mode labelled --points-csv`` on one thread.
+
+    The points are left in ``out_dir/points.c3d`` and ``out_dir/points.csv``.
+    """
     argv = [
         str(solver.binary),
         "reconstruct",
@@ -125,6 +129,7 @@ def time_cli_reconstruct(solver: CaptureSolver, take: Path, out_dir: Path, repea
         str(out_dir),
         "--mode",
         "labelled",
+        "--points-csv",
     ]
     env = {**os.environ, "RAYON_NUM_THREADS": "1"}
     best = float("inf")
@@ -240,7 +245,8 @@ def bench_one(solver: CaptureSolver, cameras: int, frames: int, repeats: int, wo
         "ours_cli_end_to_end_1_thread": {
             "frames_per_s": _round(fps_cli),
             "seconds": _round(cli_seconds),
-            "includes": "process start, reading rig.json and centroids.cst, writing points.csv",
+            "includes": "process start, reading rig.json and centroids.cst, "
+            "writing points.c3d and points.csv",
             "points": len(ours),
         },
         "ratio_ours_bench_over_numpy": _round(fps_bench / fps_numpy) if fps_bench else None,

@@ -72,21 +72,25 @@ class CaptureSolver:
             raise CliError(argv, done.returncode, done.stderr)
         return done.stdout
 
-    def project_files(self, rig: Path, points: Path, out: Path) -> None:
-        """``capture-solver project --rig RIG --points POINTS --out OUT``."""
-        self.run("project", "--rig", rig, "--points", points, "--out", out)
+    def project_files(self, rig: Path, points: Path, out_dir: Path) -> Path:
+        """``capture-solver project --rig RIG --points POINTS --out DIR``; returns ``DIR/pixels.csv``."""
+        stdout = self.run("project", "--rig", rig, "--points", points, "--out", out_dir)
+        return _written(stdout, Path(out_dir) / "pixels.csv")
 
-    def unproject_files(self, rig: Path, pixels: Path, out: Path) -> None:
-        """``capture-solver unproject --rig RIG --pixels PIXELS --out OUT``."""
-        self.run("unproject", "--rig", rig, "--pixels", pixels, "--out", out)
+    def unproject_files(self, rig: Path, pixels: Path, out_dir: Path) -> Path:
+        """``capture-solver unproject --rig RIG --pixels PIXELS --out DIR``; returns ``DIR/rays.csv``."""
+        stdout = self.run("unproject", "--rig", rig, "--pixels", pixels, "--out", out_dir)
+        return _written(stdout, Path(out_dir) / "rays.csv")
 
-    def rig_import_pose2sim(self, calib_toml: Path, out_rig: Path) -> None:
-        """``capture-solver rig import --pose2sim CALIB --out RIG``."""
-        self.run("rig", "import", "--pose2sim", calib_toml, "--out", out_rig)
+    def rig_import_pose2sim(self, calib_toml: Path, out_dir: Path) -> Path:
+        """``capture-solver rig import --pose2sim CALIB --out DIR``; returns ``DIR/rig.json``."""
+        stdout = self.run("rig", "import", "--pose2sim", calib_toml, "--out", out_dir)
+        return _written(stdout, Path(out_dir) / "rig.json")
 
-    def rig_export_pose2sim(self, rig: Path, out_toml: Path) -> None:
-        """``capture-solver rig export --rig RIG --pose2sim OUT``."""
-        self.run("rig", "export", "--rig", rig, "--pose2sim", out_toml)
+    def rig_export_pose2sim(self, rig: Path, out_dir: Path) -> Path:
+        """``capture-solver rig export --rig RIG --out DIR``; returns ``DIR/Calib.toml``."""
+        stdout = self.run("rig", "export", "--rig", rig, "--out", out_dir)
+        return _written(stdout, Path(out_dir) / "Calib.toml")
 
     def synth(self, scene_config: Path, out_dir: Path) -> None:
         """``capture-solver synth --config SCENE --out DIR``."""
@@ -100,10 +104,12 @@ class CaptureSolver:
         mode: str = "labelled",
         min_cameras: int | None = None,
         sigma_px: float | None = None,
+        points_csv: bool = False,
     ) -> str:
-        """``capture-solver reconstruct --rig RIG --centroids TAKE --out DIR --mode MODE``.
+        """``capture-solver reconstruct --rig RIG --centroids TAKE --out DIR --mode MODE [--points-csv]``.
 
-        Returns the binary's stdout. The points are in ``DIR/points.csv``.
+        Returns the binary's stdout. The points are in ``DIR/points.c3d`` and, with
+        ``points_csv``, also in ``DIR/points.csv``.
         """
         args: list[str | Path] = ["reconstruct", "--rig", rig, "--centroids", centroids, "--out", out_dir]
         args += ["--mode", mode]
@@ -111,15 +117,21 @@ class CaptureSolver:
             args += ["--min-cameras", str(min_cameras)]
         if sigma_px is not None:
             args += ["--sigma-px", repr(float(sigma_px))]
-        return self.run(*args)
+        if points_csv:
+            args.append("--points-csv")
+        stdout = self.run(*args)
+        _written(stdout, Path(out_dir) / "points.c3d")
+        if points_csv:
+            _written(stdout, Path(out_dir) / "points.csv")
+        return stdout
 
     def project(self, rig: Rig | Path, points_world: np.ndarray, workdir: Path) -> Projection:
         """Project (N, 3) world points through every camera of ``rig`` (a :class:`Rig` or a path)."""
         workdir = Path(workdir)
         rig_path = _rig_file(rig, workdir)
-        points_path, out_path = workdir / "points.csv", workdir / "pixels.csv"
+        points_path = workdir / "points.csv"
         write_points_csv(points_path, points_world)
-        self.project_files(rig_path, points_path, out_path)
+        out_path = self.project_files(rig_path, points_path, workdir)
         names = [c.name for c in load_rig(rig_path).cameras]
         return read_projection_csv(out_path, names, len(points_world))
 
@@ -127,9 +139,9 @@ class CaptureSolver:
         """Unproject (N, 2) pixels, pixel ``i`` seen by camera ``cameras[i]``."""
         workdir = Path(workdir)
         rig_path = _rig_file(rig, workdir)
-        pixels_path, out_path = workdir / "unproject_in.csv", workdir / "rays.csv"
+        pixels_path = workdir / "unproject_in.csv"
         write_pixels_csv(pixels_path, cameras, pixels)
-        self.unproject_files(rig_path, pixels_path, out_path)
+        out_path = self.unproject_files(rig_path, pixels_path, workdir)
         rays = read_rays_csv(out_path)
         if list(rays.cameras) != list(cameras):
             raise ValueError(f"{out_path}: rows do not follow the input's cameras and order")
@@ -262,6 +274,15 @@ def _parse_flag(text: str) -> bool:
     if text not in ("0", "1"):
         raise ValueError(f"flag must be 0 or 1, got {text!r}")
     return text == "1"
+
+
+def _written(stdout: str, path: Path) -> Path:
+    """``path``, once checked that the command wrote it and said so on stdout."""
+    if not path.is_file():
+        raise RuntimeError(f"capture-solver exited 0 but did not write {path}:\n{stdout.rstrip()}")
+    if str(path) not in stdout:
+        raise RuntimeError(f"capture-solver wrote {path} without naming it on stdout:\n{stdout.rstrip()}")
+    return path
 
 
 def _rig_file(rig: Rig | Path, workdir: Path) -> Path:

@@ -20,6 +20,8 @@ from .rig import Rig
 
 #: Diameter of the rendered wand and L-frame markers (synth-wand's scene has no marker size).
 WAND_MARKER_DIAMETER_M = 0.02
+#: The report ``calibrate`` writes beside ``rig.json`` in its output folder.
+CALIBRATION_REPORT = "calibration-report.json"
 
 
 @dataclass(frozen=True)
@@ -123,19 +125,21 @@ def run_calibrate(
     wand_take: Path,
     wand_spec: Path,
     intrinsics: Path,
-    out_rig: Path,
-    report: Path,
+    out_dir: Path,
     lframe_take: Path | None = None,
     truth: Path | None = None,
     sigma_px: float | None = None,
     allow_failed: bool = False,
 ) -> tuple[str, dict]:
-    """``capture-solver calibrate …``; returns its stdout and the parsed report.
+    """``capture-solver calibrate … --out DIR``; returns its stdout and the parsed report.
 
-    The command exits non-zero when its verdict is ``failed``; that raises the solver's
-    :class:`~capture_harness.cli.CliError`, unless ``allow_failed`` and the report says
-    ``failed`` (then the stdout returned is the error text).
+    The command writes ``DIR/rig.json`` and ``DIR/calibration-report.json`` (see
+    :data:`CALIBRATION_REPORT`). It exits non-zero when its verdict is ``failed``; that raises
+    the solver's :class:`~capture_harness.cli.CliError`, unless ``allow_failed`` and the report
+    says ``failed`` (then the stdout returned is the error text).
     """
+    out_dir = Path(out_dir)
+    rig, report = out_dir / "rig.json", out_dir / CALIBRATION_REPORT
     args: list = ["calibrate", "--wand", wand_take, "--wand-spec", wand_spec, "--intrinsics", intrinsics]
     if lframe_take is not None:
         args += ["--lframe", lframe_take]
@@ -143,14 +147,19 @@ def run_calibrate(
         args += ["--truth", truth]
     if sigma_px is not None:
         args += ["--sigma-px", repr(float(sigma_px))]
-    args += ["--out", out_rig, "--report", report]
+    args += ["--out", out_dir]
+    # a report left by an earlier run must not pass for this run's
+    report.unlink(missing_ok=True)
     try:
         stdout = solver.run(*args)
     except RuntimeError as err:
-        if not allow_failed or not Path(report).is_file():
+        if not allow_failed or not report.is_file():
             raise
-        doc = json.loads(Path(report).read_text(encoding="utf-8"))
+        doc = json.loads(report.read_text(encoding="utf-8"))
         if doc.get("verdict") != "failed":
             raise
         return str(err), doc
-    return stdout, json.loads(Path(report).read_text(encoding="utf-8"))
+    for path in (rig, report):
+        if not path.is_file() or str(path) not in stdout:
+            raise RuntimeError(f"calibrate exited 0 but did not write (or name) {path}:\n{stdout.rstrip()}")
+    return stdout, json.loads(report.read_text(encoding="utf-8"))

@@ -153,9 +153,11 @@ def our_arrays(dump: dict) -> dict:
     }
 
 
-def dump(solver: CaptureSolver, path: Path, tmp_path: Path, name: str = "dump.json") -> dict:
-    out = tmp_path / name
-    solver.run("c3d", "dump", path, "--json", out)
+def dump(solver: CaptureSolver, path: Path, tmp_path: Path, name: str = "dump") -> dict:
+    """``c3d dump PATH --out TMP/NAME``, which writes ``TMP/NAME/<stem>.json``, parsed."""
+    out = tmp_path / name / f"{path.stem}.json"
+    stdout = solver.run("c3d", "dump", path, "--out", tmp_path / name)
+    assert str(out) in stdout, f"c3d dump does not name {out}: {stdout}"
     return json.loads(out.read_text())
 
 
@@ -220,11 +222,12 @@ def test_reads_like_ezc3d(solver: CaptureSolver, tmp_path: Path, rel: str) -> No
     expected = EZC3D_REJECTS[rel]
     if expected == "error":
         with pytest.raises(CliError, match=r"byte \d+"):
-            solver.run("c3d", "dump", path, "--json", tmp_path / "x.json")
+            solver.run("c3d", "dump", path, "--out", tmp_path / "x")
+        assert not (tmp_path / "x" / f"{path.stem}.json").exists(), "output written on failure"
     elif expected.startswith("same as "):
         twin = expected.removeprefix("same as ")
-        a = dump(solver, path, tmp_path, "a.json")
-        b = dump(solver, SAMPLES / twin, tmp_path, "b.json")
+        a = dump(solver, path, tmp_path, "a")
+        b = dump(solver, SAMPLES / twin, tmp_path, "b")
         for key in ["labels", "rate_hz", "frames", "positions", "residuals", "camera_masks"]:
             assert a[key] == b[key], f"{rel} vs {twin}: {key}"
     elif expected == "lenient":
@@ -281,12 +284,14 @@ def test_written_file_reads_back_in_ezc3d_and_ours(
     path = SAMPLES / rel
     if EZC3D_REJECTS.get(rel) == "error":
         with pytest.raises(CliError, match=r"byte \d+"):
-            solver.run("c3d", "copy", path, "--out", tmp_path / "copy.c3d")
+            solver.run("c3d", "copy", path, "--out", tmp_path / "copy")
+        assert not (tmp_path / "copy" / f"{path.stem}.c3d").exists(), "output written on failure"
         return
-    out = tmp_path / "copy.c3d"
-    solver.run("c3d", "copy", path, "--out", out)
-    original = dump(solver, path, tmp_path, "orig.json")
-    copied = dump(solver, out, tmp_path, "copy.json")
+    out = tmp_path / "copy" / f"{path.stem}.c3d"
+    stdout = solver.run("c3d", "copy", path, "--out", tmp_path / "copy")
+    assert str(out) in stdout and out.is_file(), f"c3d copy does not write {out}: {stdout}"
+    original = dump(solver, path, tmp_path, "orig")
+    copied = dump(solver, out, tmp_path, "copied")
     exact = ["labels", "rate_hz", "frames", "first_frame", "residuals", "camera_masks"]
     for key in exact:
         assert copied[key] == original[key], f"{rel}: our copy changes {key}"
@@ -361,7 +366,8 @@ def test_more_than_255_labels_round_trip_through_ezc3d(solver: CaptureSolver, tm
     pos = np.round(rng.uniform(-1000, 1000, size=(3, 300, 3)), 3)
     trc, c3d = tmp_path / "many.trc", tmp_path / "many.c3d"
     write_trc(trc, names, pos, 100.0)
-    solver.run("c3d", "from-trc", trc, "--out", c3d)
+    stdout = solver.run("c3d", "from-trc", trc, "--out", tmp_path)  # writes <stem>.c3d
+    assert str(c3d) in stdout and c3d.is_file(), stdout
     ez = read_ezc3d(c3d, tmp_path)
     assert isinstance(ez, dict), ez
     assert ez["labels"] == names
@@ -380,7 +386,8 @@ def test_more_than_65535_frames_round_trip(solver: CaptureSolver, tmp_path: Path
     pos[:, 0, 2] = 2.0
     trc, c3d = tmp_path / "long.trc", tmp_path / "long.c3d"
     write_trc(trc, ["A"], pos, 200.0)
-    solver.run("c3d", "from-trc", trc, "--out", c3d)
+    stdout = solver.run("c3d", "from-trc", trc, "--out", tmp_path)  # writes <stem>.c3d
+    assert str(c3d) in stdout and c3d.is_file(), stdout
     ours = our_arrays(dump(solver, c3d, tmp_path))
     assert ours["frames"] == frames
     np.testing.assert_allclose(ours["positions"][:, 0, :], pos[:, 0, [2, 0, 1]], atol=1e-3)

@@ -155,8 +155,7 @@ def test_real_checkerboards_agree_with_qualisys_and_our_import(
     """
     board = _demo_board(demo_calibration.parent / "Config.toml")
     qualisys = load_pose2sim(demo_calibration / "Calib_qualisys.toml")
-    rig_path = tmp_path / "rig.json"
-    solver.rig_import_pose2sim(demo_calibration / "Calib_qualisys.toml", rig_path)
+    rig_path = solver.rig_import_pose2sim(demo_calibration / "Calib_qualisys.toml", tmp_path)
     imported = {c.name: c for c in load_rig(rig_path).cameras}
     problems = []
     print()

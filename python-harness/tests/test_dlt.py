@@ -158,7 +158,9 @@ def test_ours_at_least_as_accurate_as_dlt(solver: CaptureSolver, noisy_take: Tak
     """``reconstruct --mode labelled`` (DLT + Gauss–Newton) is at least as accurate as the plain
     numpy DLT on the same (frame, label) samples, and drops almost none of them."""
     take = noisy_take
-    solver.reconstruct_files(take.path / "rig.json", take.path / "centroids.cst", tmp_path, mode="labelled")
+    solver.reconstruct_files(
+        take.path / "rig.json", take.path / "centroids.cst", tmp_path, mode="labelled", points_csv=True
+    )
     ours = read_points_csv(tmp_path / "points.csv", take.header["labels"])
     assert (ours.label >= 0).all(), "labelled mode wrote unlabelled points"
     dlt = triangulate_labelled(take.rig, take.header, take.records)

@@ -38,9 +38,7 @@ def imported_rig_path(
     solver: CaptureSolver, qualisys_toml: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> Path:
     """rig.json written by `capture-solver rig import --pose2sim`."""
-    path = tmp_path_factory.mktemp("pose2sim") / "rig.json"
-    solver.rig_import_pose2sim(qualisys_toml, path)
-    return path
+    return solver.rig_import_pose2sim(qualisys_toml, tmp_path_factory.mktemp("pose2sim"))
 
 
 def test_import_keeps_cameras_and_sizes(original: Pose2SimCalibration, imported_rig_path: Path) -> None:
@@ -80,8 +78,8 @@ def test_export_round_trips(
     solver: CaptureSolver, original: Pose2SimCalibration, imported_rig_path: Path, tmp_path: Path
 ) -> None:
     """import then export gives back the file's values to 1e-12 relative, and a [metadata] table."""
-    exported_path = tmp_path / "exported.toml"
-    solver.rig_export_pose2sim(imported_rig_path, exported_path)
+    exported_path = solver.rig_export_pose2sim(imported_rig_path, tmp_path / "exported")
+    assert exported_path == tmp_path / "exported" / "Calib.toml"
     exported = load_pose2sim(exported_path)
     assert "metadata" in exported_path.read_text(encoding="utf-8") and isinstance(exported.metadata, dict)
     assert [c.name for c in exported.cameras] == [c.name for c in original.cameras]

@@ -222,7 +222,7 @@ def test_walk_images_reproduce_the_rust_take(walk_dir: Path, solver: CaptureSolv
     assert ((back["flags"] & FLAG_RADIUS) != 0).all() and ((back["flags"] & FLAG_LABEL) != 0).sum() == found
 
     out = tmp_path / "recon"
-    solver.reconstruct_files(walk_dir / "rig.json", cst, out, mode="labelled")
+    solver.reconstruct_files(walk_dir / "rig.json", cst, out, mode="labelled", points_csv=True)
     points = read_points_csv(out / "points.csv", take.labels)
     truth = take.truth_markers_m[points.frame, points.label]
     err_mm = np.linalg.norm(points.xyz_m - truth, axis=1) * 1e3

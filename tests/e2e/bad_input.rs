@@ -29,7 +29,7 @@ fn malformed_rig_json() {
         std::fs::read_to_string(repo().join("datasets-synthetic/small-walk/rig.json")).unwrap();
     let points = dir.join("points.csv");
     std::fs::write(&points, "x_m,y_m,z_m\n0,0,1\n").unwrap();
-    let out = dir.join("px.csv");
+    let out = dir.join("px");
     let truncated = dir.join("truncated.json");
     std::fs::write(&truncated, &good[..good.len() / 2]).unwrap();
     fails_with(
@@ -58,7 +58,7 @@ fn malformed_rig_json() {
         ],
         &["corrupt.json", "cam00", "intrinsics.fx"],
     );
-    assert!(!out.exists(), "no output on failure");
+    assert!(!out.join("pixels.csv").exists(), "no output on failure");
     fails_with(
         &[
             "project",
@@ -71,6 +71,7 @@ fn malformed_rig_json() {
         ],
         &["missing.json"],
     );
+    assert!(!out.join("pixels.csv").exists(), "no output on failure");
 }
 
 #[test]
@@ -82,9 +83,13 @@ fn malformed_pose2sim_toml() {
     let src = data.join("pose2sim-demo/S00_Calibration/Calib_qualisys.toml");
     let good = std::fs::read_to_string(&src).unwrap();
     let before = std::fs::read(&src).unwrap();
-    let out = dir.join("rig.json");
+    let out = dir.join("imported");
     let o = run(&["rig", "import", "--pose2sim", s(&src), "--out", s(&out)]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        out.join("rig.json").is_file(),
+        "rig import wrote no rig.json"
+    );
     assert_eq!(std::fs::read(&src).unwrap(), before, "input modified");
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, good.replacen("translation = [", "translation = ", 1)).unwrap();
@@ -95,7 +100,7 @@ fn malformed_pose2sim_toml() {
             "--pose2sim",
             s(&bad),
             "--out",
-            s(&dir.join("x.json")),
+            s(&dir.join("x")),
         ],
         &["bad.toml", "line"],
     );
@@ -107,10 +112,11 @@ fn malformed_pose2sim_toml() {
             "--pose2sim",
             s(&bad),
             "--out",
-            s(&dir.join("x.json")),
+            s(&dir.join("x")),
         ],
         &["bad.toml"],
     );
+    assert!(!dir.join("x/rig.json").exists(), "no output on failure");
 }
 
 #[test]
@@ -181,10 +187,15 @@ fn malformed_centroid_take() {
             "--rate-hz",
             "120",
             "--out",
-            s(&dir.join("t.cst")),
+            s(&dir.join("t")),
         ],
         &["take.csv", "line 3", "cam99"],
     );
+    assert!(
+        !dir.join("t/centroids.cst").exists(),
+        "no output on failure"
+    );
+    assert!(!out.join("points.c3d").exists(), "no output on failure");
 }
 
 #[test]
@@ -228,4 +239,80 @@ fn take_camera_missing_from_the_rig() {
         ],
         &["cam03", "not in the rig"],
     );
+}
+
+#[test]
+fn out_folder_holding_an_input_or_naming_a_file_is_refused() {
+    let dir = scratch("out-holds-input");
+    let data = repo().join("datasets-synthetic/small-walk");
+    let rig = data.join("rig.json");
+    let o = run(&[
+        "reconstruct",
+        "--rig",
+        s(&rig),
+        "--centroids",
+        s(&data.join("centroids.cst")),
+        "--out",
+        s(&dir),
+        "--points-csv",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let (c3d, csv) = (dir.join("points.c3d"), dir.join("points.csv"));
+    for f in [&c3d, &csv] {
+        assert!(f.is_file(), "{} not written", f.display());
+        assert!(
+            stdout.contains(s(f)),
+            "{} not named in {stdout}",
+            f.display()
+        );
+    }
+    let before = std::fs::read(&c3d).unwrap();
+    // `c3d copy DIR/points.c3d --out DIR` would write DIR/points.c3d: its input.
+    fails_with(
+        &["c3d", "copy", s(&c3d), "--out", s(&dir)],
+        &["points.c3d", "is an input"],
+    );
+    // `track DIR/tracked.c3d --out DIR` would write DIR/tracked.c3d: its input.
+    let tracked = dir.join("tracked.c3d");
+    std::fs::write(&tracked, &before).unwrap();
+    fails_with(
+        &["track", s(&tracked), "--out", s(&dir)],
+        &["tracked.c3d", "is an input"],
+    );
+    assert_eq!(std::fs::read(&tracked).unwrap(), before, "input modified");
+    // `project --points DIR/pixels.csv --out DIR` would write DIR/pixels.csv: its input.
+    let pixels = dir.join("pixels.csv");
+    std::fs::write(&pixels, "x_m,y_m,z_m\n0,0,1\n").unwrap();
+    fails_with(
+        &[
+            "project",
+            "--rig",
+            s(&rig),
+            "--points",
+            s(&pixels),
+            "--out",
+            s(&dir),
+        ],
+        &["pixels.csv", "is an input"],
+    );
+    assert_eq!(
+        std::fs::read_to_string(&pixels).unwrap(),
+        "x_m,y_m,z_m\n0,0,1\n",
+        "input modified"
+    );
+    // --out names an existing file, not a folder.
+    fails_with(
+        &[
+            "project",
+            "--rig",
+            s(&rig),
+            "--points",
+            s(&c3d),
+            "--out",
+            s(&c3d),
+        ],
+        &["points.c3d", "is a file"],
+    );
+    assert_eq!(std::fs::read(&c3d).unwrap(), before, "input modified");
 }

@@ -3,3 +3,5 @@
 mod bad_input;
 mod datasets;
 mod demo;
+mod pipeline;
+mod tour;

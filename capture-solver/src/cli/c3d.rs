@@ -13,12 +13,16 @@ use crate::io::{self as cio, write_text_atomic};
 #[derive(Debug, Subcommand)]
 pub enum C3dCommand {
     /// Prints a summary (processor, points, frames, rate, groups).
+    #[command(
+        after_help = "Example:\n  capture-solver c3d info ../shared/data/c3d-samples/sample_01/Eb015pi.c3d"
+    )]
     Info {
         /// C3D file.
         file: PathBuf,
     },
     /// Writes the point data as JSON (labels, rate, positions, residuals, camera masks)
     /// into `<stem>.json`.
+    #[command(after_help = "Example:\n  capture-solver c3d dump take.c3d --out dump")]
     Dump {
         /// C3D file.
         file: PathBuf,
@@ -27,6 +31,9 @@ pub enum C3dCommand {
         out: PathBuf,
     },
     /// Reads a file and writes it back (Intel, float), keeping every parameter.
+    #[command(
+        after_help = "Example:\n  capture-solver c3d copy take.c3d --via-markers --out copy"
+    )]
     Copy {
         /// Input C3D file.
         file: PathBuf,
@@ -38,6 +45,7 @@ pub enum C3dCommand {
         via_markers: bool,
     },
     /// Converts the points to OpenSim TRC (Y up).
+    #[command(after_help = "Example:\n  capture-solver c3d to-trc take.c3d --units mm --out trc")]
     ToTrc {
         /// Input C3D file.
         file: PathBuf,
@@ -52,6 +60,9 @@ pub enum C3dCommand {
         up: String,
     },
     /// Converts an OpenSim TRC file (Y up) into a C3D file (Z up, millimetres).
+    #[command(
+        after_help = "Example:\n  capture-solver c3d from-trc ../shared/data/opensim-gait2354/subject01_walk1.trc --out gait"
+    )]
     FromTrc {
         /// Input TRC file.
         file: PathBuf,

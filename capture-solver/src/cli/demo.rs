@@ -37,6 +37,8 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     let calib_secs = t.elapsed().as_secs_f64();
     bar.finish_and_clear();
     write_text_atomic(&out.join("rig_calibrated.json"), &calibrated_rig.to_json())?;
+    // Reconstruct with the rig as written (what `process` reads back).
+    let calibrated_rig = super::load_rig(&out.join("rig_calibrated.json"))?;
 
     let bar = super::spinner("reconstructing");
     let rconfig = ReconstructConfig {

@@ -34,6 +34,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Runs every pipeline stage on the embedded synthetic capture and writes a report.
+    #[command(after_help = "Example:\n  capture-solver demo --out demo-out")]
     Demo {
         /// Output folder.
         #[arg(long, default_value = "demo-out")]
@@ -46,6 +47,7 @@ enum Command {
         labelled: bool,
     },
     /// Measures the throughput of each stage on seeded synthetic scenes.
+    #[command(after_help = "Example:\n  capture-solver bench --json --stage ik")]
     Bench {
         /// Print JSON instead of a table.
         #[arg(long)]
@@ -60,29 +62,13 @@ enum Command {
         #[arg(long)]
         cameras: Option<usize>,
     },
-    /// Fits a skeleton to labelled markers; writes solved.bvh, solved.glb, ik_frames.csv.
-    Solve {
-        /// Labelled markers: `points.csv` (from `reconstruct --mode labelled`) or a `.trc`.
-        #[arg(long)]
-        markers: PathBuf,
-        /// Skeleton (skeleton.json).
-        #[arg(long)]
-        skeleton: PathBuf,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Frame rate of a points.csv take, Hz (a TRC carries its own).
-        #[arg(long, default_value_t = 120.0)]
-        rate_hz: f64,
-        /// Worker threads (default: all cores).
-        #[arg(long)]
-        threads: Option<usize>,
-        /// Calibrate the skeleton to the subject on the first N frames first (writes
-        /// skeleton_calibrated.json).
-        #[arg(long)]
-        calibrate_frames: Option<usize>,
-    },
+    /// Fits a skeleton to labelled markers (.c3d, .trc or points.csv); writes solved.bvh,
+    /// solved.glb, solved.mot, joint_angles.csv, ik_frames.csv, solved_joints.csv.
+    Solve(solve::SolveArgs),
     /// Generates a synthetic capture (rig, centroids, ground truth) from a scene config.
+    #[command(
+        after_help = "Example:\n  capture-solver synth --config datasets-synthetic/small-walk/scene.json --out walk"
+    )]
     Synth {
         /// Scene config (JSON); a BVH path inside is relative to this file.
         #[arg(long)]
@@ -203,6 +189,9 @@ enum RigCommand {
 #[derive(Debug, Subcommand)]
 enum CentroidCommand {
     /// Converts a hand-made CSV (`frame,camera,x_px,y_px[,radius_px][,label]`) into a take.
+    #[command(
+        after_help = "Example:\n  capture-solver centroids import-csv --csv blobs.csv --rig rig.json --rate-hz 120 --out take"
+    )]
     ImportCsv {
         /// Input CSV.
         #[arg(long)]
@@ -229,25 +218,7 @@ pub fn run() -> Result<()> {
             labelled,
         } => demo::run(&out, config.as_deref(), labelled),
         Command::Synth { config, out } => synth(&config, &out),
-        Command::Solve {
-            markers,
-            skeleton,
-            out,
-            rate_hz,
-            threads,
-            calibrate_frames,
-        } => solve::run(&solve::SolveArgs {
-            markers,
-            skeleton,
-            out,
-            rate_hz,
-            threads,
-            calibrate_frames,
-            marker_map: None,
-            keep_prefixes: false,
-            units: solve::Units::M,
-            ik: solve::IkArgs::default(),
-        }),
+        Command::Solve(args) => solve::run(&args),
         Command::Calibrate(args) => calibrate::run(&args),
         Command::SynthWand(args) => calibrate::synth_wand(&args),
         Command::Bench {

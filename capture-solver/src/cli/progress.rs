@@ -68,15 +68,16 @@ pub fn percent(done: u64, total: u64) -> u64 {
 /// A plain progress line: `label: 5400/12000 frames (45 %), 3 s left`. The time left is
 /// extrapolated from the rate so far and left out while nothing is done.
 pub fn progress_line(stage: &str, unit: &str, done: u64, total: u64, elapsed: Duration) -> String {
-    let mut line = format!(
+    let line = format!(
         "{stage}: {done}/{total} {unit} ({} %)",
         percent(done, total)
     );
     if done > 0 && total > done {
         let left = elapsed.mul_f64((total - done) as f64 / done as f64);
-        line.push_str(&format!(", {} left", format_eta(left)));
+        format!("{line}, {} left", format_eta(left))
+    } else {
+        line
     }
-    line
 }
 
 /// The plain line at the end of a stage: `label: done, 12000 frames in 4.1 s`.
@@ -194,8 +195,8 @@ impl Progress for CliProgress {
             old.finish_and_clear();
         }
         self.done.store(0, Ordering::Relaxed);
-        cur.stage = stage.to_owned();
-        cur.unit = unit.to_owned();
+        stage.clone_into(&mut cur.stage);
+        unit.clone_into(&mut cur.unit);
         cur.total = total;
         cur.started = Instant::now();
         cur.active = true;

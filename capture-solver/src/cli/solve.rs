@@ -133,6 +133,9 @@ impl IkArgs {
 
 /// `capture-solver solve` arguments.
 #[derive(Debug, clap::Args)]
+#[command(
+    after_help = "Example:\n  capture-solver solve --markers filtered/filtered.c3d --skeleton demo-out/skeleton.json --out solved\n  capture-solver solve --markers take.csv --units mm --marker-map names.toml --skeleton skeleton.json --calibrate-frames 60 --out solved"
+)]
 pub struct SolveArgs {
     /// Labelled markers: a `.c3d`, a `.trc`, or `points.csv` (from `reconstruct --mode
     /// labelled`).
@@ -928,8 +931,11 @@ pub fn demo_stage(
     report: &mut Report,
 ) -> Result<(String, String, f64)> {
     let body = scene_skeleton(&scene.motion, &scene.markers)?;
-    let skeleton = &body.skeleton;
-    write_text_atomic(&out.join("skeleton.json"), &skeleton.to_json())?;
+    // The demo solves with the skeleton.json it hands on (as `process` reads it), so its
+    // figures are the ones a user reproduces from its files.
+    let text = body.skeleton.to_json();
+    write_text_atomic(&out.join("skeleton.json"), &text)?;
+    let skeleton = &Skeleton::from_json(&text).context("reading back skeleton.json")?;
     let ik_config = IkConfig::default();
     let ik_input = fill::ik_take(skeleton, take, 0..take.frames);
     let t = Instant::now();

@@ -25,6 +25,9 @@
 //! axis of a universal joint along +X/+Y/+Z is `_rx`/`_ry`/`_rz`, otherwise `_angle` (hinge)
 //! or `_r0`/`_r1` (universal); a slider along +X/+Y/+Z is `_tx`/`_ty`/`_tz`, otherwise `_t`.
 //! Characters other than ASCII letters, digits and `_` in a segment name become `_`.
+//! The values are the skeleton's coordinates as they are: the root's translation and
+//! rotation are in our Z-up world frame (no conversion to OpenSim's Y-up ground), and a
+//! skeleton that is not an OpenSim model's has no OpenSim coordinates to match by name.
 //!
 //! `joint_angles.csv` holds the same values with the unit in each column name:
 //! `time_s,frame,Hips_tx_m,…,LeftHip_rx_deg,…`.

@@ -163,6 +163,14 @@ fn pair_index(i: usize, j: usize) -> usize {
 impl LabelModel {
     /// Learns the model from labelled takes with the same marker names (in the same order).
     pub fn train(takes: &[&MarkerTake]) -> Result<Self, TrackError> {
+        Self::train_ticking(takes, |_| {})
+    }
+
+    /// [`Self::train`], calling `tick(f)` after the pair statistics of frame `f` of a take.
+    fn train_ticking(
+        takes: &[&MarkerTake],
+        mut tick: impl FnMut(usize),
+    ) -> Result<Self, TrackError> {
         let Some(first) = takes.first() else {
             return Err(TrackError::Mismatch {
                 what: "no take to train the labelling model on".into(),
@@ -192,6 +200,7 @@ impl LabelModel {
                         a.2 += delta * (d - a.1);
                     }
                 }
+                tick(f);
             }
         }
         let pairs = acc
@@ -448,7 +457,8 @@ struct State<'a> {
 
 impl State<'_> {
     /// Re-derives the partners from `model` pooled with the labelled positions so far.
-    fn adapt(&mut self, model: &LabelModel) {
+    /// `tick(f)` is called as frame `f` is pooled.
+    fn adapt(&mut self, model: &LabelModel, tick: impl FnMut(usize)) {
         let n = model.names.len();
         let mut take = MarkerTake::new(model.names.clone(), self.frames, self.cloud.rate_hz);
         for l in 0..n {
@@ -458,7 +468,7 @@ impl State<'_> {
                 }
             }
         }
-        if let Ok(seen) = LabelModel::train(&[&take]) {
+        if let Ok(seen) = LabelModel::train_ticking(&[&take], tick) {
             let c = &self.config;
             self.partners = model.merge(&seen).partners(
                 c.max_partners,
@@ -560,6 +570,21 @@ impl State<'_> {
     }
 }
 
+/// Advances a stage's count up to a target (never back).
+struct Reported<'p> {
+    progress: &'p dyn Progress,
+    at: u64,
+}
+
+impl Reported<'_> {
+    fn to(&mut self, target: u64) {
+        if target > self.at {
+            self.progress.advance(target - self.at);
+            self.at = target;
+        }
+    }
+}
+
 /// Labels the trajectories of `cloud` with `model` (see the module docs). Seed labels are
 /// the cloud's point labels; they index `model.names`.
 pub fn label(
@@ -572,8 +597,10 @@ pub fn label(
 }
 
 /// [`label`], reporting to `progress` one stage per pass, `"label pass {p}/{max_passes}"`,
-/// in trajectories (those at the start of the pass: one advance per trajectory scored,
-/// after the pass's swap check and adaptation). A take that converges early starts fewer
+/// in frames-equivalent: each pass counts the take's frames once, the first third over the
+/// swap check (in proportion to the trajectories checked) and the rest over the adaptation
+/// (frame by frame); scoring, which is quick, completes the count. Without `fix_swaps` or
+/// `adapt` the other part takes the whole count. A take that converges early starts fewer
 /// stages than `max_passes`.
 pub fn label_with_progress(
     cloud: &PointCloudTake,
@@ -632,9 +659,15 @@ pub fn label_with_progress(
         report.passes += 1;
         let mut changed = false;
         let stage = format!("label pass {}/{}", report.passes, config.max_passes);
-        progress.start(&stage, "trajectories", trajs.len() as u64);
-        let at_start = trajs.len();
-        let t0 = std::time::Instant::now();
+        let total = frames as u64;
+        progress.start(&stage, "frames", total);
+        let mut reported = Reported { progress, at: 0 };
+        let swap_share = match (config.fix_swaps, config.adapt) {
+            (false, _) => 0,
+            (true, true) => total / 3,
+            (true, false) => total,
+        };
+        let at_start = trajs.len().max(1) as u64;
         if config.fix_swaps {
             let mut k = 0;
             while k < trajs.len() {
@@ -664,18 +697,16 @@ pub fn label_with_progress(
                     }
                 }
                 k += 1;
+                reported.to(swap_share * (k as u64).min(at_start) / at_start);
             }
         }
-        let t1 = t0.elapsed();
         if config.adapt {
-            st.adapt(model);
+            let rest = total - swap_share;
+            st.adapt(model, |f| {
+                reported.to(swap_share + rest * (f as u64 + 1) / total.max(1));
+            });
         }
-        let t2 = t0.elapsed();
         for k in 0..trajs.len() {
-            // Pieces the swap check cut off (at the end) are not in the stage's total.
-            if k < at_start {
-                progress.advance(1);
-            }
             if labels[k].is_some() {
                 continue;
             }
@@ -702,13 +733,8 @@ pub fn label_with_progress(
                 changed = true;
             }
         }
+        reported.to(total);
         progress.finish();
-        eprintln!(
-            "PROBE pass {} trajs {at_start} swap {t1:?} adapt {:?} score {:?}",
-            report.passes,
-            t2 - t1,
-            t0.elapsed() - t2
-        );
         if !changed {
             break;
         }
@@ -770,13 +796,6 @@ mod tests {
     }
 
     #[test]
-    fn probe_timing() {
-        let t = std::time::Instant::now();
-        let r = crate::cli::track::bench_track_label(2400, 1, 1, false).expect("bench");
-        eprintln!("PROBE total {:?} {r:?}", t.elapsed());
-    }
-
-    #[test]
     fn model_learns_rigid_distances() {
         let t = take(50);
         let m = LabelModel::train(&[&t]).expect("trains");
@@ -831,7 +850,7 @@ mod tests {
     }
 
     #[test]
-    fn progress_reports_each_pass_in_trajectories_and_changes_nothing() {
+    fn progress_reports_each_pass_in_frames_and_changes_nothing() {
         let t = take(60);
         let model = LabelModel::train(&[&t]).expect("trains");
         let cloud = PointCloudTake::from_marker_take(&t, 1);
@@ -854,10 +873,9 @@ mod tests {
         assert_eq!(s.len(), plain.report.passes);
         for (i, st) in s.iter().enumerate() {
             assert_eq!(st.stage, format!("label pass {}/4", i + 1));
-            assert_eq!(st.unit, "trajectories");
-            assert_eq!((st.done, st.finished), (st.total, true), "{st:?}");
+            assert_eq!(st.unit, "frames");
+            assert_eq!((st.done, st.total, st.finished), (60, 60, true), "{st:?}");
         }
-        assert_eq!(s[0].total, tracks.trajectories.len() as u64);
     }
 
     #[test]

@@ -171,6 +171,49 @@ impl MarkerTake {
         self.positions_m.iter().filter(|p| p.is_some()).count()
     }
 
+    /// Frames `first..first + count` (clamped) as a take of their own, numbered from
+    /// `first_frame + first`.
+    pub fn frames_range(&self, first: usize, count: usize) -> Self {
+        let first = first.min(self.frames);
+        let count = count.min(self.frames - first);
+        let mut out = Self::new(self.names.clone(), count, self.rate_hz);
+        out.first_frame = self.first_frame + first as u32;
+        for m in 0..self.markers() {
+            for f in 0..count {
+                if let Some(p) = self.position(m, first + f) {
+                    out.set(m, f, p, self.provenance(m, first + f));
+                }
+            }
+        }
+        out
+    }
+
+    /// This take followed by the frames of `next` (its frames come after this take's;
+    /// names are the union, in order of first appearance).
+    pub fn appended(&self, next: &Self) -> Self {
+        let mut names = self.names.clone();
+        for n in &next.names {
+            if !names.contains(n) {
+                names.push(n.clone());
+            }
+        }
+        let mut out = Self::new(names, self.frames + next.frames, self.rate_hz);
+        out.first_frame = self.first_frame;
+        for (part, offset) in [(self, 0), (next, self.frames)] {
+            for m in 0..part.markers() {
+                let Some(k) = out.marker(&part.names[m]) else {
+                    continue;
+                };
+                for f in 0..part.frames {
+                    if let Some(p) = part.position(m, f) {
+                        out.set(k, offset + f, p, part.provenance(m, f));
+                    }
+                }
+            }
+        }
+        out
+    }
+
     /// Number of markers.
     pub fn markers(&self) -> usize {
         self.names.len()
