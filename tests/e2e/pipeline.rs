@@ -1,6 +1,8 @@
 //! The pipeline a user runs, stage by stage and as `process`, on a synthetic take and on
 //! C3D files from other labs: stages chain, nothing is dropped, and bad cases fail with a
 //! message naming the file.
+// Test code: a failed expectation is the test failing.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
 use std::process::Output;

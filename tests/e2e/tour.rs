@@ -1,6 +1,8 @@
 //! The README's tour is a test: every `sh` block of its "A tour of the pipeline" section
 //! runs, in order, in an empty folder beside a `shared` link (so `../shared/data` resolves
 //! as it does beside a checkout), with the binary under test first on PATH.
+// Test code: a failed expectation is the test failing.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use std::path::Path;
 use std::process::Command;

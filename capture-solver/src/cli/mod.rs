@@ -271,6 +271,12 @@ pub fn run() -> Result<()> {
 /// The file `name` in the output folder `out` (created with its parents), refused when it
 /// is one of `inputs`: inputs are never overwritten.
 pub fn out_file(out: &Path, name: &str, inputs: &[&Path]) -> Result<PathBuf> {
+    // A missing input is reported before any folder is made.
+    for input in inputs {
+        if !input.exists() {
+            bail!("{}: no such file", input.display());
+        }
+    }
     if out.is_file() {
         bail!(
             "--out {} is a file: --out names an output folder (the command writes {name} into it)",

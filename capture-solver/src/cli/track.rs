@@ -556,7 +556,7 @@ pub fn relabel(
     Ok(finish_labelling(
         &cloud,
         &tracks,
-        out.point_labels,
+        &out.point_labels,
         out.take,
         args,
     ))
@@ -572,12 +572,12 @@ pub fn strip_subject(name: &str) -> &str {
 fn finish_labelling(
     cloud: &PointCloudTake,
     tracks: &Trajectories,
-    point_labels: Vec<Option<u32>>,
+    point_labels: &[Option<u32>],
     mut take: MarkerTake,
     args: &LabelArgs,
 ) -> MarkerTake {
     let named = take.present();
-    let r = crate::track::unnamed::keep_unnamed(cloud, tracks, &point_labels, &mut take);
+    let r = crate::track::unnamed::keep_unnamed(cloud, tracks, point_labels, &mut take);
     let pct = 100.0 * r.samples as f64 / cloud.len().max(1) as f64;
     if args.drop_unlabelled {
         crate::track::unnamed::drop_unnamed(&mut take);
@@ -652,7 +652,7 @@ pub fn relabel_with_skeleton(
     Ok(finish_labelling(
         &cloud,
         &tracks,
-        out.point_labels,
+        &out.point_labels,
         out.take,
         args,
     ))

@@ -48,12 +48,14 @@ pub enum IoError {
         msg: String,
     },
     /// The operating system refused a read or write.
-    #[error("{path}: {source}")]
+    // The OS error is part of the message, not a `source`: a source would be printed a
+    // second time by the CLI's error chain.
+    #[error("{path}: {error}")]
     Os {
         /// The path.
         path: String,
         /// The OS error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
 }
 
@@ -62,7 +64,7 @@ impl IoError {
     pub fn os(path: &Path, source: std::io::Error) -> Self {
         Self::Os {
             path: path.display().to_string(),
-            source,
+            error: source,
         }
     }
 }

@@ -87,6 +87,14 @@ pub fn write_points_csv<W: Write>(
     Ok(())
 }
 
+/// One row of a points.csv.
+struct Row {
+    frame: u32,
+    label: Option<String>,
+    p: glam::DVec3,
+    prov: crate::track::take::Provenance,
+}
+
 /// Reads a `points.csv` (as `reconstruct` or a take writer makes it) as a take at
 /// `rate_hz` (the file carries no rate). Columns are found by name; `frame,label,x_m,y_m,
 /// z_m` are required, `residual_3d_mm`, `cameras` and `residuals_px` kept when present.
@@ -132,12 +140,6 @@ pub fn read_points_take(
     );
     let (cr, cc) = (col("residual_3d_mm"), col("cameras"));
     let cres = col("residuals_px");
-    struct Row {
-        frame: u32,
-        label: Option<String>,
-        p: glam::DVec3,
-        prov: Provenance,
-    }
     let mut rows = Vec::new();
     for (i, line) in lines.enumerate() {
         let n = i + 2;
@@ -226,20 +228,19 @@ pub fn read_points_take(
             .as_ref()
             .and_then(|l| index.get(l).copied())
             .filter(|&m| take.position(m, f).is_none());
-        let m = match named {
-            Some(m) => m,
-            None => {
-                if cursor.0 != r.frame {
-                    cursor = (r.frame, 0);
-                }
-                while slots.len() <= cursor.1 {
-                    slots.push(take.push_marker(format!("*{next_star}")));
-                    next_star += 1;
-                }
-                let m = slots[cursor.1];
-                cursor.1 += 1;
-                m
+        let m = if let Some(m) = named {
+            m
+        } else {
+            if cursor.0 != r.frame {
+                cursor = (r.frame, 0);
             }
+            while slots.len() <= cursor.1 {
+                slots.push(take.push_marker(format!("*{next_star}")));
+                next_star += 1;
+            }
+            let m = slots[cursor.1];
+            cursor.1 += 1;
+            m
         };
         take.set(m, f, r.p, r.prov);
     }
