@@ -392,25 +392,75 @@ fn reconstruct(
     Ok(())
 }
 
-/// Reconstructs every frame of a centroid take with `rig`: the take's header, the point
-/// frames, the report and the mode used.
-pub fn reconstruct_points(
+/// Reconstructs a centroid take with `rig`, handing every `run_frames` frames on as a take
+/// ([`crate::track::cloud::take_from_point_frames`]) to `sink`: returns the take's header,
+/// the report and the mode used.
+pub fn reconstruct_runs(
     rig: &CameraRig,
     rig_path: &Path,
     take: &Path,
     settings: &stages::ReconstructArgs,
+    run_frames: usize,
+    mut sink: impl FnMut(crate::track::take::MarkerTake) -> Result<()>,
 ) -> Result<(
     crate::take::TakeInfo,
-    Vec<crate::reconstruct::labelled::PointFrame>,
     crate::reconstruct::pipeline::ReconstructReport,
     Mode,
 )> {
+    let (info, mode, mut reader, config) = open_reconstruction(rig, rig_path, take, settings)?;
+    let bar = spinner("reconstructing");
+    let mut held = Vec::with_capacity(run_frames);
+    let report = reconstruct_stream(
+        rig,
+        &info,
+        || reader.next_frame().map_err(anyhow::Error::from),
+        &config,
+        |_, p| {
+            held.push(p);
+            if held.len() >= run_frames.max(1) {
+                let run = std::mem::take(&mut held);
+                sink(crate::track::cloud::take_from_point_frames(
+                    &run,
+                    info.labels.clone(),
+                    info.rate_hz,
+                ))?;
+            }
+            Ok::<(), anyhow::Error>(())
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("{e:#}"))?;
+    if !held.is_empty() {
+        sink(crate::track::cloud::take_from_point_frames(
+            &held,
+            info.labels.clone(),
+            info.rate_hz,
+        ))?;
+    }
+    bar.finish_and_clear();
+    Ok((info, report, mode))
+}
+
+type Reconstruction = (
+    crate::take::TakeInfo,
+    Mode,
+    centroids::CentroidReader<BufReader<std::fs::File>>,
+    crate::reconstruct::pipeline::ReconstructConfig,
+);
+
+/// Opens a centroid take for reconstruction with `rig`, checks its cameras against the rig
+/// and decides the mode.
+fn open_reconstruction(
+    rig: &CameraRig,
+    rig_path: &Path,
+    take: &Path,
+    settings: &stages::ReconstructArgs,
+) -> Result<Reconstruction> {
     let what = take.display().to_string();
     let open = || -> Result<centroids::CentroidReader<BufReader<std::fs::File>>> {
         let file = std::fs::File::open(take).with_context(|| format!("opening {what}"))?;
         Ok(centroids::CentroidReader::new(BufReader::new(file), &what)?)
     };
-    let mut reader = open()?;
+    let reader = open()?;
     let info = reader.info().clone();
     camera_map(rig, &info).with_context(|| format!("{what} against {}", rig_path.display()))?;
     let mode = settings.mode(|| {
@@ -425,6 +475,23 @@ pub fn reconstruct_points(
         Ok(labelled as f64 / total.max(1) as f64)
     })?;
     let config = settings.config(mode);
+    Ok((info, mode, reader, config))
+}
+
+/// Reconstructs every frame of a centroid take with `rig`: the take's header, the point
+/// frames, the report and the mode used.
+pub fn reconstruct_points(
+    rig: &CameraRig,
+    rig_path: &Path,
+    take: &Path,
+    settings: &stages::ReconstructArgs,
+) -> Result<(
+    crate::take::TakeInfo,
+    Vec<crate::reconstruct::labelled::PointFrame>,
+    crate::reconstruct::pipeline::ReconstructReport,
+    Mode,
+)> {
+    let (info, mode, mut reader, config) = open_reconstruction(rig, rig_path, take, settings)?;
     let bar = spinner("reconstructing");
     let mut points = Vec::new();
     let report = reconstruct_stream(
@@ -437,7 +504,7 @@ pub fn reconstruct_points(
             Ok::<(), anyhow::Error>(())
         },
     )
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    .map_err(|e| anyhow::anyhow!("{e:#}"))?;
     bar.finish_and_clear();
     Ok((info, points, report, mode))
 }

@@ -16,6 +16,7 @@ use super::stages::{FillArgs, FilterArgs, LabelArgs, ReconstructArgs, TrackArgs}
 use super::track::{self, CleanStages};
 use crate::io::report::Report;
 use crate::io::{self, write_text_atomic};
+use crate::pipeline::Processor;
 use crate::skeleton::Skeleton;
 use crate::track::label::LabelModel;
 
@@ -157,6 +158,9 @@ pub fn default_config_text() -> String {
     DEFAULT_CONFIG_TOML.to_owned()
 }
 
+/// Frames per run handed from reconstruction to the stages after it.
+const RUN_FRAMES: usize = 256;
+
 /// Runs `process`.
 pub fn run(args: &ProcessArgs) -> Result<()> {
     if args.print_config {
@@ -199,22 +203,6 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let ik = config.solve.ik.config();
 
     let rig = super::load_rig(rig_path)?;
-    let t = Instant::now();
-    let (info, points, rec, mode) =
-        super::reconstruct_points(&rig, rig_path, centroids, &config.reconstruct)?;
-    let rec_secs = t.elapsed().as_secs_f64();
-    let take =
-        crate::track::cloud::take_from_point_frames(&points, info.labels.clone(), info.rate_hz);
-    let samples_in = take.present();
-    println!(
-        "reconstructed {} frames ({mode:?}): {} points, mean residual {} px",
-        rec.frames,
-        rec.points(),
-        rec.mean_residual_px()
-            .map_or("-".into(), |r| format!("{r:.3}"))
-    );
-    drop(points);
-    let t = Instant::now();
     let stages = CleanStages {
         model: model.as_ref(),
         skeleton: skeleton.as_ref(),
@@ -223,7 +211,36 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         fill: config.fill.clone(),
         filter: config.filter.clone(),
     };
-    let cleaned = track::clean_take(take, &stages)?;
+    // Reconstruction hands runs of frames to the chain of stages after it as it goes.
+    let mut chain = track::clean_chain(&stages)?;
+    let mut done = Vec::new();
+    let mut samples_in = 0usize;
+    let t = Instant::now();
+    let (info, rec, mode) = super::reconstruct_runs(
+        &rig,
+        rig_path,
+        centroids,
+        &config.reconstruct,
+        RUN_FRAMES,
+        |run| {
+            samples_in += run.present();
+            done.extend(chain.push(run)?);
+            Ok(())
+        },
+    )?;
+    let rec_secs = t.elapsed().as_secs_f64();
+    println!(
+        "reconstructed {} frames ({mode:?}): {} points, mean residual {} px",
+        rec.frames,
+        rec.points(),
+        rec.mean_residual_px()
+            .map_or("-".into(), |r| format!("{r:.3}"))
+    );
+    let t = Instant::now();
+    done.extend(chain.finish()?);
+    drop(chain);
+    let cleaned = crate::pipeline::join(done)?
+        .with_context(|| format!("{}: no frames", centroids.display()))?;
     let clean_secs = t.elapsed().as_secs_f64();
     track::save_take(&cleaned_path, &cleaned, None)?;
     let counts = cleaned.counts();
@@ -253,7 +270,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         counts.measured,
         counts.filled()
     );
-    if let Some(sk) = skeleton {
+    if let Some(sk) = skeleton.clone() {
         let options = super::solve::SolveOptions {
             marker_map: None,
             keep_prefixes: false,

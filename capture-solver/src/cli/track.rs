@@ -32,6 +32,7 @@ use crate::track::skeleton_label::{label_with_skeleton, SkeletonLabelConfig};
 use crate::track::take::{FillMethod, MarkerTake, Provenance};
 
 use super::stages::{FillArgs, FilterArgs, LabelArgs, TrackArgs};
+use crate::pipeline::{self, Chain, Processor, WholeTake};
 
 /// The input take of a command.
 #[derive(Debug, Clone, clap::Args)]
@@ -374,25 +375,51 @@ pub struct CleanStages<'a> {
     pub filter: FilterArgs,
 }
 
-/// Labels (with a model or skeleton), removes spikes, fills and filters a take, printing a
-/// line per stage.
-pub fn clean_take(mut t: MarkerTake, s: &CleanStages) -> Result<MarkerTake> {
+/// The stages after reconstruction as processors ([`crate::pipeline`]): label (with a
+/// model or skeleton), remove spikes and fill, filter; each prints a line.
+pub fn clean_chain<'a>(s: &'a CleanStages<'a>) -> Result<Chain<'a, anyhow::Error>> {
+    let link_config = s.track.config()?;
+    let fill_config = s.fill.config()?;
+    let filter_config = s.filter.config()?;
+    let mut chain = Chain::new();
     match (s.model, s.skeleton) {
-        (Some(m), _) => t = relabel(&t, m, &s.label, &s.track.config()?)?,
-        (None, Some(sk)) => t = relabel_with_skeleton(&t, sk, &s.label, &s.track.config()?)?,
+        (Some(m), _) => {
+            chain = chain.then(WholeTake::new("label", move |t: MarkerTake| {
+                relabel(&t, m, &s.label, &link_config)
+            }));
+        }
+        (None, Some(sk)) => {
+            chain = chain.then(WholeTake::new("label", move |t: MarkerTake| {
+                relabel_with_skeleton(&t, sk, &s.label, &link_config)
+            }));
+        }
         (None, None) => {}
     }
-    if let Some(a) = s.filter.spike_accel_m_s2 {
-        remove_spikes(&mut t, a)?;
+    chain = chain.then(WholeTake::new("fill", move |mut t: MarkerTake| {
+        if let Some(a) = s.filter.spike_accel_m_s2 {
+            remove_spikes(&mut t, a)?;
+        }
+        let r = fill_take(&mut t, &fill_config, s.skeleton)?;
+        print_fill(&r);
+        Ok(t)
+    }));
+    if let Some(config) = filter_config {
+        chain = chain.then(WholeTake::new("filter", move |mut t: MarkerTake| {
+            let bar = super::spinner("filtering");
+            butterworth(&mut t, &config)?;
+            bar.finish_and_clear();
+            Ok(t)
+        }));
     }
-    let r = fill_take(&mut t, &s.fill.config()?, s.skeleton)?;
-    print_fill(&r);
-    if let Some(config) = s.filter.config()? {
-        let bar = super::spinner("filtering");
-        butterworth(&mut t, &config)?;
-        bar.finish_and_clear();
-    }
-    Ok(t)
+    Ok(chain)
+}
+
+/// Runs [`clean_chain`] on a whole take.
+pub fn clean_take(t: MarkerTake, s: &CleanStages) -> Result<MarkerTake> {
+    let mut chain = clean_chain(s)?;
+    let mut out = chain.push(t)?;
+    out.extend(chain.finish()?);
+    pipeline::join(out)?.context("the take has no frames")
 }
 
 fn print_fill(r: &FillReport) {
