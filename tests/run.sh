@@ -23,8 +23,10 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r python-harness/requirements.txt
-# Real clients of our exports: Blender as a Python module (bpy) and the Khronos glTF validator.
+# Real clients of our exports: Blender as a Python module (bpy), OpenSim (reads solved.mot)
+# and the Khronos glTF validator.
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r python-harness/requirements-blender.txt
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -r python-harness/requirements-opensim.txt
 npm ci --prefix python-harness --no-audit --no-fund --loglevel=error
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e python-harness
 .venv/bin/python -m pytest python-harness/tests -q
