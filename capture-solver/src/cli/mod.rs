@@ -369,7 +369,8 @@ fn reconstruct(
     let c3d_path = out_file(out, "points.c3d", &[take, rig_path])?;
     let rig = load_rig(rig_path)?;
     let (info, points, report, mode) = reconstruct_points(&rig, rig_path, take, settings)?;
-    let t = crate::track::cloud::take_from_point_frames(&points, info.labels.clone(), info.rate_hz);
+    let t =
+        crate::track::cloud::take_from_point_frames(&points, take_names(&info, mode), info.rate_hz);
     track::save_take(&c3d_path, &t, None)?;
     let mut written = vec![c3d_path.display().to_string()];
     if points_csv {
@@ -409,6 +410,7 @@ pub fn reconstruct_runs(
 )> {
     let (info, mode, mut reader, config) = open_reconstruction(rig, rig_path, take, settings)?;
     let bar = spinner("reconstructing");
+    let names = take_names(&info, mode);
     let mut held = Vec::with_capacity(run_frames);
     let report = reconstruct_stream(
         rig,
@@ -421,7 +423,7 @@ pub fn reconstruct_runs(
                 let run = std::mem::take(&mut held);
                 sink(crate::track::cloud::take_from_point_frames(
                     &run,
-                    info.labels.clone(),
+                    names.clone(),
                     info.rate_hz,
                 ))?;
             }
@@ -432,12 +434,21 @@ pub fn reconstruct_runs(
     if !held.is_empty() {
         sink(crate::track::cloud::take_from_point_frames(
             &held,
-            info.labels.clone(),
+            names.clone(),
             info.rate_hz,
         ))?;
     }
     bar.finish_and_clear();
     Ok((info, report, mode))
+}
+
+/// Marker names of a reconstructed take: the centroids' labels in labelled mode, none in
+/// unlabelled mode (every point is anonymous there).
+fn take_names(info: &crate::take::TakeInfo, mode: Mode) -> Vec<String> {
+    match mode {
+        Mode::Labelled => info.labels.clone(),
+        Mode::Unlabelled => Vec::new(),
+    }
 }
 
 type Reconstruction = (

@@ -210,6 +210,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         track: config.track.clone(),
         fill: config.fill.clone(),
         filter: config.filter.clone(),
+        track_anonymous: true,
     };
     // Reconstruction hands runs of frames to the chain of stages after it as it goes.
     let mut chain = track::clean_chain(&stages)?;
@@ -264,8 +265,9 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     }
     report.gap_fill.filled_samples = Some(counts.filled() - counts.imported);
     println!(
-        "cleaned: {} markers, {} samples in, {} measured + {} filled out",
+        "cleaned: {} named markers and {} unnamed trajectories (*N); {} samples in, {} measured + {} filled out",
         report.input.markers.unwrap_or(0),
+        cleaned.markers() - report.input.markers.unwrap_or(0),
         samples_in,
         counts.measured,
         counts.filled()

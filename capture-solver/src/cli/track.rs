@@ -350,6 +350,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
                 track,
                 fill,
                 filter,
+                track_anonymous: false,
             };
             let t = clean_take(t, &stages)?;
             save_take(&path, &t, src.as_ref())?;
@@ -373,6 +374,49 @@ pub struct CleanStages<'a> {
     pub fill: FillArgs,
     /// Filter settings.
     pub filter: FilterArgs,
+    /// Without a labeller, link the take's anonymous `*k` markers into trajectories first
+    /// (a reconstruction's per-frame slots are not trajectories; a labelled take's `*N` are).
+    pub track_anonymous: bool,
+}
+
+/// The take with its anonymous (`*k`) samples re-linked into trajectories `*0`, `*1`, …
+/// (after its named markers, which are kept as they are).
+pub fn track_anonymous(t: &MarkerTake, link_config: &LinkConfig) -> Result<MarkerTake> {
+    let mut named = t.clone();
+    crate::track::unnamed::drop_unnamed(&mut named);
+    let mut slots = MarkerTake::new(Vec::new(), t.frames, t.rate_hz);
+    slots.first_frame = t.first_frame;
+    for m in 0..t.markers() {
+        if crate::track::unnamed::is_unnamed(&t.names[m]) {
+            let k = slots.push_marker(t.names[m].clone());
+            for f in 0..t.frames {
+                if let Some(p) = t.position(m, f) {
+                    slots.set(k, f, p, t.provenance(m, f));
+                }
+            }
+        }
+    }
+    if slots.markers() == 0 {
+        return Ok(named);
+    }
+    let cloud = PointCloudTake::from_marker_take(&slots, 0);
+    let (tracks, r) = link(&cloud, link_config)?;
+    println!(
+        "{} trajectories ({} ended at an ambiguity) from {} anonymous points",
+        r.trajectories,
+        r.ambiguous_ends,
+        cloud.len()
+    );
+    let anon = anonymous_take(&cloud, &tracks, &slots);
+    Ok((0..anon.markers()).fold(named, |mut out, m| {
+        let k = out.push_marker(anon.names[m].clone());
+        for f in 0..anon.frames {
+            if let Some(p) = anon.position(m, f) {
+                out.set(k, f, p, anon.provenance(m, f));
+            }
+        }
+        out
+    }))
 }
 
 /// The stages after reconstruction as processors ([`crate::pipeline`]): label (with a
@@ -391,6 +435,11 @@ pub fn clean_chain<'a>(s: &'a CleanStages<'a>) -> Result<Chain<'a, anyhow::Error
         (None, Some(sk)) => {
             chain = chain.then(WholeTake::new("label", move |t: MarkerTake| {
                 relabel_with_skeleton(&t, sk, &s.label, &link_config)
+            }));
+        }
+        (None, None) if s.track_anonymous => {
+            chain = chain.then(WholeTake::new("track", move |t: MarkerTake| {
+                track_anonymous(&t, &link_config)
             }));
         }
         (None, None) => {}
