@@ -409,7 +409,7 @@ pub fn reconstruct_runs(
     Mode,
 )> {
     let (info, mode, mut reader, config) = open_reconstruction(rig, rig_path, take, settings)?;
-    let bar = spinner("reconstructing");
+    let progress = ReconstructionProgress::new(&info);
     let names = take_names(&info, mode);
     let mut held = Vec::with_capacity(run_frames);
     let report = reconstruct_stream(
@@ -418,6 +418,7 @@ pub fn reconstruct_runs(
         || reader.next_frame().map_err(anyhow::Error::from),
         &config,
         |_, p| {
+            progress.frame();
             held.push(p);
             if held.len() >= run_frames.max(1) {
                 let run = std::mem::take(&mut held);
@@ -438,8 +439,42 @@ pub fn reconstruct_runs(
             info.rate_hz,
         ))?;
     }
-    bar.finish_and_clear();
+    progress.finish();
     Ok((info, report, mode))
+}
+
+/// Progress of a reconstruction: a bar over the take's frames when its header gives their
+/// count, else a spinner.
+enum ReconstructionProgress {
+    Counted(progress::CliProgress),
+    Spinner(indicatif::ProgressBar),
+}
+
+impl ReconstructionProgress {
+    fn new(info: &crate::take::TakeInfo) -> Self {
+        use crate::progress::Progress;
+        match info.frame_count {
+            Some(n) => {
+                let p = progress::CliProgress::new();
+                p.start("reconstruct", "frames", u64::from(n));
+                Self::Counted(p)
+            }
+            None => Self::Spinner(spinner("reconstructing")),
+        }
+    }
+
+    fn frame(&self) {
+        if let Self::Counted(p) = self {
+            crate::progress::Progress::advance(p, 1);
+        }
+    }
+
+    fn finish(&self) {
+        match self {
+            Self::Counted(p) => crate::progress::Progress::finish(p),
+            Self::Spinner(b) => b.finish_and_clear(),
+        }
+    }
 }
 
 /// Marker names of a reconstructed take: the centroids' labels in labelled mode, none in
@@ -503,7 +538,7 @@ pub fn reconstruct_points(
     Mode,
 )> {
     let (info, mode, mut reader, config) = open_reconstruction(rig, rig_path, take, settings)?;
-    let bar = spinner("reconstructing");
+    let progress = ReconstructionProgress::new(&info);
     let mut points = Vec::new();
     let report = reconstruct_stream(
         rig,
@@ -511,12 +546,13 @@ pub fn reconstruct_points(
         || reader.next_frame().map_err(anyhow::Error::from),
         &config,
         |_, p| {
+            progress.frame();
             points.push(p);
             Ok::<(), anyhow::Error>(())
         },
     )
     .map_err(|e| anyhow::anyhow!("{e:#}"))?;
-    bar.finish_and_clear();
+    progress.finish();
     Ok((info, points, report, mode))
 }
 
@@ -728,15 +764,8 @@ fn import_csv(csv: &Path, rig_path: &Path, rate_hz: f64, out: &Path) -> Result<(
     Ok(())
 }
 
-/// A spinner on stderr for a stage that may take more than a second (hidden when stderr is
-/// not a terminal).
+/// A spinner on stderr for work without a count (see [`progress::spinner`]: a plain line
+/// when stderr is not a terminal).
 pub fn spinner(what: &str) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new_spinner();
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} {msg} {elapsed}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
-    );
-    bar.set_message(what.to_owned());
-    bar.enable_steady_tick(std::time::Duration::from_millis(100));
-    bar
+    progress::spinner(what)
 }

@@ -698,18 +698,18 @@ pub fn solve_take(
         );
         skeleton = calibrated;
     }
-    let bar = super::spinner("solving the skeleton");
+    let progress = super::progress::CliProgress::new();
     let t = Instant::now();
     let solved = match options.threads {
         Some(n) => rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build()
             .context("building the thread pool")?
-            .install(|| ik::solve_take(&skeleton, &input, config)),
-        None => ik::solve_take(&skeleton, &input, config),
+            .install(|| ik::solve_take_with_progress(&skeleton, &input, config, &progress)),
+        None => ik::solve_take_with_progress(&skeleton, &input, config, &progress),
     };
     let secs = t.elapsed().as_secs_f64();
-    bar.finish_and_clear();
+
     written.extend(write_outputs(out, &skeleton, &solved, rate)?);
     let (rms, max) = solved.marker_rms_max_m();
     let (rms_mm, max_mm) = (rms.map(|r| r * 1e3), max.map(|r| r * 1e3));

@@ -23,14 +23,19 @@ use crate::skeleton::Skeleton;
 use crate::synthetic::{self, Scene};
 use crate::track::autolabel::{apply_seeds, find_seeds, AutoSeedConfig};
 use crate::track::cloud::{labelled_take, PointCloudTake};
-use crate::track::fill::{fill_gaps, fill_gaps_with, FillConfig, FillReport, SkeletonSolution};
-use crate::track::filter::{butterworth, detect_spikes};
-use crate::track::label::{label, LabelConfig, LabelModel};
-use crate::track::link::{link, LinkConfig, Trajectories};
+use crate::track::fill::{
+    fill_gaps, fill_gaps_with_progress, FillConfig, FillReport, SkeletonSolution,
+};
+use crate::track::filter::{butterworth_with_progress, detect_spikes};
+use crate::track::label::{label, label_with_progress, LabelConfig, LabelModel};
+use crate::track::link::{link, link_with_progress, LinkConfig, Trajectories};
 use crate::track::metrics::{score, truth_by_distance};
-use crate::track::skeleton_label::{label_with_skeleton, SkeletonLabelConfig};
+use crate::track::skeleton_label::{
+    label_with_skeleton, label_with_skeleton_with_progress, SkeletonLabelConfig,
+};
 use crate::track::take::{FillMethod, MarkerTake, Provenance};
 
+use super::progress::CliProgress;
 use super::stages::{FillArgs, FilterArgs, LabelArgs, TrackArgs};
 use crate::pipeline::{self, Chain, Processor, WholeTake};
 
@@ -216,11 +221,9 @@ pub fn run(command: TrackCommand) -> Result<()> {
         } => {
             let (t, src) = load_take_at(&input.take, input.rate_hz)?;
             let path = output.path("tracked", &input.take)?;
-            let bar = super::spinner("tracking");
             let cloud = PointCloudTake::from_marker_take(&t, 0);
-            let (tracks, r) = link(&cloud, &track.config()?)?;
+            let (tracks, r) = link_with_progress(&cloud, &track.config()?, &CliProgress::new())?;
             let anon = anonymous_take(&cloud, &tracks, &t);
-            bar.finish_and_clear();
             save_take(&path, &anon, src.as_ref())?;
             println!(
                 "{} trajectories ({} ended at an ambiguity) from {} points in {} frames; wrote {}",
@@ -317,7 +320,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
             }
             match filter.config()? {
                 Some(config) => {
-                    let r = butterworth(&mut t, &config)?;
+                    let r = butterworth_with_progress(&mut t, &config, &CliProgress::new())?;
                     println!(
                         "filtered {} runs ({} samples) at {} Hz; {} runs too short",
                         r.runs_filtered, r.samples_filtered, config.cutoff_hz, r.runs_skipped
@@ -400,7 +403,7 @@ pub fn track_anonymous(t: &MarkerTake, link_config: &LinkConfig) -> Result<Marke
         return Ok(named);
     }
     let cloud = PointCloudTake::from_marker_take(&slots, 0);
-    let (tracks, r) = link(&cloud, link_config)?;
+    let (tracks, r) = link_with_progress(&cloud, link_config, &CliProgress::new())?;
     println!(
         "{} trajectories ({} ended at an ambiguity) from {} anonymous points",
         r.trajectories,
@@ -454,9 +457,7 @@ pub fn clean_chain<'a>(s: &'a CleanStages<'a>) -> Result<Chain<'a, anyhow::Error
     }));
     if let Some(config) = filter_config {
         chain = chain.then(WholeTake::new("filter", move |mut t: MarkerTake| {
-            let bar = super::spinner("filtering");
-            butterworth(&mut t, &config)?;
-            bar.finish_and_clear();
+            butterworth_with_progress(&mut t, &config, &CliProgress::new())?;
             Ok(t)
         }));
     }
@@ -534,9 +535,13 @@ fn fill_take(
     let mut named = t.clone();
     crate::track::unnamed::drop_unnamed(&mut named);
     let solution = skeleton.map(|sk| {
-        let bar = super::spinner("solving the skeleton to fill gaps");
-        let s = SkeletonSolution::solve(sk, &named, 0..named.frames, &IkConfig::default());
-        bar.finish_and_clear();
+        let s = SkeletonSolution::solve_with_progress(
+            sk,
+            &named,
+            0..named.frames,
+            &IkConfig::default(),
+            &CliProgress::new(),
+        );
         let (rms, _) = s.solution.marker_rms_max_m();
         println!(
             "skeleton solved on {} frames, marker RMS {} mm",
@@ -545,9 +550,7 @@ fn fill_take(
         );
         s
     });
-    let bar = super::spinner("filling gaps");
-    let r = fill_gaps_with(&mut named, config, solution.as_ref())?;
-    bar.finish_and_clear();
+    let r = fill_gaps_with_progress(&mut named, config, solution.as_ref(), &CliProgress::new())?;
     for &m in &unnamed {
         let k = named.push_marker(t.names[m].clone());
         for f in 0..t.frames {
@@ -620,10 +623,9 @@ pub fn relabel(
         );
         apply_seeds(&mut cloud, &seed);
     }
-    let bar = super::spinner("tracking and labelling");
-    let (tracks, lr) = link(&cloud, link_config)?;
-    let out = label(&cloud, &tracks, model, &LabelConfig::default())?;
-    bar.finish_and_clear();
+    let progress = CliProgress::new();
+    let (tracks, lr) = link_with_progress(&cloud, link_config, &progress)?;
+    let out = label_with_progress(&cloud, &tracks, model, &LabelConfig::default(), &progress)?;
     let r = out.report;
     println!(
         "{} trajectories: {} seeded, {} labelled by the model, {} unlabelled, {} swaps fixed",
@@ -710,16 +712,16 @@ pub fn relabel_with_skeleton(
             skeleton.marker_names().join(", ")
         );
     }
-    let bar = super::spinner("tracking and labelling by the skeleton");
-    let (tracks, lr) = link(&cloud, link_config)?;
-    let out = label_with_skeleton(
+    let progress = CliProgress::new();
+    let (tracks, lr) = link_with_progress(&cloud, link_config, &progress)?;
+    let out = label_with_skeleton_with_progress(
         &cloud,
         &tracks,
         skeleton,
         &SkeletonLabelConfig::default(),
         &IkConfig::default(),
+        &progress,
     )?;
-    bar.finish_and_clear();
     let r = out.report;
     println!(
         "{} trajectories: {} seeded, {} pieces labelled by the skeleton, {} unlabelled, {} cut at a label change",
