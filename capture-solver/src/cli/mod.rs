@@ -408,10 +408,50 @@ pub fn reconstruct_runs(
     crate::reconstruct::pipeline::ReconstructReport,
     Mode,
 )> {
+    let mut held = Vec::with_capacity(run_frames);
+    let mut names = None;
+    let mut flush = |held: &mut Vec<_>, info: &crate::take::TakeInfo, mode: Mode| -> Result<()> {
+        let names = names.get_or_insert_with(|| take_names(info, mode));
+        let run = std::mem::take(held);
+        sink(crate::track::cloud::take_from_point_frames(
+            &run,
+            names.clone(),
+            info.rate_hz,
+        ))
+    };
+    let (info, report, mode) = reconstruct_each(rig, rig_path, take, settings, |info, mode, p| {
+        held.push(p);
+        if held.len() >= run_frames.max(1) {
+            flush(&mut held, info, mode)?;
+        }
+        Ok(())
+    })?;
+    if !held.is_empty() {
+        flush(&mut held, &info, mode)?;
+    }
+    Ok((info, report, mode))
+}
+
+/// Reconstructs every frame of a centroid take with `rig`, handing each point frame to
+/// `each` (with the take's header and the mode) as it is made: returns the header, the
+/// report and the mode used.
+fn reconstruct_each(
+    rig: &CameraRig,
+    rig_path: &Path,
+    take: &Path,
+    settings: &stages::ReconstructArgs,
+    mut each: impl FnMut(
+        &crate::take::TakeInfo,
+        Mode,
+        crate::reconstruct::labelled::PointFrame,
+    ) -> Result<()>,
+) -> Result<(
+    crate::take::TakeInfo,
+    crate::reconstruct::pipeline::ReconstructReport,
+    Mode,
+)> {
     let (info, mode, mut reader, config) = open_reconstruction(rig, rig_path, take, settings)?;
     let progress = ReconstructionProgress::new(&info);
-    let names = take_names(&info, mode);
-    let mut held = Vec::with_capacity(run_frames);
     let report = reconstruct_stream(
         rig,
         &info,
@@ -419,26 +459,10 @@ pub fn reconstruct_runs(
         &config,
         |_, p| {
             progress.frame();
-            held.push(p);
-            if held.len() >= run_frames.max(1) {
-                let run = std::mem::take(&mut held);
-                sink(crate::track::cloud::take_from_point_frames(
-                    &run,
-                    names.clone(),
-                    info.rate_hz,
-                ))?;
-            }
-            Ok::<(), anyhow::Error>(())
+            each(&info, mode, p)
         },
     )
     .map_err(|e| anyhow::anyhow!("{e:#}"))?;
-    if !held.is_empty() {
-        sink(crate::track::cloud::take_from_point_frames(
-            &held,
-            names.clone(),
-            info.rate_hz,
-        ))?;
-    }
     progress.finish();
     Ok((info, report, mode))
 }
@@ -537,22 +561,11 @@ pub fn reconstruct_points(
     crate::reconstruct::pipeline::ReconstructReport,
     Mode,
 )> {
-    let (info, mode, mut reader, config) = open_reconstruction(rig, rig_path, take, settings)?;
-    let progress = ReconstructionProgress::new(&info);
     let mut points = Vec::new();
-    let report = reconstruct_stream(
-        rig,
-        &info,
-        || reader.next_frame().map_err(anyhow::Error::from),
-        &config,
-        |_, p| {
-            progress.frame();
-            points.push(p);
-            Ok::<(), anyhow::Error>(())
-        },
-    )
-    .map_err(|e| anyhow::anyhow!("{e:#}"))?;
-    progress.finish();
+    let (info, report, mode) = reconstruct_each(rig, rig_path, take, settings, |_, _, p| {
+        points.push(p);
+        Ok(())
+    })?;
     Ok((info, points, report, mode))
 }
 
