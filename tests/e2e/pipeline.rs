@@ -171,7 +171,13 @@ fn a_synthetic_take_goes_from_centroids_to_joint_angles_stage_by_stage() {
         "solve",
     );
     assert!(said.contains("solved.mot"), "{said}");
-    for f in ["solved.bvh", "solved.glb", "solved.mot", "joint_angles.csv"] {
+    for f in [
+        "solved.bvh",
+        "solved.glb",
+        "solved.mot",
+        "joint_angles.csv",
+        "report.json",
+    ] {
         assert!(dir.join(f).is_file(), "solve wrote no {f}");
     }
 }
@@ -233,6 +239,15 @@ fn process_with_the_demos_settings_labels_and_solves_as_the_demo_does() {
         assert_eq!(a["ik"][key], b["ik"][key], "ik.{key}");
     }
     assert_eq!(a["schema"], "capture-solver/report/v1");
+    assert!(
+        a["labelling"]["unnamed_samples"].is_number(),
+        "{}",
+        a["labelling"]
+    );
+    assert_eq!(
+        a["labelling"]["unnamed_samples"],
+        b["labelling"]["unnamed_samples"]
+    );
 }
 
 #[test]

@@ -263,6 +263,16 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     if model.is_some() || skeleton.is_some() {
         report.labelling.frames_per_second = Some(rec.frames as f64 / clean_secs.max(1e-9));
     }
+    let unnamed: Vec<usize> = (0..cleaned.markers())
+        .filter(|&m| crate::track::unnamed::is_unnamed(&cleaned.names[m]))
+        .collect();
+    report.labelling.unnamed_trajectories = Some(unnamed.len());
+    report.labelling.unnamed_samples = Some(
+        unnamed
+            .iter()
+            .map(|&m| cleaned.trajectory(m).iter().flatten().count())
+            .sum(),
+    );
     report.gap_fill.filled_samples = Some(counts.filled() - counts.imported);
     println!(
         "cleaned: {} named markers and {} unnamed trajectories (*N); {} samples in, {} measured + {} filled out",

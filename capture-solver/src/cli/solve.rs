@@ -851,7 +851,20 @@ fn solve_file(args: &SolveArgs) -> Result<SolveSummary> {
 
 /// `capture-solver solve`.
 pub fn run(args: &SolveArgs) -> Result<()> {
-    let s = solve_file(args)?;
+    let start = Instant::now();
+    let mut inputs: Vec<&Path> = vec![&args.markers, &args.skeleton];
+    inputs.extend(args.marker_map.as_deref());
+    let report_path = super::out_file(&args.out, "report.json", &inputs)?;
+    let mut s = solve_file(args)?;
+    let mut report = Report::new();
+    report.input.frames = Some(s.frames);
+    report.ik.marker_rms_mm = s.marker_rms_mm;
+    report.ik.marker_max_mm = s.marker_max_mm;
+    report.ik.frames_per_second = Some(s.frames as f64 / s.secs.max(1e-9));
+    report.warnings.clone_from(&s.warnings);
+    report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
+    write_text_atomic(&report_path, &report.to_json())?;
+    s.written.push(report_path);
     let fmt = |v: Option<f64>| v.map_or_else(|| "-".to_owned(), |v| format!("{v:.3}"));
     println!(
         "solved {} frames ({} coordinates) in {:.2} s: marker RMS {} mm, max {} mm{}",

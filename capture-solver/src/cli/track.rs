@@ -935,7 +935,10 @@ pub fn demo_stage(
     report.gap_fill.filled_samples = Some(fr.filled_samples());
     report.gap_fill.rmse_mm = filled_rmse_mm(&take, scene, None).1;
     let mut cleaned = take.clone();
-    crate::track::unnamed::keep_unnamed(&cloud, &tracks, &out.point_labels, &mut cleaned);
+    let unnamed =
+        crate::track::unnamed::keep_unnamed(&cloud, &tracks, &out.point_labels, &mut cleaned);
+    report.labelling.unnamed_samples = Some(unnamed.samples);
+    report.labelling.unnamed_trajectories = Some(unnamed.trajectories);
     let pct = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{:.3}", v * 100.0));
     let lines = vec![
         (

@@ -114,6 +114,10 @@ pub struct LabellingSection {
     pub swaps: Option<usize>,
     /// Throughput, frames per second.
     pub frames_per_second: Option<f64>,
+    /// Samples no label fits, kept in the take as `*N` trajectories.
+    pub unnamed_samples: Option<usize>,
+    /// Trajectories kept as `*N`.
+    pub unnamed_trajectories: Option<usize>,
 }
 
 /// `gap_fill`.
