@@ -250,6 +250,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
                     t = leading(&t, s);
                 }
                 crate::track::unnamed::drop_unnamed(&mut t);
+                check_trainable(&t, p)?;
                 loaded.push(t);
             }
             let refs: Vec<&MarkerTake> = loaded.iter().collect();
@@ -361,6 +362,35 @@ pub fn run(command: TrackCommand) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// A take a model can learn from: some named marker with samples, no name twice.
+fn check_trainable(t: &MarkerTake, path: &Path) -> Result<()> {
+    let mut seen = std::collections::BTreeSet::new();
+    let twice: Vec<&str> = t
+        .names
+        .iter()
+        .filter(|n| !seen.insert(n.as_str()))
+        .map(String::as_str)
+        .collect();
+    if !twice.is_empty() {
+        bail!(
+            "{}: marker names appear more than once: {} (a model needs one trajectory per name)",
+            path.display(),
+            twice.join(", ")
+        );
+    }
+    let named = (0..t.markers())
+        .filter(|&m| t.trajectory(m).iter().any(Option::is_some))
+        .count();
+    if named == 0 {
+        bail!(
+            "{}: no named marker with samples to learn from (unnamed `*N` trajectories are not \
+             learnt; label the take first)",
+            path.display()
+        );
+    }
+    Ok(())
 }
 
 /// The stages after reconstruction, with their settings: what `clean` and `process` run.
