@@ -17,6 +17,16 @@ export CAPTURE_SOLVER_BIN="$PWD/target/release/capture-solver"
 echo "== cargo test"
 cargo test --workspace --release --locked
 
+echo "== chromium (the harness opens report.html in it, headless)"
+# Debian's package, at /usr/bin/chromium; DejaVu is the font the report's screenshots were
+# taken with. As root here; through sudo otherwise.
+if ! command -v chromium >/dev/null; then
+  SUDO=""
+  [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq
+  $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium fonts-dejavu-core >/dev/null
+fi
+
 echo "== python harness"
 PY="${PYTHON:-python3}"
 if [ ! -x .venv/bin/python ]; then

@@ -91,6 +91,8 @@ fn the_readme_tour_runs_as_written() {
         "solved/joint_angles.csv",
         "session/cleaned.c3d",
         "session/report.json",
+        "session/report.html",
+        "demo-out/report.html",
         "eb015/cleaned.trc",
         "proj/rays.csv",
         "wand/calibrated/rig.json",

@@ -6,6 +6,7 @@ pub mod calibrate;
 mod demo;
 mod process;
 pub mod progress;
+mod report;
 pub mod solve;
 pub mod stages;
 pub mod track;
@@ -158,6 +159,13 @@ enum Command {
     /// → reconstructed, tracked, labelled, filled, filtered `cleaned.c3d`, the solved
     /// skeleton (BVH, GLB, joint angles) and `report.json`, from one TOML config.
     Process(process::ProcessArgs),
+    /// Writes `report.html` into an output folder of `demo` or `process`: one offline page
+    /// with the summary, calibration, reconstruction, labelling timeline, solve and a 3D view.
+    #[command(after_help = "Example:\n  capture-solver report demo-out")]
+    Report {
+        /// The output folder (read; report.html is written into it).
+        dir: PathBuf,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -235,6 +243,7 @@ pub fn run() -> Result<()> {
             settings,
         } => reconstruct(&rig, &centroids, &out, points_csv, &settings),
         Command::Process(args) => process::run(&args),
+        Command::Report { dir } => report::run(&dir),
         Command::Project { rig, points, out } => project(&rig, &points, &out),
         Command::Unproject { rig, pixels, out } => unproject(&rig, &pixels, &out),
         Command::Rig { command } => match command {

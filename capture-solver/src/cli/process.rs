@@ -307,6 +307,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     write_text_atomic(&report_path, &report.to_json())?;
     written.push(report_path.display().to_string());
     println!("wrote {}", written.join(", "));
+    super::report::write_report(out)?;
     Ok(())
 }
 

@@ -2,7 +2,8 @@
 //!
 //! Formats: centroid takes ([`centroids`]), BVH ([`bvh`]), NumPy arrays ([`npy`]) for
 //! ground truth, `report.json` ([`report`]), reconstructed points ([`points`]), exports of
-//! an animated skeleton to BVH ([`bvh_export`]) and glTF binary ([`gltf`]).
+//! an animated skeleton to BVH ([`bvh_export`]) and glTF binary ([`gltf`]), OpenSim motion
+//! files ([`mot`]), and the take report page ([`html`]).
 //! Every writer goes through [`write_atomic`]: the file is written under a temporary name
 //! beside the target and renamed, so a failed run never leaves a half-written output.
 //! Axis conversions between our Z-up world and Y-up formats live in [`axes`].
@@ -13,6 +14,7 @@ pub mod bvh_export;
 pub mod c3d;
 pub mod centroids;
 pub mod gltf;
+pub mod html;
 pub mod mot;
 pub mod npy;
 pub mod openpose;
