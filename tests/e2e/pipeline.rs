@@ -194,14 +194,14 @@ fn named(t: &MarkerTake) -> Vec<(String, Vec<Option<glam::DVec3>>)> {
 fn process_with_the_demos_settings_labels_and_solves_as_the_demo_does() {
     let d = demo();
     let dir = scratch("pipeline-process");
-    // The demo reconstructs anonymous centroids, fills without the skeleton and does not
-    // filter before IK; the same settings as a process config:
-    let config = dir.join("demo.toml");
-    std::fs::write(
-        &config,
-        "[reconstruct]\nmode = \"unlabelled\"\n[fill]\nfill_methods = [\"rigid_body\", \"pattern\", \"spline\"]\n[filter]\ncutoff_hz = 0.0\n",
-    )
-    .expect("writes config");
+    // The demo writes the settings it ran with (unlabelled reconstruction, fills without
+    // the skeleton, no filter before IK) as a process config.
+    let config = d.join("settings.toml");
+    let text = std::fs::read_to_string(&config).expect("demo wrote settings.toml");
+    assert!(
+        text.contains("mode = \"unlabelled\"") && text.contains("cutoff_hz = 0.0"),
+        "{text}"
+    );
     ok(
         &run(&[
             "process",

@@ -172,6 +172,7 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
         "  skeleton fill", skeleton_fill_line, skeleton_fill_secs
     );
     println!();
+    super::process::write_settings(out, &super::process::demo_settings())?;
     super::report::write_report(out)?;
     let mut files: Vec<String> = std::fs::read_dir(out)
         .with_context(|| format!("listing {}", out.display()))?

@@ -153,6 +153,34 @@ impl ProcessConfig {
     }
 }
 
+/// The settings the demo runs its stages with, as a `process` config: unlabelled
+/// reconstruction, gaps filled without the skeleton (the demo fills from the solution
+/// after IK), no filter before IK. `process --config demo-out/settings.toml` on the demo's
+/// files reproduces its labelling and IK.
+pub fn demo_settings() -> ProcessConfig {
+    let mut c = ProcessConfig::default();
+    c.reconstruct.mode = "unlabelled".into();
+    c.fill.fill_methods = ["rigid_body", "pattern", "spline"]
+        .map(String::from)
+        .to_vec();
+    c.filter.cutoff_hz = 0.0;
+    c
+}
+
+/// Writes the settings a run used as `settings.toml` in `out` (read by the report, and
+/// usable as a `process --config`).
+pub fn write_settings(out: &Path, config: &ProcessConfig) -> Result<PathBuf> {
+    let path = out.join("settings.toml");
+    let text = toml::to_string(config).context("serialising the settings")?;
+    write_text_atomic(
+        &path,
+        &format!(
+            "# The stage settings of this run (a `capture-solver process --config` file).\n{text}"
+        ),
+    )?;
+    Ok(path)
+}
+
 /// The default config text, [`DEFAULT_CONFIG_TOML`].
 pub fn default_config_text() -> String {
     DEFAULT_CONFIG_TOML.to_owned()
@@ -182,6 +210,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     inputs.extend(args.config.as_deref());
     let cleaned_path = super::out_file(out, "cleaned.c3d", &inputs)?;
     let report_path = super::out_file(out, "report.json", &inputs)?;
+    // A config read from the output folder would be overwritten by this run's settings.
+    super::out_file(out, "settings.toml", &inputs)?;
     let model = args
         .model
         .as_deref()
@@ -304,6 +334,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         written.extend(s.written.iter().map(|p| p.display().to_string()));
     }
     report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
+    written.push(write_settings(out, &config)?.display().to_string());
     write_text_atomic(&report_path, &report.to_json())?;
     written.push(report_path.display().to_string());
     println!("wrote {}", written.join(", "));
@@ -329,6 +360,15 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn written_settings_read_back_as_the_same_config() {
+        let dir = std::env::temp_dir().join(format!("process-settings-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = write_settings(&dir, &demo_settings()).expect("writes");
+        assert_eq!(ProcessConfig::load(&path).expect("reads"), demo_settings());
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

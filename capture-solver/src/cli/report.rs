@@ -53,6 +53,10 @@ fn read_inputs(dir: &Path) -> Result<ReportInputs> {
     };
     let found = |name: &str| Some(dir.join(name)).filter(|p| p.is_file());
     let mut files = Vec::new();
+    if let Some(p) = found("settings.toml") {
+        inputs.settings = Some(crate::io::read_text(&p)?);
+        files.push("settings.toml");
+    }
     if let Some(p) = found("report.json") {
         let text = crate::io::read_text(&p)?;
         let v: serde_json::Value = serde_json::from_str(&text)

@@ -96,6 +96,8 @@ pub struct ReportInputs {
     pub joints: Option<SolvedJoints>,
     /// `skeleton.json` (bones for the 3D view).
     pub skeleton: Option<Skeleton>,
+    /// `settings.toml`: the stage settings the run used, as text.
+    pub settings: Option<String>,
 }
 
 /// The page's decimation notes, collected while rendering.
@@ -284,6 +286,7 @@ mod tests {
             angles: Some(angles),
             joints: Some(joints),
             skeleton: None,
+            settings: Some("[filter]\ncutoff_hz = 6.0\n".into()),
         }
     }
 

@@ -228,8 +228,20 @@ pub(super) fn summary(out: &mut String, inputs: &ReportInputs, rate_hz: Option<f
     );
     out.push_str("</table></div>");
     out.push_str(
-        "<p class=\"note\">Verdicts: calibration good ≤ 0.5 px, check ≤ 1 px; reconstruction RMS/CRLB good ≤ 1.2, check ≤ 2 (mean residual ≤ 0.5 / 1 px without ground truth); labelling accuracy good ≥ 99 %, check ≥ 95 %; IK marker RMS good ≤ 5 mm, check ≤ 10 mm. Stage settings are not recorded in report.json; see the command line or process.toml of the run.</p>",
+        "<p class=\"note\">Verdicts: calibration good ≤ 0.5 px, check ≤ 1 px; reconstruction RMS/CRLB good ≤ 1.2, check ≤ 2 (mean residual ≤ 0.5 / 1 px without ground truth); labelling accuracy good ≥ 99 %, check ≥ 95 %; IK marker RMS good ≤ 5 mm, check ≤ 10 mm. </p>",
     );
+    match &inputs.settings {
+        Some(text) => {
+            let _ = write!(
+                out,
+                "<details><summary>Stage settings (settings.toml)</summary><pre>{}</pre></details>",
+                esc(text)
+            );
+        }
+        None => out.push_str(
+            "<p class=\"note\">Stage settings: no settings.toml in the folder (the run did not record them).</p>",
+        ),
+    }
     if let Some(ws) = r.and_then(|r| r.get("warnings")).and_then(Value::as_array) {
         if !ws.is_empty() {
             out.push_str("<h3>Warnings</h3><ul class=\"warn\">");
