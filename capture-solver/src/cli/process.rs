@@ -275,7 +275,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let clean_secs = t.elapsed().as_secs_f64();
     track::save_take(&cleaned_path, &cleaned, None)?;
     let counts = cleaned.counts();
-    let mut written = vec![cleaned_path.display().to_string()];
+    let mut written = vec![track::written_take(&cleaned_path)];
 
     let mut report = Report::new();
     report.input.frames = Some(rec.frames);

@@ -6,6 +6,7 @@
 //! Anonymous trajectories are named `*0`, `*1`, … as motion-capture software names
 //! unlabelled trajectories.
 
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -291,7 +292,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
                 (None, None) => bail!("label needs --model or --skeleton"),
             };
             save_take(&path, &labelled, src.as_ref())?;
-            println!("wrote {}", path.display());
+            println!("wrote {}", written_take(&path));
             Ok(())
         }
         TrackCommand::Fill {
@@ -306,7 +307,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
             let r = fill_take(&mut t, &fill.config()?, sk.as_ref())?;
             print_fill(&r);
             save_take(&path, &t, src.as_ref())?;
-            println!("wrote {}", path.display());
+            println!("wrote {}", written_take(&path));
             Ok(())
         }
         TrackCommand::Filter {
@@ -330,7 +331,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
                 None => println!("not filtered (--cutoff-hz 0)"),
             }
             save_take(&path, &t, src.as_ref())?;
-            println!("wrote {}", path.display());
+            println!("wrote {}", written_take(&path));
             Ok(())
         }
         TrackCommand::Clean {
@@ -358,7 +359,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
             };
             let t = clean_take(t, &stages)?;
             save_take(&path, &t, src.as_ref())?;
-            println!("wrote {}", path.display());
+            println!("wrote {}", written_take(&path));
             Ok(())
         }
     }
@@ -809,19 +810,25 @@ pub fn load_take_at(path: &Path, csv_rate_hz: f64) -> Result<(MarkerTake, Option
             let m = file
                 .markers(up)
                 .with_context(|| format!("{}", path.display()))?;
-            Ok((take_from_c3d(&m)?, Some(C3dSource { file, up })))
+            let mut t = take_from_c3d(&m)?;
+            apply_fill_table(path, &mut t, true)?;
+            Ok((t, Some(C3dSource { file, up })))
         }
         "trc" => {
             let text = cio::read_text(path)?;
             let t = trc::parse_trc(&text, &path.display().to_string())?;
-            Ok((take_from_c3d(&C3dMarkers::from_trc(&t))?, None))
+            let mut t = take_from_c3d(&C3dMarkers::from_trc(&t))?;
+            apply_fill_table(path, &mut t, false)?;
+            Ok((t, None))
         }
         "csv" => {
             if !(csv_rate_hz.is_finite() && csv_rate_hz > 0.0) {
                 bail!("--rate-hz must be positive, got {csv_rate_hz}");
             }
             let text = cio::read_text(path)?;
-            let t = cio::points::read_points_take(&text, &path.display().to_string(), csv_rate_hz)?;
+            let mut t =
+                cio::points::read_points_take(&text, &path.display().to_string(), csv_rate_hz)?;
+            apply_fill_table(path, &mut t, false)?;
             Ok((t, None))
         }
         other => bail!(
@@ -853,6 +860,122 @@ pub fn save_take(path: &Path, take: &MarkerTake, source: Option<&C3dSource>) -> 
             "{}: unknown take format {other:?} (expected .c3d, .trc or .csv)",
             path.display()
         ),
+    }
+    write_fill_table(path, take)
+}
+
+/// A written take file for a "wrote …" line: the file and, when there is one, its fill table.
+pub fn written_take(path: &Path) -> String {
+    let side = fill_table_path(path);
+    if side.is_file() {
+        format!("{} and {}", path.display(), side.display())
+    } else {
+        path.display().to_string()
+    }
+}
+
+/// The side table of a take file that keeps how each filled sample was made
+/// (`<file>.fills.csv`): C3D, TRC and points.csv hold only that a sample was filled.
+pub fn fill_table_path(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    path.with_file_name(format!("{name}.fills.csv"))
+}
+
+/// Writes the fill methods of `take` as runs `marker,first_index,frames,method` (frame
+/// indices from the take's first frame) beside `path`; a take with no fill of a known
+/// method removes a stale table instead.
+fn write_fill_table(path: &Path, take: &MarkerTake) -> Result<()> {
+    let mut rows = String::new();
+    for m in 0..take.markers() {
+        let prov = take.trajectory_provenance(m);
+        let mut f = 0;
+        while f < prov.len() {
+            let Some(method) = prov[f].fill_method().filter(|&x| x != FillMethod::Imported) else {
+                f += 1;
+                continue;
+            };
+            let start = f;
+            while f < prov.len() && prov[f].fill_method() == Some(method) {
+                f += 1;
+            }
+            let _ = writeln!(
+                rows,
+                "{},{start},{},{}",
+                take.names[m],
+                f - start,
+                method.name()
+            );
+        }
+    }
+    let side = fill_table_path(path);
+    if rows.is_empty() {
+        match std::fs::remove_file(&side) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(cio::IoError::os(&side, e).into()),
+        }
+        return Ok(());
+    }
+    write_text_atomic(&side, &format!("marker,first_index,frames,method\n{rows}"))?;
+    Ok(())
+}
+
+/// Restores the fill methods of `take` (read from `path`) from its side table, when there
+/// is one: a run's present samples take the run's method — only those the file itself
+/// holds as filled when it can say so (`file_marks_fills`: C3D), since TRC and points.csv
+/// cannot.
+fn apply_fill_table(path: &Path, take: &mut MarkerTake, file_marks_fills: bool) -> Result<()> {
+    let side = fill_table_path(path);
+    if !side.is_file() {
+        return Ok(());
+    }
+    let text = cio::read_text(&side)?;
+    let mut lines = text.lines();
+    if lines.next().map(str::trim) != Some("marker,first_index,frames,method") {
+        bail!(
+            "{}: line 1: header is not marker,first_index,frames,method",
+            side.display()
+        );
+    }
+    for (i, line) in lines.enumerate() {
+        let n = i + 2;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        let bad = |what: &str| anyhow::anyhow!("{}: line {n}: {what}", side.display());
+        let [marker, first, frames, method] = cells[..] else {
+            return Err(bad("expected 4 cells"));
+        };
+        let m = take
+            .marker(marker)
+            .ok_or_else(|| bad(&format!("marker {marker:?} is not in {}", path.display())))?;
+        let first: usize = first
+            .parse()
+            .map_err(|_| bad("first_index is not a number"))?;
+        let frames: usize = frames.parse().map_err(|_| bad("frames is not a number"))?;
+        let method = FillMethod::ALL
+            .into_iter()
+            .find(|x| x.name() == method)
+            .ok_or_else(|| bad(&format!("unknown fill method {method:?}")))?;
+        if first.saturating_add(frames) > take.frames {
+            return Err(bad(&format!(
+                "frames {first}..{} are beyond the take's {}",
+                first.saturating_add(frames),
+                take.frames
+            )));
+        }
+        for f in first..first + frames {
+            let filled_here = take.provenance(m, f) == Provenance::Filled(FillMethod::Imported);
+            if let Some(p) = take
+                .position(m, f)
+                .filter(|_| filled_here || !file_marks_fills)
+            {
+                take.set(m, f, p, Provenance::Filled(method));
+            }
+        }
     }
     Ok(())
 }
@@ -1324,6 +1447,55 @@ mod tests {
         let (input, _) = load_take(&take).expect("reads");
         let (labelled, _) = load_take(&out).expect("reads");
         assert_same_samples(&labelled, &input);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn fill_methods_survive_a_c3d_hop_in_the_side_table() {
+        let mut t = MarkerTake::new(vec!["A".into(), "B".into()], 6, 100.0);
+        for f in 0..6 {
+            t.set(0, f, DVec3::X * f as f64, Provenance::MEASURED_UNKNOWN);
+            t.set(1, f, DVec3::Y * f as f64, Provenance::MEASURED_UNKNOWN);
+        }
+        t.set(0, 2, DVec3::Z, Provenance::Filled(FillMethod::RigidBody));
+        t.set(0, 3, DVec3::Z, Provenance::Filled(FillMethod::RigidBody));
+        t.set(1, 4, DVec3::Z, Provenance::Filled(FillMethod::Spline));
+        let dir = std::env::temp_dir().join(format!("fill-table-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        for ext in ["c3d", "trc", "csv"] {
+            let path = dir.join(format!("take.{ext}"));
+            save_take(&path, &t, None).expect("writes");
+            let (back, _) = load_take(&path).expect("reads");
+            for (m, f) in [(0, 2), (0, 3), (1, 4), (0, 0)] {
+                assert_eq!(
+                    back.provenance(m, f).fill_method(),
+                    t.provenance(m, f).fill_method(),
+                    "{ext} {m} {f}"
+                );
+            }
+            // Without the table a C3D only says "filled"; TRC and points.csv cannot say it.
+            std::fs::remove_file(fill_table_path(&path)).expect("table written");
+            let (bare, _) = load_take(&path).expect("reads");
+            let expected = if ext == "c3d" {
+                Provenance::Filled(FillMethod::Imported)
+            } else {
+                Provenance::MEASURED_UNKNOWN
+            };
+            assert_eq!(
+                bare.provenance(0, 2).fill_method(),
+                expected.fill_method(),
+                "{ext}"
+            );
+        }
+        // A take without fills removes a stale table.
+        let path = dir.join("take.c3d");
+        save_take(&path, &t, None).expect("writes");
+        let mut plain = t.clone();
+        plain.set(0, 2, DVec3::Z, Provenance::MEASURED_UNKNOWN);
+        plain.set(0, 3, DVec3::Z, Provenance::MEASURED_UNKNOWN);
+        plain.set(1, 4, DVec3::Z, Provenance::MEASURED_UNKNOWN);
+        save_take(&path, &plain, None).expect("writes");
+        assert!(!fill_table_path(&path).exists());
         std::fs::remove_dir_all(&dir).ok();
     }
 
