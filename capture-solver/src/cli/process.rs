@@ -241,6 +241,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         fill: config.fill.clone(),
         filter: config.filter.clone(),
         track_anonymous: true,
+        swaps: std::cell::RefCell::default(),
     };
     // Reconstruction hands runs of frames to the chain of stages after it as it goes.
     let mut chain = track::clean_chain(&stages)?;
@@ -297,6 +298,9 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         .filter(|&m| crate::track::unnamed::is_unnamed(&cleaned.names[m]))
         .collect();
     report.labelling.unnamed_trajectories = Some(unnamed.len());
+    if model.is_some() {
+        report.labelling.swaps_fixed = Some(stages.swaps.take());
+    }
     report.labelling.unnamed_samples = Some(
         unnamed
             .iter()

@@ -36,8 +36,11 @@ use crate::track::skeleton_label::{
 };
 use crate::track::take::{FillMethod, MarkerTake, Provenance};
 
+use std::cell::RefCell;
+
 use super::progress::CliProgress;
 use super::stages::{FillArgs, FilterArgs, LabelArgs, TrackArgs};
+use crate::io::report::SwapFixed;
 use crate::pipeline::{self, Chain, Processor, WholeTake};
 
 /// The input take of a command.
@@ -285,7 +288,13 @@ pub fn run(command: TrackCommand) -> Result<()> {
             let (t, src) = load_take_at(&input.take, input.rate_hz)?;
             let path = output.path("labelled", &input.take)?;
             let labelled = match (model, skeleton) {
-                (Some(m), _) => relabel(&t, &load_model(&m)?, &label, &track.config()?)?,
+                (Some(m), _) => relabel(
+                    &t,
+                    &load_model(&m)?,
+                    &label,
+                    &track.config()?,
+                    &RefCell::default(),
+                )?,
                 (None, Some(s)) => {
                     relabel_with_skeleton(&t, &load_skeleton(&s)?, &label, &track.config()?)?
                 }
@@ -356,6 +365,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
                 fill,
                 filter,
                 track_anonymous: false,
+                swaps: RefCell::default(),
             };
             let t = clean_take(t, &stages)?;
             save_take(&path, &t, src.as_ref())?;
@@ -408,6 +418,8 @@ pub struct CleanStages<'a> {
     pub fill: FillArgs,
     /// Filter settings.
     pub filter: FilterArgs,
+    /// Swaps the labeller repaired (filled as the chain runs).
+    pub swaps: RefCell<Vec<SwapFixed>>,
     /// Without a labeller, link the take's anonymous `*k` markers into trajectories first
     /// (a reconstruction's per-frame slots are not trajectories; a labelled take's `*N` are).
     pub track_anonymous: bool,
@@ -463,7 +475,7 @@ pub fn clean_chain<'a>(s: &'a CleanStages<'a>) -> Result<Chain<'a, anyhow::Error
     match (s.model, s.skeleton) {
         (Some(m), _) => {
             chain = chain.then(WholeTake::new("label", move |t: MarkerTake| {
-                relabel(&t, m, &s.label, &link_config)
+                relabel(&t, m, &s.label, &link_config, &s.swaps)
             }));
         }
         (None, Some(sk)) => {
@@ -610,6 +622,7 @@ pub fn relabel(
     model: &LabelModel,
     args: &LabelArgs,
     link_config: &LinkConfig,
+    swaps: &RefCell<Vec<SwapFixed>>,
 ) -> Result<MarkerTake> {
     let (seed_secs, from_scratch) = (args.seed_secs, args.from_scratch);
     let seed_frames = ((seed_secs * t.rate_hz).round() as usize).max(1);
@@ -662,6 +675,35 @@ pub fn relabel(
         "{} trajectories: {} seeded, {} labelled by the model, {} unlabelled, {} swaps fixed",
         lr.trajectories, r.seeded, r.by_model, r.unlabelled, r.swaps_fixed
     );
+    let fixed: Vec<SwapFixed> = out
+        .swaps_fixed
+        .iter()
+        .map(|x| SwapFixed {
+            marker: model
+                .names
+                .get(x.marker as usize)
+                .cloned()
+                .unwrap_or_default(),
+            frame: x.frame,
+        })
+        .collect();
+    if !fixed.is_empty() {
+        let shown: Vec<String> = fixed
+            .iter()
+            .take(10)
+            .map(|x| format!("{} at frame {}", x.marker, x.frame))
+            .collect();
+        println!(
+            "swaps fixed: {}{}",
+            shown.join(", "),
+            if fixed.len() > shown.len() {
+                ", …"
+            } else {
+                ""
+            }
+        );
+    }
+    swaps.borrow_mut().extend(fixed);
     Ok(finish_labelling(
         &cloud,
         &tracks,
@@ -1091,6 +1133,19 @@ pub fn demo_stage(
     let unnamed =
         crate::track::unnamed::keep_unnamed(&cloud, &tracks, &out.point_labels, &mut cleaned);
     report.labelling.unnamed_samples = Some(unnamed.samples);
+    report.labelling.swaps_fixed = Some(
+        out.swaps_fixed
+            .iter()
+            .map(|x| SwapFixed {
+                marker: model
+                    .names
+                    .get(x.marker as usize)
+                    .cloned()
+                    .unwrap_or_default(),
+                frame: x.frame,
+            })
+            .collect(),
+    );
     report.labelling.unnamed_trajectories = Some(unnamed.trajectories);
     let pct = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{:.3}", v * 100.0));
     let lines = vec![

@@ -114,10 +114,21 @@ pub struct LabellingSection {
     pub swaps: Option<usize>,
     /// Throughput, frames per second.
     pub frames_per_second: Option<f64>,
+    /// Swaps the labeller repaired: each trajectory cut where it stopped fitting its label.
+    pub swaps_fixed: Option<Vec<SwapFixed>>,
     /// Samples no label fits, kept in the take as `*N` trajectories.
     pub unnamed_samples: Option<usize>,
     /// Trajectories kept as `*N`.
     pub unnamed_trajectories: Option<usize>,
+}
+
+/// One repaired swap in `labelling.swaps_fixed`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct SwapFixed {
+    /// The marker whose trajectory was cut.
+    pub marker: String,
+    /// Frame index (from the take's first frame) of the cut.
+    pub frame: usize,
 }
 
 /// `gap_fill`.

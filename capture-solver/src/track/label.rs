@@ -429,9 +429,22 @@ pub struct LabelReport {
     pub passes: usize,
 }
 
+/// A swap the labeller repaired: `marker`'s trajectory was cut at `frame` (the first frame
+/// inconsistent with the model) and what follows was labelled afresh.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct SwapFix {
+    /// Label (model marker index) of the trajectory that was cut.
+    pub marker: u32,
+    /// Cloud frame index of the cut.
+    pub frame: usize,
+}
+
 /// The result of labelling.
 #[derive(Debug, Clone)]
 pub struct Labelling {
+    /// Swaps repaired, in the order they were found (empty for a labeller without a swap
+    /// check).
+    pub swaps_fixed: Vec<SwapFix>,
     /// Label of each point of the cloud (`None`: unlabelled).
     pub point_labels: Vec<Option<u32>>,
     /// The labelled take (every labelled point as a measured sample).
@@ -630,6 +643,7 @@ pub fn label_with_progress(
     let mut trajs: Vec<Trajectory> = tracks.trajectories.clone();
     let mut labels: Vec<Option<usize>> = vec![None; trajs.len()];
     let mut report = LabelReport::default();
+    let mut swaps_fixed: Vec<SwapFix> = Vec::new();
     // 1. Seeds.
     for (k, t) in trajs.iter().enumerate() {
         let mut seeds: Vec<u32> = t
@@ -693,6 +707,10 @@ pub fn label_with_progress(
                         trajs.push(tail);
                         labels.push(None);
                         report.swaps_fixed += 1;
+                        swaps_fixed.push(SwapFix {
+                            marker: l as u32,
+                            frame: t.first_frame + i,
+                        });
                         changed = true;
                     }
                 }
@@ -762,6 +780,7 @@ pub fn label_with_progress(
         }
     }
     Ok(Labelling {
+        swaps_fixed,
         point_labels,
         take,
         report,
@@ -869,6 +888,7 @@ mod tests {
         assert_eq!(plain.take, counted.take);
         assert_eq!(plain.report, counted.report);
         assert!(plain.report.swaps_fixed >= 1 && plain.report.passes >= 2);
+        assert_eq!(plain.swaps_fixed.len(), plain.report.swaps_fixed);
         let s = p.stages();
         assert_eq!(s.len(), plain.report.passes);
         for (i, st) in s.iter().enumerate() {

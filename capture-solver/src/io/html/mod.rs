@@ -269,7 +269,7 @@ mod tests {
                 {"name": "c0", "image_error_px": 0.2, "world_error_mm": 0.1},
                 {"name": "c1", "image_error_px": 0.9, "world_error_mm": 0.3}]},
             "reconstruction": {"rmse_mm": 0.5, "crlb_mm": 0.45, "mean_residual_px": 0.2},
-            "labelling": {"accuracy": 1.0, "swaps": 0},
+            "labelling": {"accuracy": 1.0, "swaps": 0, "swaps_fixed": [{"marker": "M<1>", "frame": 12}]},
             "gap_fill": {"filled_samples": 10, "rmse_mm": null},
             "ik": {"marker_rms_mm": 0.4, "marker_max_mm": 1.2},
             "timing": {"total_seconds": 1.0},
@@ -288,6 +288,24 @@ mod tests {
             skeleton: None,
             settings: Some("[filter]\ncutoff_hz = 6.0\n".into()),
         }
+    }
+
+    #[test]
+    fn repaired_swaps_are_listed_with_their_time() {
+        let html = render(&small_inputs(100, 4, 0));
+        assert!(
+            html.contains("Swaps fixed by the labeller (1)"),
+            "no swap table"
+        );
+        assert!(
+            html.contains("<td>M&lt;1&gt;</td><td>12</td>"),
+            "swap row not escaped or missing"
+        );
+        let mut none = small_inputs(100, 4, 0);
+        if let Some(r) = none.report.as_mut() {
+            r["labelling"]["swaps_fixed"] = serde_json::json!([]);
+        }
+        assert!(render(&none).contains("Swaps fixed by the labeller: none."));
     }
 
     #[test]

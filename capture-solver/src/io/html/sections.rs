@@ -852,7 +852,57 @@ pub(super) fn labelling(
         if collapse { ", drawn as one row shaded by how many are present" } else { "" },
         fmt_opt(swaps, 0)
     );
+    swaps_fixed(out, inputs, rate_hz);
     out.push_str("</section>");
+}
+
+/// Most repaired swaps listed.
+const SWAPS_SHOWN: usize = 200;
+
+/// The swaps the labeller repaired (report.json `labelling.swaps_fixed`), as a table.
+fn swaps_fixed(out: &mut String, inputs: &ReportInputs, rate_hz: Option<f64>) {
+    let list = inputs
+        .report
+        .as_ref()
+        .and_then(|r| r.get("labelling"))
+        .and_then(|l| l.get("swaps_fixed"))
+        .and_then(Value::as_array);
+    let Some(list) = list else {
+        out.push_str(
+            "<p class=\"note\">Swaps fixed: not recorded (labelling did not run with a model).</p>",
+        );
+        return;
+    };
+    if list.is_empty() {
+        out.push_str("<p class=\"note\">Swaps fixed by the labeller: none.</p>");
+        return;
+    }
+    w!(
+        out,
+        "<h3>Swaps fixed by the labeller ({})</h3><table><tr><th>marker</th><th>frame</th><th>time (s)</th></tr>",
+        list.len()
+    );
+    for item in list.iter().take(SWAPS_SHOWN) {
+        let marker = item.get("marker").and_then(Value::as_str).unwrap_or("");
+        let frame = item.get("frame").and_then(Value::as_u64);
+        let time = frame
+            .zip(rate_hz)
+            .map_or_else(String::new, |(f, r)| format!("{:.3}", f as f64 / r));
+        w!(
+            out,
+            "<tr><td>{}</td><td>{}</td><td>{time}</td></tr>",
+            esc(marker),
+            frame.map_or_else(String::new, |f| f.to_string())
+        );
+    }
+    out.push_str("</table>");
+    if list.len() > SWAPS_SHOWN {
+        w!(
+            out,
+            "<p class=\"note\">… and {} more.</p>",
+            list.len() - SWAPS_SHOWN
+        );
+    }
 }
 
 pub(super) fn solve(
