@@ -675,18 +675,7 @@ pub fn relabel(
         "{} trajectories: {} seeded, {} labelled by the model, {} unlabelled, {} swaps fixed",
         lr.trajectories, r.seeded, r.by_model, r.unlabelled, r.swaps_fixed
     );
-    let fixed: Vec<SwapFixed> = out
-        .swaps_fixed
-        .iter()
-        .map(|x| SwapFixed {
-            marker: model
-                .names
-                .get(x.marker as usize)
-                .cloned()
-                .unwrap_or_default(),
-            frame: x.frame,
-        })
-        .collect();
+    let fixed = named_swaps(&out.swaps_fixed, model);
     if !fixed.is_empty() {
         let shown: Vec<String> = fixed
             .iter()
@@ -711,6 +700,21 @@ pub fn relabel(
         out.take,
         args,
     ))
+}
+
+/// The swaps a labelling repaired, with the model's marker names (for reports).
+fn named_swaps(swaps: &[crate::track::label::SwapFix], model: &LabelModel) -> Vec<SwapFixed> {
+    swaps
+        .iter()
+        .map(|x| SwapFixed {
+            marker: model
+                .names
+                .get(x.marker as usize)
+                .cloned()
+                .unwrap_or_default(),
+            frame: x.frame,
+        })
+        .collect()
 }
 
 /// A name without its subject prefix (`Subject:LASI` → `LASI`).
@@ -1133,19 +1137,7 @@ pub fn demo_stage(
     let unnamed =
         crate::track::unnamed::keep_unnamed(&cloud, &tracks, &out.point_labels, &mut cleaned);
     report.labelling.unnamed_samples = Some(unnamed.samples);
-    report.labelling.swaps_fixed = Some(
-        out.swaps_fixed
-            .iter()
-            .map(|x| SwapFixed {
-                marker: model
-                    .names
-                    .get(x.marker as usize)
-                    .cloned()
-                    .unwrap_or_default(),
-                frame: x.frame,
-            })
-            .collect(),
-    );
+    report.labelling.swaps_fixed = Some(named_swaps(&out.swaps_fixed, &model));
     report.labelling.unnamed_trajectories = Some(unnamed.trajectories);
     let pct = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{:.3}", v * 100.0));
     let lines = vec![
