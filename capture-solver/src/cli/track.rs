@@ -434,12 +434,7 @@ pub fn track_anonymous(t: &MarkerTake, link_config: &LinkConfig) -> Result<Marke
     slots.first_frame = t.first_frame;
     for m in 0..t.markers() {
         if crate::track::unnamed::is_unnamed(&t.names[m]) {
-            let k = slots.push_marker(t.names[m].clone());
-            for f in 0..t.frames {
-                if let Some(p) = t.position(m, f) {
-                    slots.set(k, f, p, t.provenance(m, f));
-                }
-            }
+            slots.push_marker_from(t, m);
         }
     }
     if slots.markers() == 0 {
@@ -454,15 +449,11 @@ pub fn track_anonymous(t: &MarkerTake, link_config: &LinkConfig) -> Result<Marke
         cloud.len()
     );
     let anon = anonymous_take(&cloud, &tracks, &slots);
-    Ok((0..anon.markers()).fold(named, |mut out, m| {
-        let k = out.push_marker(anon.names[m].clone());
-        for f in 0..anon.frames {
-            if let Some(p) = anon.position(m, f) {
-                out.set(k, f, p, anon.provenance(m, f));
-            }
-        }
-        out
-    }))
+    let mut out = named;
+    for m in 0..anon.markers() {
+        out.push_marker_from(&anon, m);
+    }
+    Ok(out)
 }
 
 /// The stages after reconstruction as processors ([`crate::pipeline`]): label (with a
@@ -595,12 +586,7 @@ fn fill_take(
     });
     let r = fill_gaps_with_progress(&mut named, config, solution.as_ref(), &CliProgress::new())?;
     for &m in &unnamed {
-        let k = named.push_marker(t.names[m].clone());
-        for f in 0..t.frames {
-            if let Some(p) = t.position(m, f) {
-                named.set(k, f, p, t.provenance(m, f));
-            }
-        }
+        named.push_marker_from(t, m);
     }
     *t = named;
     Ok(r)

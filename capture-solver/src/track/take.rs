@@ -166,6 +166,18 @@ impl MarkerTake {
         self.names.len() - 1
     }
 
+    /// Appends marker `m` of `other` (a take over the same frames) with its samples and
+    /// their provenance; returns its index here.
+    pub fn push_marker_from(&mut self, other: &Self, m: usize) -> usize {
+        let k = self.push_marker(other.names.get(m).cloned().unwrap_or_default());
+        for f in 0..self.frames.min(other.frames) {
+            if let Some(p) = other.position(m, f) {
+                self.set(k, f, p, other.provenance(m, f));
+            }
+        }
+        k
+    }
+
     /// Number of present (measured or filled) samples.
     pub fn present(&self) -> usize {
         self.positions_m.iter().filter(|p| p.is_some()).count()

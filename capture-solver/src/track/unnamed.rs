@@ -77,18 +77,10 @@ pub fn drop_unnamed(take: &mut MarkerTake) -> usize {
         return 0;
     }
     let dropped = take.present();
-    let mut out = MarkerTake::new(
-        keep.iter().map(|&m| take.names[m].clone()).collect(),
-        take.frames,
-        take.rate_hz,
-    );
+    let mut out = MarkerTake::new(Vec::new(), take.frames, take.rate_hz);
     out.first_frame = take.first_frame;
-    for (k, &m) in keep.iter().enumerate() {
-        for f in 0..take.frames {
-            if let Some(p) = take.position(m, f) {
-                out.set(k, f, p, take.provenance(m, f));
-            }
-        }
+    for &m in &keep {
+        out.push_marker_from(take, m);
     }
     let dropped = dropped - out.present();
     *take = out;
