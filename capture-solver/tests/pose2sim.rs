@@ -222,9 +222,10 @@ fn config() -> TriangulationConfig {
         min_cameras: 2,
         // Keypoint noise of a few pixels; scales the covariance only.
         centroid_sigma_px: 3.0,
-        gate_px: REPROJ_THRESHOLD_PX,
+        gate_px: Some(REPROJ_THRESHOLD_PX),
         min_ray_angle_deg: 1.0,
         max_iterations: 20,
+        ..TriangulationConfig::default()
     }
 }
 

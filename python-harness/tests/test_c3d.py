@@ -4,6 +4,8 @@ For every file under ``../shared/data/c3d-samples`` that ezc3d reads, ``capture-
 dump`` must give the same labels, frame rate, frame count, point values, residuals and camera
 masks; ``capture-solver c3d copy`` must write a file that ezc3d and capture-solver both read
 back identically. Files ezc3d rejects are listed in ``EZC3D_REJECTS`` with what we do instead.
+Where our reading differs from ezc3d's by a documented convention (``EZC3D_SIGN_BIT_PRESENT``),
+the difference itself is checked sample by sample.
 """
 
 from __future__ import annotations
@@ -61,6 +63,18 @@ EZC3D_MISREADS = {
     "sample_27/kyowadengyo.c3d": "point count",
     # header: 40 points; ezc3d uses POINT:USED = 0 and reads no points
     "sample_20/phasespace_sample.c3d": "point count",
+}
+
+#: Float files with samples stored as (0, 0, 0) and a fourth value of 65535.0: the 16-bit word
+#: 0xFFFF, -1 as an int16, so missing (io::c3d module docs: a word >= 32768 is missing, like a
+#: negative value). ezc3d 1.7.2 reads them as present at the origin (its residual byte, which is
+#: the word's high byte, >= 128); we read them as missing. The count is the number of such
+#: samples, checked exactly, as is our dump's ``sign_bit_missing_samples``.
+EZC3D_SIGN_BIT_PRESENT = {
+    "sample_03/gait-pig-nz.c3d": 1996,
+    "sample_07/16bitanalog.c3d": 6399,
+    "sample_17/128analogchannels.c3d": 8405,
+    "sample_23/Vicon_analysis.c3d": 26851,
 }
 
 #: Positions: ints are computed in double by both readers; floats are stored exactly.
@@ -150,6 +164,8 @@ def our_arrays(dump: dict) -> dict:
         "rate_hz": float(dump["rate_hz"]),
         "frames": f,
         "scale": float(dump["scale"]),
+        "integer_points": bool(dump["integer_points"]),
+        "sign_bit_missing": int(dump["sign_bit_missing_samples"]),
     }
 
 
@@ -161,13 +177,48 @@ def dump(solver: CaptureSolver, path: Path, tmp_path: Path, name: str = "dump") 
     return json.loads(out.read_text())
 
 
-def assert_same(ours: dict, ez: dict, what: str, rtol: float = 1e-7) -> None:
+def without_sign_bit_samples(ours: dict, ez: dict, what: str, expected: int) -> dict:
+    """ezc3d's reading with the samples we read as missing for their word's sign bit made
+    missing, after checking that exactly ``expected`` samples differ that way and no other.
+
+    Those samples are present for ezc3d, at exactly (0, 0, 0), with a residual word >= 32768
+    (ezc3d's residual byte is the word's high byte, see ``assert_same_meta``: >= 128), in a
+    float file; we read each of them as missing and count them in our dump.
+    """
+    scale = ours["scale"]
+    ez_present = (ez["residuals"] >= 0) & np.isfinite(ez["positions"]).all(axis=-1)
+    ours_present = ours["residuals"] >= 0
+    if ours["integer_points"]:
+        # an int16 word >= 32768 is negative: missing for both readers
+        sign_bit = np.zeros_like(ez_present)
+    else:
+        high_byte = np.rint(np.where(ez_present, ez["residuals"], 0.0) / scale).astype(np.int64)
+        at_origin = (ez["positions"] == 0.0).all(axis=-1)
+        sign_bit = ez_present & at_origin & (high_byte >= 128)
+    differs = ez_present & ~ours_present
+    np.testing.assert_array_equal(
+        differs, sign_bit, err_msg=f"{what}: ezc3d-present samples we read as missing"
+    )
+    assert int(sign_bit.sum()) == expected, f"{what}: {int(sign_bit.sum())} sign-bit samples, expected {expected}"
+    assert ours["sign_bit_missing"] == expected, f"{what}: our dump counts {ours['sign_bit_missing']}"
+    if not expected:
+        return ez
+    positions = ez["positions"].copy()
+    positions[sign_bit] = np.nan
+    residuals = np.where(sign_bit, -1.0, ez["residuals"])
+    return {**ez, "positions": positions, "residuals": residuals}
+
+
+def assert_same(ours: dict, ez: dict, what: str, rtol: float = 1e-7, sign_bit: int = 0) -> None:
     """Our reading (``our_arrays``) equals ezc3d's: frames, labels, rate, missing samples,
-    positions, and residuals and camera masks as described in ``assert_same_meta``."""
+    positions, and residuals and camera masks as described in ``assert_same_meta``; except
+    for exactly ``sign_bit`` samples ezc3d reads present and we missing
+    (``without_sign_bit_samples``)."""
     assert ours["frames"] == ez["frames"], f"{what}: frames {ours['frames']} vs ezc3d {ez['frames']}"
     assert ours["labels"] == ez["labels"], f"{what}: labels differ"
     assert ours["rate_hz"] == pytest.approx(ez["rate_hz"], rel=1e-9), f"{what}: rate"
     assert ours["positions"].shape == ez["positions"].shape, what
+    ez = without_sign_bit_samples(ours, ez, what, sign_bit)
     np.testing.assert_array_equal(
         np.isnan(ours["positions"]), np.isnan(ez["positions"]), err_msg=f"{what}: missing samples"
     )
@@ -216,7 +267,7 @@ def test_reads_like_ezc3d(solver: CaptureSolver, tmp_path: Path, rel: str) -> No
         if rel in EZC3D_MISREADS:
             assert_ezc3d_misreads(ours, ez, rel)
         else:
-            assert_same(ours, ez, rel)
+            assert_same(ours, ez, rel, sign_bit=EZC3D_SIGN_BIT_PRESENT.get(rel, 0))
         return
     assert rel in EZC3D_REJECTS, f"ezc3d rejects {rel} ({ez}), which EZC3D_REJECTS does not list"
     expected = EZC3D_REJECTS[rel]

@@ -12,7 +12,8 @@ use crate::io::{self as cio, write_text_atomic};
 /// C3D subcommands.
 #[derive(Debug, Subcommand)]
 pub enum C3dCommand {
-    /// Prints a summary (processor, points, frames, rate, groups).
+    /// Prints a summary (processor, points, frames, rate, present samples, how residuals
+    /// are read, duplicate columns, groups).
     #[command(
         after_help = "Example:\n  capture-solver c3d info ../shared/data/c3d-samples/sample_01/Eb015pi.c3d"
     )]

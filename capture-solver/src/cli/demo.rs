@@ -41,11 +41,11 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     let calibrated_rig = super::load_rig(&out.join("rig_calibrated.json"))?;
 
     let bar = super::spinner("reconstructing");
+    // σ is not given: the demo reconstructs as a user does, with σ estimated from the take.
     let rconfig = ReconstructConfig {
         mode,
         ..ReconstructConfig::default()
-    }
-    .with_sigma(cfg.noise.centroid_sigma_px);
+    };
     let projectors: Vec<_> = scene
         .rig
         .cameras
@@ -87,6 +87,8 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
     report.reconstruction.recall = acc.recall;
     report.reconstruction.ghost_rate = acc.ghost_rate;
     report.reconstruction.mean_residual_px = rec.mean_residual_px();
+    report.reconstruction.sigma_px = Some(rec.sigma_px);
+    report.reconstruction.sigma_px_estimated = rec.sigma_px_estimated();
     report.reconstruction.frames_per_second = Some(scene.frames.len() as f64 / rec_secs.max(1e-9));
     let bar = super::spinner("tracking, labelling, gap filling");
     let (take, cleaned, model, track_lines) =
@@ -153,11 +155,12 @@ pub fn run(out: &Path, config: Option<&Path>, labelled: bool) -> Result<()> {
         "  {:<16} {:<74}",
         "  accuracy",
         format!(
-            "RMS {} mm, CRLB {} mm, ratio {}, residual {} px",
+            "RMS {} mm, CRLB {} mm, ratio {}, residual {} px, {}",
             fmt(acc.rmse_mm, 3),
             fmt(acc.crlb_mm, 3),
             fmt(acc.rmse_mm.zip(acc.crlb_mm).map(|(a, b)| a / b), 3),
-            fmt(rec.mean_residual_px(), 3)
+            fmt(rec.mean_residual_px(), 3),
+            super::sigma_summary(&rec)
         )
     );
     for (stage, line, secs) in &track_lines {

@@ -390,16 +390,33 @@ fn reconstruct(
         written.push(csv_path.display().to_string());
     }
     println!(
-        "{} frames, {} points ({:?}), mean residual {} px; wrote {}",
+        "{} frames, {} points ({:?}), mean residual {} px, {}; wrote {}",
         report.frames,
         report.points(),
         mode,
         report
             .mean_residual_px()
             .map_or("-".into(), |r| format!("{r:.3}")),
+        sigma_summary(&report),
         written.join(", ")
     );
     Ok(())
+}
+
+/// Where a reconstruction's σ came from, for its summary line: `σ 0.201 px (estimated from
+/// 128 frames)`, `σ 0.5 px (given)` or the fallback with what to do about it.
+pub(crate) fn sigma_summary(report: &crate::reconstruct::pipeline::ReconstructReport) -> String {
+    match report.sigma_estimate {
+        None => format!("σ {} px (given)", report.sigma_px),
+        Some(e) if e.sigma_px.is_some() => format!(
+            "σ {:.3} px (estimated from {} frames)",
+            report.sigma_px, e.frames
+        ),
+        Some(e) => format!(
+            "σ {} px (too few residuals in {} frames to estimate it: pass --sigma-px)",
+            report.sigma_px, e.frames
+        ),
+    }
 }
 
 /// Reconstructs a centroid take with `rig`, handing every `run_frames` frames on as a take

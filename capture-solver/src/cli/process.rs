@@ -89,20 +89,33 @@ pub const DEFAULT_CONFIG_TOML: &str = r#"# capture-solver process config. Every 
 mode = "auto"
 # Fewest cameras per point.
 min_cameras = 2
-# Expected centroid noise, pixels.
-sigma_px = 0.2
-# Residual gate: a view whose reprojection residual exceeds this is an outlier, pixels.
-gate_px = 1.0
+# Centroid noise per image axis, pixels. Left out: estimated from the take's first second
+# (reported as reconstruction.sigma_px_estimated in report.json).
+# sigma_px = 0.2
+# A fixed residual gate, pixels: a view whose reprojection residual exceeds it is an
+# outlier. Left out: a χ² test on the residual scaled by σ, at gate_false_rejection.
+# gate_px = 1.0
+# Probability that the χ² residual gate rejects a good view (1e-4: about 4.3 σ).
+gate_false_rejection = 0.0001
 
 [track]
 # Smallest gate around a trajectory's prediction (noise floor), metres.
 min_gate_m = 0.008
-# Largest acceleration a constant-velocity prediction may miss, m/s².
+# Largest acceleration a constant-velocity prediction may miss, m/s² (the gate is at
+# least this acceleration over one frame).
 max_accel_m_s2 = 500.0
 # Largest marker speed (gate of a trajectory's second point), m/s.
 max_speed_m_s = 10.0
-# A second candidate this close to the best ends the trajectory, metres.
+# A second candidate this close to the best ends the trajectory, metres (at least).
 ambiguity_m = 0.002
+# Gate in units of the trajectory's own prediction scale (RMS prediction error); 0: off.
+gate_sigmas = 0.0
+# Ambiguity margin in units of the trajectory's own prediction scale; 0: off.
+ambiguity_sigmas = 0.0
+# Span over which a trajectory's prediction scale is averaged, seconds.
+scale_window_secs = 0.25
+# Points closer than this are twins (one marker reported twice), not rivals, metres; 0: off.
+coincident_m = 0.0
 
 [label]
 # Labels found in this leading span of the take are kept as seeds (at least one frame), s.
@@ -262,11 +275,12 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     )?;
     let rec_secs = t.elapsed().as_secs_f64();
     println!(
-        "reconstructed {} frames ({mode:?}): {} points, mean residual {} px",
+        "reconstructed {} frames ({mode:?}): {} points, mean residual {} px, {}",
         rec.frames,
         rec.points(),
         rec.mean_residual_px()
-            .map_or("-".into(), |r| format!("{r:.3}"))
+            .map_or("-".into(), |r| format!("{r:.3}")),
+        super::sigma_summary(&rec)
     );
     let t = Instant::now();
     done.extend(chain.finish()?);
@@ -290,6 +304,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     );
     report.input.rate_hz = Some(info.rate_hz);
     report.reconstruction.mean_residual_px = rec.mean_residual_px();
+    report.reconstruction.sigma_px = Some(rec.sigma_px);
+    report.reconstruction.sigma_px_estimated = rec.sigma_px_estimated();
     report.reconstruction.frames_per_second = Some(rec.frames as f64 / rec_secs.max(1e-9));
     if model.is_some() || skeleton.is_some() {
         report.labelling.frames_per_second = Some(rec.frames as f64 / clean_secs.max(1e-9));

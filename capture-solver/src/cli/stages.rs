@@ -22,12 +22,20 @@ pub struct ReconstructArgs {
     /// Fewest cameras per point.
     #[arg(long, default_value_t = 2)]
     pub min_cameras: usize,
-    /// Expected centroid noise, pixels.
-    #[arg(long, default_value_t = 0.2)]
-    pub sigma_px: f64,
-    /// Residual gate: a view whose reprojection residual exceeds this is an outlier, pixels.
-    #[arg(long, default_value_t = crate::reconstruct::triangulate::TriangulationConfig::default().gate_px)]
-    pub gate_px: f64,
+    /// Centroid noise per image axis, pixels; not given: estimated from the take's first
+    /// second and reported.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sigma_px: Option<f64>,
+    /// A fixed residual gate, pixels: a view whose reprojection residual exceeds it is an
+    /// outlier. Not given: a χ² test on the residual scaled by σ (see
+    /// --gate-false-rejection).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gate_px: Option<f64>,
+    /// Probability that the χ² residual gate rejects a good view (1e-4: about 4.3 σ).
+    #[arg(long, default_value_t = crate::reconstruct::triangulate::TriangulationConfig::default().gate_false_rejection)]
+    pub gate_false_rejection: f64,
 }
 
 impl Default for ReconstructArgs {
@@ -35,8 +43,10 @@ impl Default for ReconstructArgs {
         Self {
             mode: "auto".into(),
             min_cameras: 2,
-            sigma_px: 0.2,
-            gate_px: crate::reconstruct::triangulate::TriangulationConfig::default().gate_px,
+            sigma_px: None,
+            gate_px: None,
+            gate_false_rejection: crate::reconstruct::triangulate::TriangulationConfig::default()
+                .gate_false_rejection,
         }
     }
 }
@@ -47,12 +57,18 @@ impl ReconstructArgs {
         let mut config = ReconstructConfig {
             mode,
             ..ReconstructConfig::default()
+        };
+        if let Some(s) = self.sigma_px {
+            config = config.with_sigma(s);
         }
-        .with_sigma(self.sigma_px);
-        config.triangulation.min_cameras = self.min_cameras;
-        config.unlabelled.triangulation.min_cameras = self.min_cameras;
-        config.triangulation.gate_px = self.gate_px;
-        config.unlabelled.triangulation.gate_px = self.gate_px;
+        for t in [
+            &mut config.triangulation,
+            &mut config.unlabelled.triangulation,
+        ] {
+            t.min_cameras = self.min_cameras;
+            t.gate_px = self.gate_px;
+            t.gate_false_rejection = self.gate_false_rejection;
+        }
         config
     }
 
@@ -81,15 +97,29 @@ pub struct TrackArgs {
     /// Smallest gate around a trajectory's prediction (noise floor), metres.
     #[arg(long, default_value_t = LinkConfig::default().min_gate_m)]
     pub min_gate_m: f64,
-    /// Largest acceleration a constant-velocity prediction may miss, m/s².
+    /// Largest acceleration a constant-velocity prediction may miss, m/s² (the gate is at
+    /// least this acceleration over one frame).
     #[arg(long, default_value_t = LinkConfig::default().max_accel_m_s2)]
     pub max_accel_m_s2: f64,
     /// Largest marker speed (gate of a trajectory's second point), m/s.
     #[arg(long, default_value_t = LinkConfig::default().max_speed_m_s)]
     pub max_speed_m_s: f64,
-    /// A second candidate this close to the best ends the trajectory, metres.
+    /// A second candidate this close to the best ends the trajectory, metres (at least;
+    /// see --ambiguity-sigmas).
     #[arg(long, default_value_t = LinkConfig::default().ambiguity_m)]
     pub ambiguity_m: f64,
+    /// Gate in units of the trajectory's own prediction scale (RMS prediction error).
+    #[arg(long, default_value_t = LinkConfig::default().gate_sigmas)]
+    pub gate_sigmas: f64,
+    /// Ambiguity margin in units of the trajectory's own prediction scale.
+    #[arg(long, default_value_t = LinkConfig::default().ambiguity_sigmas)]
+    pub ambiguity_sigmas: f64,
+    /// Span over which a trajectory's prediction scale is averaged, seconds.
+    #[arg(long, default_value_t = LinkConfig::default().scale_window_secs)]
+    pub scale_window_secs: f64,
+    /// Points closer than this are twins (one marker reported twice), not rivals, metres.
+    #[arg(long, default_value_t = LinkConfig::default().coincident_m)]
+    pub coincident_m: f64,
 }
 
 impl Default for TrackArgs {
@@ -100,6 +130,10 @@ impl Default for TrackArgs {
             max_accel_m_s2: c.max_accel_m_s2,
             max_speed_m_s: c.max_speed_m_s,
             ambiguity_m: c.ambiguity_m,
+            gate_sigmas: c.gate_sigmas,
+            ambiguity_sigmas: c.ambiguity_sigmas,
+            scale_window_secs: c.scale_window_secs,
+            coincident_m: c.coincident_m,
         }
     }
 }
@@ -112,6 +146,10 @@ impl TrackArgs {
             max_accel_m_s2: self.max_accel_m_s2,
             max_speed_m_s: self.max_speed_m_s,
             ambiguity_m: self.ambiguity_m,
+            gate_sigmas: self.gate_sigmas,
+            ambiguity_sigmas: self.ambiguity_sigmas,
+            scale_window_secs: self.scale_window_secs,
+            coincident_m: self.coincident_m,
         };
         c.validate()?;
         Ok(c)

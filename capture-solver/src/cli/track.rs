@@ -22,13 +22,15 @@ use crate::reconstruct::pipeline::{Mode, ReconstructConfig};
 use crate::skeleton::ik::IkConfig;
 use crate::skeleton::Skeleton;
 use crate::synthetic::{self, Scene};
-use crate::track::autolabel::{apply_seeds, find_seeds, AutoSeedConfig};
+use crate::track::autolabel::{
+    apply_seeds, find_seeds, label_reseeding, AutoSeedConfig, ReseedConfig,
+};
 use crate::track::cloud::{labelled_take, PointCloudTake};
 use crate::track::fill::{
     fill_gaps, fill_gaps_with_progress, FillConfig, FillReport, SkeletonSolution,
 };
 use crate::track::filter::{butterworth_with_progress, detect_spikes};
-use crate::track::label::{label, label_with_progress, LabelConfig, LabelModel};
+use crate::track::label::{label, LabelConfig, LabelModel};
 use crate::track::link::{link, link_with_progress, LinkConfig, Trajectories};
 use crate::track::metrics::{score, truth_by_distance};
 use crate::track::skeleton_label::{
@@ -655,11 +657,36 @@ pub fn relabel(
     }
     let progress = CliProgress::new();
     let (tracks, lr) = link_with_progress(&cloud, link_config, &progress)?;
-    let out = label_with_progress(&cloud, &tracks, model, &LabelConfig::default(), &progress)?;
+    let (out, reseeds) = label_reseeding(
+        &cloud,
+        &tracks,
+        model,
+        &LabelConfig::default(),
+        &AutoSeedConfig::default(),
+        &ReseedConfig::default(),
+        &progress,
+    )?;
+    if !reseeds.is_empty() {
+        let frames: Vec<String> = reseeds
+            .iter()
+            .take(10)
+            .map(|s| s.frame.to_string())
+            .collect();
+        println!(
+            "seeds found again where the labelling lost the subject: {} frame(s) ({}{})",
+            reseeds.len(),
+            frames.join(", "),
+            if reseeds.len() > frames.len() {
+                ", …"
+            } else {
+                ""
+            }
+        );
+    }
     let r = out.report;
     println!(
-        "{} trajectories: {} seeded, {} labelled by the model, {} unlabelled, {} swaps fixed",
-        lr.trajectories, r.seeded, r.by_model, r.unlabelled, r.swaps_fixed
+        "{} trajectories: {} seeded, {} labelled by the model, {} by continuity across a gap, {} unlabelled, {} swaps fixed",
+        lr.trajectories, r.seeded, r.by_model, r.bridged, r.unlabelled, r.swaps_fixed
     );
     let fixed = named_swaps(&out.swaps_fixed, model);
     if !fixed.is_empty() {
@@ -837,11 +864,12 @@ pub fn load_take(path: &Path) -> Result<(MarkerTake, Option<C3dSource>)> {
 pub fn load_take_at(path: &Path, csv_rate_hz: f64) -> Result<(MarkerTake, Option<C3dSource>)> {
     match extension(path).as_str() {
         "c3d" => {
-            let file = c3d::read_c3d(path)?;
+            let mut file = c3d::read_c3d(path)?;
             let up = UpAxis::from_parameters(&file.parameters).unwrap_or(UpAxis::Z);
-            let m = file
+            let mut m = file
                 .markers(up)
                 .with_context(|| format!("{}", path.display()))?;
+            merge_duplicate_columns(path, &mut file, &mut m);
             let mut t = take_from_c3d(&m)?;
             apply_fill_table(path, &mut t, true)?;
             Ok((t, Some(C3dSource { file, up })))
@@ -1018,8 +1046,31 @@ fn extension(path: &Path) -> String {
         .unwrap_or_default()
 }
 
+/// Merges the exact duplicate columns of the markers `m` of `file`, read from `path`
+/// ([`C3dMarkers::merge_duplicates`]; none when `file` was written from a merged take),
+/// records that in `file` so that takes written through it are not merged again
+/// ([`C3dFile::record_merged_duplicates`]), and names the merged columns in one line on
+/// stdout.
+fn merge_duplicate_columns(path: &Path, file: &mut C3dFile, m: &mut C3dMarkers) {
+    if file.duplicates_merged() {
+        return;
+    }
+    let merged = m.merge_duplicates();
+    file.record_merged_duplicates(&merged);
+    if !merged.is_empty() {
+        println!(
+            "{}: merged {} duplicate columns (the same samples as an earlier column in every \
+             frame): {}",
+            path.display(),
+            merged.len(),
+            c3d::describe_duplicates(&merged)
+        );
+    }
+}
+
 /// C3D markers as a take: C3D's filled samples (residual 0) become
-/// [`FillMethod::Imported`].
+/// [`FillMethod::Imported`]; measured samples without residual or cameras (a file that
+/// stores no residuals, TRC) become [`Provenance::MEASURED_UNKNOWN`].
 pub fn take_from_c3d(m: &C3dMarkers) -> Result<MarkerTake> {
     let mut t = MarkerTake::new(m.labels.clone(), m.frames, m.rate_hz);
     t.first_frame = m.first_frame;

@@ -24,11 +24,37 @@
 //!   (bits 0–7, in units of `|POINT:SCALE|`); a negative word is a missing sample. Missing
 //!   samples read as `position: None`, `residual: -1`, and keep the mask bits as stored
 //!   (ezc3d reports them the same way).
+//! * In float data the fourth value's integer part is that 16-bit word, so a value of
+//!   32 768–65 535 (the int16 sign bit set) is a missing sample, like a negative value.
+//!   Vicon files store missing samples as (0, 0, 0) with 65535.0 (0xFFFF, −1 as an
+//!   int16): every such sample of the C3D.org collection is at the origin (sample_03
+//!   `gait-pig-nz`, sample_07, sample_17, sample_23). ezc3d 1.7.2 reads them as present at
+//!   the origin; we read them as missing and count them in
+//!   [`PointData::sign_bit_missing`]. A value of 65 536 or more carries no word (residual
+//!   0, mask 0, present; sample_30's Biogesta files), as in ezc3d.
 //! * A residual of exactly 0 marks a sample that was not measured directly (interpolated
 //!   or filled; C3D user guide, Vicon). [`C3dMarkers`] reads it as [`SampleKind::Filled`]
 //!   and the writer stores filled samples as residual 0 and camera mask 0; a measured
 //!   sample whose residual would round to 0 is stored with the smallest positive residual
 //!   so it stays measured.
+//! * Many writers store residual 0 for every sample (ezc3d; in the C3D.org collection ART,
+//!   Xsens, BTS, NaturalPoint, Motion Analysis and pyCGM2 exports, Vicon Plug-in-Gait
+//!   outputs: 31 of its files). When no present sample of a file has a positive residual,
+//!   residual 0 cannot mean "filled": [`C3dFile::markers`] reads every present sample as
+//!   [`SampleKind::Measured`] with residual 0 and camera mask 0 (measured, provenance
+//!   unknown) and sets [`C3dMarkers::residuals_all_zero`]. Written back, those samples
+//!   get the smallest positive residual and stay measured. (A file holding only filled
+//!   samples therefore reads back as measured: residual 0 alone cannot tell them apart.)
+//! * Some files list a column twice or more with the same samples in every frame
+//!   (Plug-in-Gait's `LFOO`/`LTOP`, Motion Analysis's `R.TO`/`VRTO`).
+//!   [`C3dFile::markers`] lists them in [`C3dMarkers::duplicates`] (presence and
+//!   positions compared exactly) and [`C3dMarkers::merge_duplicates`] keeps the first
+//!   column of each set, naming the ones it drops; the CLI's take loader merges them.
+//!   Only named columns are merged ([`duplicate_columns`]): twin `*N` trajectories stay.
+//!   The loader records that it merged (group `CAPTURE_SOLVER`,
+//!   [`C3dFile::record_merged_duplicates`]), so the takes the stages write through the
+//!   input's parameters are not merged again when read back: two labels the labeller put
+//!   on coincident points are its claim, not a listing artefact.
 //! * More than 65 535 frames: the header's frame fields saturate and
 //!   `TRIAL:ACTUAL_START_FIELD` / `TRIAL:ACTUAL_END_FIELD` (two 16-bit words, low first)
 //!   hold the full range; both are read and written. More than 255 labels:
@@ -66,11 +92,15 @@ use serde::Serialize;
 use crate::io::axes::{vec_yup_from_zup, vec_zup_from_yup};
 use crate::io::trc::Trc;
 use crate::io::{write_atomic, IoError};
+use crate::track::unnamed::is_unnamed;
 
 /// Bytes per C3D block.
 pub const BLOCK: usize = 512;
 /// Labels per `POINT:LABELS*` parameter (a parameter dimension is one byte).
 pub const LABELS_PER_PARAMETER: usize = 255;
+/// The parameter group where takes we write record what the take loader did
+/// ([`C3dFile::record_merged_duplicates`]).
+pub const TAKE_GROUP: &str = "CAPTURE_SOLVER";
 
 /// The processor (number) format of a file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -391,12 +421,17 @@ pub struct PointData {
     /// Byte offsets of samples read as missing because a coordinate was not finite
     /// although the residual word said present (empty for files we write).
     pub non_finite_offsets: Vec<usize>,
+    /// Float samples read as missing because the integer part of their fourth value,
+    /// the 16-bit word, has the int16 sign bit set (32 768–65 535; see the module docs);
+    /// 0 for integer data and for files we write.
+    pub sign_bit_missing: usize,
     /// Byte offset just past the data section the header describes (0 for new data).
     pub data_end: usize,
     /// Positions in the file's units and axes; `None` for a missing sample.
     pub positions: Vec<Option<DVec3>>,
     /// Residuals in the file's units: ≥ 0 for a present sample (0 = interpolated or
-    /// filled), −1 for a missing sample.
+    /// filled, unless no sample has a positive one: see the module docs), −1 for a missing
+    /// sample.
     pub residuals: Vec<f64>,
     /// Camera mask bits 0–6 (bit `c` set when camera `c` contributed), as stored, also for
     /// missing samples.
@@ -416,6 +451,7 @@ impl PointData {
             frames,
             scale: 0.1,
             non_finite_offsets: Vec::new(),
+            sign_bit_missing: 0,
             data_end: 0,
             positions: vec![None; n],
             residuals: vec![-1.0; n],
@@ -529,6 +565,17 @@ pub struct C3dMarkers {
     pub positions_m: Vec<Option<DVec3>>,
     /// Provenance of each sample.
     pub kinds: Vec<SampleKind>,
+    /// Whether the file stored no residuals: it has present samples and every one of them
+    /// has residual 0, so [`C3dFile::markers`] read them as [`SampleKind::Measured`] with
+    /// residual 0 and camera mask 0 (provenance unknown) instead of
+    /// [`SampleKind::Filled`]. `false` for markers not read from a C3D file.
+    pub residuals_all_zero: bool,
+    /// Exact duplicate columns as `(kept, dropped)` indices into `labels`: the dropped
+    /// column's presence and positions equal the kept one's in every frame, and the kept
+    /// column is the first such column. Both are still in `labels` until
+    /// [`C3dMarkers::merge_duplicates`] removes the dropped ones. Empty when the file
+    /// records that its duplicates were merged already ([`C3dFile::duplicates_merged`]).
+    pub duplicates: Vec<(usize, usize)>,
 }
 
 impl C3dMarkers {
@@ -542,7 +589,42 @@ impl C3dMarkers {
             frames,
             positions_m: vec![None; n],
             kinds: vec![SampleKind::Missing; n],
+            residuals_all_zero: false,
+            duplicates: Vec::new(),
         }
+    }
+
+    /// Removes the dropped column of every pair in [`C3dMarkers::duplicates`] (the kept
+    /// column holds the same samples) and returns the pairs as `(kept, dropped)` labels.
+    pub fn merge_duplicates(&mut self) -> Vec<(String, String)> {
+        if self.duplicates.is_empty() {
+            return Vec::new();
+        }
+        let names = duplicate_names(&self.labels, &self.duplicates);
+        let n = self.labels.len();
+        let mut keep = vec![true; n];
+        for &(_, dropped) in &self.duplicates {
+            if let Some(k) = keep.get_mut(dropped) {
+                *k = false;
+            }
+        }
+        let kept = |i: usize| keep[i % n];
+        let total = self.positions_m.len().min(self.kinds.len());
+        self.positions_m = (0..total)
+            .filter(|&i| kept(i))
+            .map(|i| self.positions_m[i])
+            .collect();
+        self.kinds = (0..total)
+            .filter(|&i| kept(i))
+            .map(|i| self.kinds[i])
+            .collect();
+        self.labels = std::mem::take(&mut self.labels)
+            .into_iter()
+            .zip(&keep)
+            .filter_map(|(l, &k)| k.then_some(l))
+            .collect();
+        self.duplicates.clear();
+        names
     }
 
     /// Index of `(frame, marker)`, if in range.
@@ -617,6 +699,86 @@ pub fn metres_per_unit(units: &str) -> Option<f64> {
     }
 }
 
+/// Whether `points` has present samples and every one has residual 0: a file that stores
+/// no residuals (ezc3d and many writers), whose samples are measured, not filled.
+pub fn residuals_all_zero(points: &PointData) -> bool {
+    let mut present = points
+        .positions
+        .iter()
+        .zip(&points.residuals)
+        .filter(|(p, _)| p.is_some())
+        .peekable();
+    present.peek().is_some() && present.all(|(_, &r)| r == 0.0)
+}
+
+/// Exact duplicate columns of `points` as `(kept, dropped)` point indices, in the order of
+/// the dropped column: a named column with at least one present sample whose presence and
+/// positions (compared exactly, in the file's units) equal an earlier named column's in
+/// every frame, paired with the first such column.
+///
+/// Unnamed columns (an empty label, or an anonymous trajectory `*N`) are never duplicates:
+/// a tracker keeps each of two coincident points in its own trajectory, which can make two
+/// `*N` columns identical, and merging them would drop samples no name accounts for.
+pub fn duplicate_columns(points: &PointData) -> Vec<(usize, usize)> {
+    use std::collections::HashMap;
+    use std::hash::{DefaultHasher, Hash, Hasher};
+
+    let n = points.labels.len();
+    if n < 2 || points.positions.len() != n * points.frames {
+        return Vec::new();
+    }
+    // One hash per column over its samples, then exact comparison within a bucket:
+    // O(points × frames), not O(points² × frames).
+    let mut hashers = vec![DefaultHasher::new(); n];
+    let mut any_present = vec![false; n];
+    for (i, p) in points.positions.iter().enumerate() {
+        let c = i % n;
+        match p {
+            Some(v) => {
+                any_present[c] = true;
+                // +0.0 for −0.0: the comparison below is `==`, which equates them.
+                v.to_array()
+                    .map(|x| (x + 0.0).to_bits())
+                    .hash(&mut hashers[c]);
+            }
+            None => u8::MAX.hash(&mut hashers[c]),
+        }
+    }
+    let same = |a: usize, b: usize| {
+        (0..points.frames).all(|f| points.positions[f * n + a] == points.positions[f * n + b])
+    };
+    let mut buckets: HashMap<u64, Vec<usize>> = HashMap::new();
+    let mut out = Vec::new();
+    for (c, h) in hashers.iter().enumerate() {
+        let label = points.labels[c].as_str();
+        if !any_present[c] || label.is_empty() || is_unnamed(label) {
+            continue;
+        }
+        let bucket = buckets.entry(h.finish()).or_default();
+        // Only first columns of their kind are kept in a bucket.
+        match bucket.iter().find(|&&k| same(k, c)) {
+            Some(&k) => out.push((k, c)),
+            None => bucket.push(c),
+        }
+    }
+    out
+}
+
+/// `(kept, dropped)` index pairs as labels.
+fn duplicate_names(labels: &[String], pairs: &[(usize, usize)]) -> Vec<(String, String)> {
+    let name = |i: usize| labels.get(i).cloned().unwrap_or_default();
+    pairs.iter().map(|&(k, d)| (name(k), name(d))).collect()
+}
+
+/// Merged duplicate columns as `dropped = kept, …` (for `c3d info` and the take loader).
+pub fn describe_duplicates(pairs: &[(String, String)]) -> String {
+    pairs
+        .iter()
+        .map(|(kept, dropped)| format!("{dropped} = {kept}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 impl C3dFile {
     /// A new file holding `points` and no analog data, with the standard groups.
     pub fn new(points: PointData) -> Self {
@@ -643,7 +805,11 @@ impl C3dFile {
     }
 
     /// The points as [`C3dMarkers`]: positions converted by `POINT:UNITS` to metres and by
-    /// `up` to our Z-up world; residual 0 read as [`SampleKind::Filled`].
+    /// `up` to our Z-up world; residual 0 read as [`SampleKind::Filled`], unless no present
+    /// sample has a positive residual (then every present sample is
+    /// [`SampleKind::Measured`] with residual 0 and camera mask 0, and
+    /// [`C3dMarkers::residuals_all_zero`] says so). Exact duplicate columns are listed in
+    /// [`C3dMarkers::duplicates`], not merged.
     pub fn markers(&self, up: UpAxis) -> Result<C3dMarkers, IoError> {
         let k = metres_per_unit(&self.points.units).ok_or_else(|| IoError::Format {
             what: "C3D".to_owned(),
@@ -656,12 +822,21 @@ impl C3dFile {
         let pts = &self.points;
         let mut m = C3dMarkers::new(pts.labels.clone(), pts.frames, pts.rate_hz);
         m.first_frame = pts.first_frame;
+        m.residuals_all_zero = residuals_all_zero(pts);
+        if !self.duplicates_merged() {
+            m.duplicates = duplicate_columns(pts);
+        }
         for i in 0..pts.positions.len().min(m.positions_m.len()) {
             let Some(p) = pts.positions[i] else { continue };
             let r = pts.residuals.get(i).copied().unwrap_or(0.0);
             m.positions_m[i] = Some(up.world_from_file(p * k));
-            m.kinds[i] = if r == 0.0 {
+            m.kinds[i] = if r == 0.0 && !m.residuals_all_zero {
                 SampleKind::Filled
+            } else if r == 0.0 {
+                SampleKind::Measured {
+                    residual_m: 0.0,
+                    camera_mask: 0,
+                }
             } else {
                 SampleKind::Measured {
                     residual_m: r * k,
@@ -734,6 +909,37 @@ impl C3dFile {
         }
         self.points = pts;
         Ok(())
+    }
+
+    /// Whether the file records that a take loader merged its duplicate columns
+    /// (`CAPTURE_SOLVER:DUPLICATES_MERGED`, see [`C3dFile::record_merged_duplicates`]).
+    pub fn duplicates_merged(&self) -> bool {
+        self.parameters
+            .get(TAKE_GROUP, "DUPLICATES_MERGED")
+            .is_some()
+    }
+
+    /// Records in the parameters that the duplicate columns of this file's points were
+    /// merged (`merged`: `(kept, dropped)` labels, possibly none), so that a take written
+    /// through these parameters is not merged again: identical named columns in it are
+    /// then the stages' own (two labels on coincident points), not a listing artefact.
+    /// `CAPTURE_SOLVER:DUPLICATES_MERGED` holds the count and, when there are any,
+    /// `CAPTURE_SOLVER:MERGED_COLUMNS` the first 255 as `dropped = kept` (each cut to
+    /// 255 bytes, a parameter dimension's limit).
+    pub fn record_merged_duplicates(&mut self, merged: &[(String, String)]) {
+        let group = self.parameters.group_mut(TAKE_GROUP);
+        let count = i16::try_from(merged.len()).unwrap_or(i16::MAX);
+        group.set(Parameter::int16("DUPLICATES_MERGED", count));
+        if merged.is_empty() {
+            group.remove("MERGED_COLUMNS");
+        } else {
+            let items: Vec<String> = merged
+                .iter()
+                .take(LABELS_PER_PARAMETER)
+                .map(|(kept, dropped)| format!("{dropped} = {kept}").chars().take(255).collect())
+                .collect();
+            group.set(Parameter::strings("MERGED_COLUMNS", &items));
+        }
     }
 
     /// A new millimetre file holding `markers` (see [`C3dFile::set_markers`]).
@@ -994,6 +1200,7 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
     let mut camera_masks = Vec::with_capacity(n);
     let mut analog_values = Vec::with_capacity(channels * analog_per_frame * frames);
     let mut non_finite = Vec::new();
+    let mut sign_bit_missing = 0usize;
     let p = r.processor;
     // With nothing stored per frame there is nothing to read (and the TRIAL fields may
     // claim billions of frames).
@@ -1011,12 +1218,17 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
                     decode_f32(p, [frame[o], frame[o + 1], frame[o + 2], frame[o + 3]])
                 };
                 let w = v(3);
-                // The fourth float holds the packed word as an integer value; a negative
-                // value is a missing sample whatever its integer part.
-                // A value outside 16 bits carries no mask or residual (ezc3d reads it
-                // as mask 0, residual 0, and so do we).
+                // The fourth float's integer part is the 16-bit word. A negative value is a
+                // missing sample whatever its integer part, and so is a word with the
+                // int16 sign bit set (≥ 32768: Vicon writes 65535.0, i.e. −1 as an int16,
+                // at the origin for a missing sample). A value outside 16 bits carries no
+                // mask or residual (ezc3d reads it as mask 0, residual 0, and so do we).
                 let word = if w.abs() < 65536.0 { w as i32 } else { 0 };
-                ([v(0), v(1), v(2)].map(f64::from), word, w < 0.0)
+                let sign_bit = word >= 32768;
+                if sign_bit {
+                    sign_bit_missing += 1;
+                }
+                ([v(0), v(1), v(2)].map(f64::from), word, w < 0.0 || sign_bit)
             } else {
                 let v = |k: usize| {
                     let o = off + 2 * k;
@@ -1080,6 +1292,7 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
             frames,
             scale: scale_abs,
             non_finite_offsets: non_finite,
+            sign_bit_missing,
             data_end: needed,
             positions,
             residuals,
@@ -1596,6 +1809,66 @@ pub fn summary(file: &C3dFile) -> String {
         "present        {present} of {} samples",
         p.positions.len()
     );
+    if p.sign_bit_missing > 0 {
+        let _ = writeln!(
+            s,
+            "missing word   {} float samples with a residual word ≥ 32768 (int16 sign bit \
+             set): read as missing",
+            p.sign_bit_missing
+        );
+    }
+    let filled = p
+        .positions
+        .iter()
+        .zip(&p.residuals)
+        .filter(|(x, &r)| x.is_some() && r == 0.0)
+        .count();
+    let _ = if present == 0 {
+        writeln!(s, "residuals      no present sample")
+    } else if residuals_all_zero(p) {
+        writeln!(
+            s,
+            "residuals      none stored (every sample residual 0): read as measured, \
+             provenance unknown"
+        )
+    } else {
+        writeln!(
+            s,
+            "residuals      stored; {filled} samples with residual 0 read as filled"
+        )
+    };
+    let dups = duplicate_columns(p);
+    let _ = if file.duplicates_merged() {
+        let merged = file
+            .parameters
+            .get(TAKE_GROUP, "MERGED_COLUMNS")
+            .map(Parameter::as_strings)
+            .unwrap_or_default();
+        writeln!(
+            s,
+            "duplicates     merged when the take was loaded ({}{}); identical columns left \
+             ({}) are the stages' own",
+            file.parameters
+                .number(TAKE_GROUP, "DUPLICATES_MERGED")
+                .unwrap_or(0.0),
+            if merged.is_empty() {
+                String::new()
+            } else {
+                format!(": {}", merged.join(", "))
+            },
+            dups.len()
+        )
+    } else if dups.is_empty() {
+        writeln!(s, "duplicates     none")
+    } else {
+        writeln!(
+            s,
+            "duplicates     {} columns identical to an earlier one in every frame, merged \
+             when a take is loaded: {}",
+            dups.len(),
+            describe_duplicates(&duplicate_names(&p.labels, &dups))
+        )
+    };
     let _ = writeln!(
         s,
         "analog         {} channels × {} samples per frame",
@@ -1615,7 +1888,9 @@ pub fn summary(file: &C3dFile) -> String {
 /// harness compares with ezc3d): `labels`, `rate_hz`, `first_frame`, `frames`, `units`,
 /// frame-major `positions` (`[x, y, z]` in file units, `null` when missing), `residuals`
 /// (−1 when missing) and `camera_masks` (bits 0–6), plus the processor, the point format,
-/// the analog shape and every group with its parameter names.
+/// the analog shape, every group with its parameter names, and the counts of samples read
+/// as missing for a non-finite coordinate (`non_finite_samples`) or a float word with the
+/// int16 sign bit set (`sign_bit_missing_samples`).
 pub fn dump_json(file: &C3dFile) -> serde_json::Value {
     let p = &file.points;
     let positions: Vec<serde_json::Value> = p
@@ -1645,6 +1920,7 @@ pub fn dump_json(file: &C3dFile) -> serde_json::Value {
         "units": p.units,
         "scale": p.scale,
         "non_finite_samples": p.non_finite_offsets.len(),
+        "sign_bit_missing_samples": p.sign_bit_missing,
         "data_end": p.data_end,
         "positions": positions,
         "residuals": p.residuals,
@@ -1658,6 +1934,7 @@ pub fn dump_json(file: &C3dFile) -> serde_json::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::track::take::Provenance;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -2086,6 +2363,401 @@ mod tests {
             SampleKind::Measured { camera_mask: 3, .. }
         ));
         assert!((back.position(0, 0).unwrap() - DVec3::new(1.0, 2.0, 3.0)).length() < 1e-9);
+    }
+
+    /// Every `.c3d` under the shared samples, as paths relative to it, sorted.
+    fn sample_files() -> Vec<String> {
+        let root = shared_samples();
+        let mut out = Vec::new();
+        let mut stack = vec![root.clone()];
+        while let Some(d) = stack.pop() {
+            for e in std::fs::read_dir(&d).unwrap().flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("c3d")) {
+                    let rel = p.strip_prefix(&root).unwrap();
+                    out.push(rel.to_string_lossy().into_owned());
+                }
+            }
+        }
+        out.sort();
+        out
+    }
+
+    /// `f` written, with the fourth float of point `p` of frame 0 replaced by `w`.
+    fn with_fourth_float(f: &C3dFile, values: &[f32]) -> C3dFile {
+        let mut b = to_bytes(f).unwrap();
+        let start = (usize::from(u16::from_le_bytes([b[16], b[17]])) - 1) * BLOCK;
+        for (p, w) in values.iter().enumerate() {
+            let at = start + p * 16 + 12;
+            b[at..at + 4].copy_from_slice(&w.to_le_bytes());
+        }
+        parse_c3d(&b, "words").unwrap()
+    }
+
+    #[test]
+    fn a_float_word_with_the_int16_sign_bit_set_is_a_missing_sample() {
+        let mut pts = PointData::new((0..7).map(|i| format!("P{i}")).collect(), 1, 100.0);
+        for i in 0..7 {
+            pts.positions[i] = Some(DVec3::ZERO);
+            pts.residuals[i] = 1.0;
+        }
+        let f = C3dFile::new(pts);
+        // 0xFFFF as Vicon writes it, the smallest and largest sign-bit words, the largest
+        // word without it, a value beyond 16 bits, a negative value, residual 0
+        let g = with_fourth_float(
+            &f,
+            &[65535.0, 32768.0, 65535.75, 32767.0, 65536.0, -1.0, 0.0],
+        );
+        let p = &g.points;
+        let present: Vec<bool> = p.positions.iter().map(Option::is_some).collect();
+        assert_eq!(present, [false, false, false, true, true, false, true]);
+        assert_eq!(p.sign_bit_missing, 3);
+        // missing samples keep their mask bits, as for a negative word
+        assert_eq!(&p.camera_masks[..3], &[0x7f, 0, 0x7f]);
+        assert_eq!(&p.residuals[..3], &[-1.0; 3]);
+        // 0x7FFF: present with mask 0x7f and residual byte 255
+        assert_eq!(p.camera_masks[3], 0x7f);
+        assert!((p.residuals[3] - 255.0 * p.scale).abs() < 1e-9);
+        assert_eq!((p.residuals[4], p.camera_masks[4]), (0.0, 0));
+        assert_eq!((p.residuals[6], p.camera_masks[6]), (0.0, 0));
+        // written back as ordinary missing samples (negative words): nothing to count
+        let back = reread(&g);
+        assert_eq!(back.points.positions, p.positions);
+        assert_eq!(back.points.camera_masks, p.camera_masks);
+        assert_eq!(back.points.sign_bit_missing, 0);
+    }
+
+    #[test]
+    fn vicon_missing_samples_at_the_origin_read_as_missing() {
+        let f = read_c3d(&shared_samples().join("sample_23/Vicon_analysis.c3d")).unwrap();
+        let p = &f.points;
+        // the file's fourth floats are 0 and 65535.0 only; the 65535.0 ones are at the
+        // origin and would otherwise be 26 851 samples of 86 points at (0, 0, 0)
+        assert_eq!(p.sign_bit_missing, 26_851);
+        let present = p.positions.iter().flatten().count();
+        assert_eq!(present, 34_915);
+        assert!(p.positions.iter().flatten().all(|v| *v != DVec3::ZERO));
+        // what remains stores no residual: measured, provenance unknown
+        let m = f.markers(UpAxis::Z).unwrap();
+        assert!(m.residuals_all_zero);
+        assert!(m.kinds.iter().all(|k| matches!(
+            k,
+            SampleKind::Missing
+                | SampleKind::Measured {
+                    residual_m: 0.0,
+                    camera_mask: 0
+                }
+        )));
+        // a file with real residuals beside the 65535.0 words keeps residual 0 = filled
+        let g = read_c3d(&shared_samples().join("sample_17/128analogchannels.c3d")).unwrap();
+        assert_eq!(g.points.sign_bit_missing, 8405);
+        let gm = g.markers(UpAxis::Z).unwrap();
+        assert!(!gm.residuals_all_zero);
+        let filled = gm
+            .kinds
+            .iter()
+            .filter(|k| **k == SampleKind::Filled)
+            .count();
+        assert_eq!(filled, 56);
+    }
+
+    #[test]
+    fn a_file_without_residuals_reads_as_measured_of_unknown_provenance() {
+        let mut pts = PointData::new(vec!["A".into(), "B".into()], 3, 100.0);
+        for i in 0..5 {
+            pts.positions[i] = Some(DVec3::new(i as f64, 1.0, 2.0));
+            pts.residuals[i] = 0.0;
+        }
+        let f = C3dFile::new(pts);
+        assert!(residuals_all_zero(&f.points));
+        let m = f.markers(UpAxis::Z).unwrap();
+        assert!(m.residuals_all_zero);
+        let unknown = SampleKind::Measured {
+            residual_m: 0.0,
+            camera_mask: 0,
+        };
+        assert_eq!(&m.kinds[..5], &[unknown; 5]);
+        assert_eq!(m.kinds[5], SampleKind::Missing);
+        // … which the take reads as measured with nothing known about it
+        let t = crate::cli::track::take_from_c3d(&m).unwrap();
+        assert_eq!(t.provenance(0, 0), Provenance::MEASURED_UNKNOWN);
+        assert_eq!(t.counts().filled(), 0);
+        // written back, the samples get the smallest positive residual: still measured
+        let mut g = f.clone();
+        g.set_markers(&m, UpAxis::Z).unwrap();
+        let back = reread(&g);
+        assert!(!residuals_all_zero(&back.points));
+        let bm = back.markers(UpAxis::Z).unwrap();
+        assert!(bm.kinds[..5]
+            .iter()
+            .all(|k| matches!(k, SampleKind::Measured { camera_mask: 0, .. })));
+        // one positive residual anywhere: residual 0 is filled again
+        let mut h = f.clone();
+        h.points.residuals[4] = 0.5;
+        let hm = h.markers(UpAxis::Z).unwrap();
+        assert!(!hm.residuals_all_zero);
+        assert_eq!(&hm.kinds[..4], &[SampleKind::Filled; 4]);
+        // no present sample: nothing to say
+        let empty = C3dFile::new(PointData::new(vec!["A".into()], 2, 100.0));
+        assert!(!empty.markers(UpAxis::Z).unwrap().residuals_all_zero);
+        // a real file: Vicon Plug-in-Gait output with residual 0 throughout
+        let pig = read_c3d(&shared_samples().join("sample_03/gait-pig.c3d")).unwrap();
+        let pm = pig.markers(UpAxis::Z).unwrap();
+        assert!(pm.residuals_all_zero);
+        let measured = pm.kinds.iter().filter(|k| **k == unknown).count();
+        assert_eq!(measured, 9162);
+    }
+
+    #[test]
+    fn exact_duplicate_columns_are_listed_and_merged() {
+        // a take that lists every marker three times, plus near-duplicates and empty
+        // columns that must stay
+        let base = ["LASI", "RASI", "LKNE"];
+        let mut labels: Vec<String> = Vec::new();
+        for copy in ["", "_2", "_3"] {
+            labels.extend(base.iter().map(|b| format!("{b}{copy}")));
+        }
+        labels.extend(["NEAR", "GAP", "EMPTY1", "EMPTY2"].map(String::from));
+        let frames = 5;
+        let mut pts = PointData::new(labels.clone(), frames, 100.0);
+        let n = labels.len();
+        for f in 0..frames {
+            for (k, _) in base.iter().enumerate() {
+                // f32-exact, as file values are
+                let v = DVec3::new(k as f64 * 100.0 + 0.25, f as f64 * 3.5, 900.0);
+                let gap = k == 2 && f == 3; // LKNE missing in frame 3, in all copies
+                for copy in 0..3 {
+                    if !gap {
+                        pts.positions[f * n + copy * 3 + k] = Some(v);
+                        pts.residuals[f * n + copy * 3 + k] = 0.5;
+                    }
+                }
+            }
+            let lasi = pts.positions[f * n];
+            // NEAR differs from LASI by one f32 ulp in frame 4, GAP lacks one of its samples
+            pts.positions[f * n + 9] = lasi.map(|v| {
+                if f == 4 {
+                    let x = f64::from(f32::from_bits((v.x as f32).to_bits() + 1));
+                    DVec3::new(x, v.y, v.z)
+                } else {
+                    v
+                }
+            });
+            pts.positions[f * n + 10] = if f == 2 { None } else { lasi };
+            for c in [9, 10] {
+                pts.residuals[f * n + c] = if pts.positions[f * n + c].is_some() {
+                    0.5
+                } else {
+                    -1.0
+                };
+            }
+        }
+        for (i, d) in pts.descriptions.iter_mut().enumerate() {
+            *d = format!("point {i}");
+        }
+        let mut f = C3dFile::new(pts);
+        f.analog = AnalogData {
+            channels: 1,
+            samples_per_frame: 2,
+            values: (0..frames * 2).map(|k| k as f32).collect(),
+        };
+        assert_eq!(
+            duplicate_columns(&f.points),
+            vec![(0, 3), (1, 4), (2, 5), (0, 6), (1, 7), (2, 8)]
+        );
+        let mut m = f.markers(UpAxis::Z).unwrap();
+        assert_eq!(m.duplicates.len(), 6);
+        assert_eq!(m.labels.len(), n); // listed, not merged yet
+        let all = m.clone();
+        let merged = m.merge_duplicates();
+        assert_eq!(merged[0], ("LASI".to_owned(), "LASI_2".to_owned()));
+        assert_eq!(merged[5], ("LKNE".to_owned(), "LKNE_3".to_owned()));
+        assert_eq!(
+            describe_duplicates(&merged[..2]),
+            "LASI_2 = LASI, RASI_2 = RASI"
+        );
+        assert!(m.duplicates.is_empty());
+        assert_eq!(
+            m.labels,
+            ["LASI", "RASI", "LKNE", "NEAR", "GAP", "EMPTY1", "EMPTY2"]
+        );
+        let keep = [0, 1, 2, 9, 10, 11, 12];
+        for fr in 0..frames {
+            for (j, &k) in keep.iter().enumerate() {
+                assert_eq!(m.position(fr, j), all.position(fr, k));
+                assert_eq!(m.kinds[fr * 7 + j], all.kinds[fr * n + k]);
+            }
+        }
+        assert!(m.merge_duplicates().is_empty());
+        // written back through the source's parameters: fewer columns than the source,
+        // descriptions by label, analog kept (same frame count)
+        let mut g = f.clone();
+        g.set_markers(&m, UpAxis::Z).unwrap();
+        let back = reread(&g);
+        assert_eq!(back.points.labels, m.labels);
+        assert_eq!(back.points.descriptions[3], "point 9");
+        assert_eq!(back.analog, f.analog);
+        assert_eq!(
+            back.parameters.number("POINT", "USED"),
+            Some(keep.len() as f64)
+        );
+        let bm = back.markers(UpAxis::Z).unwrap();
+        assert!(bm.duplicates.is_empty());
+        for (a, b) in bm.positions_m.iter().zip(&m.positions_m) {
+            assert_eq!(a.is_some(), b.is_some());
+            if let (Some(a), Some(b)) = (a, b) {
+                assert!((*a - *b).length() < 1e-9);
+            }
+        }
+        // the loader records the merge; a file written through those parameters lists no
+        // duplicates, whatever identical columns it holds (the stages' own)
+        let mut h = f.clone();
+        h.record_merged_duplicates(&merged);
+        let h = reread(&h);
+        assert!(h.duplicates_merged() && !f.duplicates_merged());
+        assert!(h.markers(UpAxis::Z).unwrap().duplicates.is_empty());
+        assert_eq!(
+            h.parameters.number(TAKE_GROUP, "DUPLICATES_MERGED"),
+            Some(6.0)
+        );
+        let text = summary(&h);
+        assert!(
+            text.contains("merged when the take was loaded (6: LASI_2 = LASI, RASI_2 = RASI"),
+            "{text}"
+        );
+        assert!(text.contains("identical columns left (6)"), "{text}");
+        assert!(summary(&f).contains("duplicates     6 columns identical"));
+        // a record of none is a record too; names too long for a parameter are cut
+        let mut h = f.clone();
+        h.record_merged_duplicates(&[]);
+        assert!(reread(&h).duplicates_merged());
+        assert!(reread(&h)
+            .parameters
+            .get(TAKE_GROUP, "MERGED_COLUMNS")
+            .is_none());
+        let long = "L".repeat(200);
+        h.record_merged_duplicates(&[(long.clone(), long)]);
+        let cut = reread(&h)
+            .parameters
+            .get(TAKE_GROUP, "MERGED_COLUMNS")
+            .unwrap()
+            .dims
+            .clone();
+        assert_eq!(cut, vec![255, 1]);
+        // unnamed columns are never merged: an empty label, anonymous trajectories
+        let mut u = f.points.clone();
+        u.labels[0].clear();
+        u.labels[1] = "*7".to_owned();
+        u.labels[4] = "*8".to_owned();
+        assert_eq!(
+            duplicate_columns(&u),
+            vec![(2, 5), (3, 6), (2, 8)],
+            "LASI_3 = LASI_2, LKNE_2 = LKNE, LKNE_3 = LKNE; RASI_3 is alone among the named"
+        );
+        // a real file: Plug-in-Gait's foot and toe points coincide
+        let pig = read_c3d(&shared_samples().join("sample_09/PlugInC3D.c3d")).unwrap();
+        let mut pm = pig.markers(UpAxis::Z).unwrap();
+        assert_eq!(
+            pm.merge_duplicates(),
+            [("LFOO", "LTOP"), ("RFOO", "RTOP")].map(|(a, b)| (a.to_owned(), b.to_owned()))
+        );
+        assert_eq!(pm.labels.len(), pig.points.labels.len() - 2);
+    }
+
+    /// Files of the C3D.org collection with float samples read as missing for their
+    /// word's sign bit (all at the origin with 65535.0), and how many.
+    const SIGN_BIT_FILES: [(&str, usize); 4] = [
+        ("sample_03/gait-pig-nz.c3d", 1996),
+        ("sample_07/16bitanalog.c3d", 6399),
+        ("sample_17/128analogchannels.c3d", 8405),
+        ("sample_23/Vicon_analysis.c3d", 26_851),
+    ];
+
+    /// Files of the collection whose present samples all have residual 0.
+    const NO_RESIDUAL_FILES: [&str; 31] = [
+        "sample_00/Advanced Realtime Tracking GmbH/arthuman-sample.c3d",
+        "sample_00/Innovative Sports Training/Gait with EMG.c3d",
+        "sample_00/Innovative Sports Training/Static Pose.c3d",
+        "sample_00/Motion Analysis Corporation/Sample_Jump2.c3d",
+        "sample_00/Motion Analysis Corporation/Walk1.c3d",
+        "sample_00/NexGen Ergonomics/test1.c3d",
+        "sample_00/Vicon Motion Systems/pyCGM2 lower limb CGM24 Walking01.c3d",
+        "sample_03/gait-pig.c3d",
+        "sample_04/sub_labels.c3d",
+        "sample_11/2198928.c3d",
+        "sample_15/FP1.C3D",
+        "sample_15/FP2.C3D",
+        "sample_22/BKINtechnologies.c3d",
+        "sample_23/Vicon_analysis.c3d",
+        "sample_25/analogfpscale03.c3d",
+        "sample_25/analogfpscale04.c3d",
+        "sample_25/analogfpscale04i.c3d",
+        "sample_28/dynamic.C3D",
+        "sample_28/standing.C3D",
+        "sample_28/type1.C3D",
+        "sample_29/Facial-Sing.c3d",
+        "sample_30/admarche2.c3d",
+        "sample_30/marche281.c3d",
+        "sample_33/bigparlove.c3d",
+        "sample_34/AlbertoINT.c3d",
+        "sample_34/AlbertoREAL.c3d",
+        "sample_34/Basketball.c3d",
+        "sample_37/ART-Human_2persons_integer.c3d",
+        "sample_37/ART-Human_hands_real_no6dof.c3d",
+        "sample_37/ART-Human_real.c3d",
+        "sample_37/ART-Human_tools_integer_6dofLimbs.c3d",
+    ];
+
+    /// Files of the collection with exact duplicate columns, and how many are dropped.
+    const DUPLICATE_FILES: [(&str, usize); 11] = [
+        ("sample_00/Motion Analysis Corporation/Sample_Jump2.c3d", 4),
+        ("sample_03/gait-pig-nz.c3d", 2),
+        ("sample_03/gait-pig.c3d", 2),
+        ("sample_04/sub_labels.c3d", 2),
+        ("sample_09/PlugInC3D.c3d", 2),
+        ("sample_09/PolygonC3D.c3d", 2),
+        ("sample_11/2198928.c3d", 2),
+        ("sample_23/Vicon_analysis.c3d", 2),
+        ("sample_33/bigparlove.c3d", 14),
+        // every column of 16bitanalog.c3d is (0, 0, 0) with 65535.0: missing, not 26
+        // duplicates of its first column
+        ("sample_07/16bitanalog.c3d", 0),
+        ("sample_17/128analogchannels.c3d", 0),
+    ];
+
+    #[test]
+    fn the_sample_collection_shows_each_convention_where_documented() {
+        let files = sample_files();
+        assert!(files.len() >= 80, "{} sample files", files.len());
+        let (mut sign_bit, mut no_residual, mut dups) = (Vec::new(), Vec::new(), Vec::new());
+        let mut measured_not_filled = 0;
+        for rel in &files {
+            let Ok(f) = read_c3d(&shared_samples().join(rel)) else {
+                assert_eq!(rel, "sample_18/bad_parameter_section.c3d");
+                continue;
+            };
+            let p = &f.points;
+            if p.sign_bit_missing > 0 {
+                sign_bit.push((rel.as_str(), p.sign_bit_missing));
+            }
+            if residuals_all_zero(p) {
+                no_residual.push(rel.as_str());
+                measured_not_filled += p.positions.iter().flatten().count();
+            }
+            let d = duplicate_columns(p).len();
+            if d > 0 || DUPLICATE_FILES.iter().any(|(r, _)| r == rel) {
+                dups.push((rel.as_str(), d));
+            }
+        }
+        assert_eq!(sign_bit, SIGN_BIT_FILES);
+        assert_eq!(no_residual, NO_RESIDUAL_FILES);
+        // every present sample of those files used to read as filled
+        assert_eq!(measured_not_filled, 1_568_127);
+        let mut want = DUPLICATE_FILES.to_vec();
+        want.sort_unstable();
+        assert_eq!(dups, want);
     }
 
     #[test]

@@ -99,6 +99,11 @@ pub struct ReconstructionSection {
     pub ghost_rate: Option<f64>,
     /// Mean reprojection residual, pixels.
     pub mean_residual_px: Option<f64>,
+    /// Centroid noise σ the reconstruction used (given, or estimated from the take), pixels.
+    pub sigma_px: Option<f64>,
+    /// σ as estimated from the take's leading frames (`null` when σ was given or too few
+    /// residuals were found), pixels.
+    pub sigma_px_estimated: Option<f64>,
     /// Throughput, frames per second (all threads).
     pub frames_per_second: Option<f64>,
 }
@@ -188,6 +193,8 @@ mod tests {
                     "recall",
                     "ghost_rate",
                     "mean_residual_px",
+                    "sigma_px",
+                    "sigma_px_estimated",
                     "frames_per_second",
                 ],
             ),

@@ -103,7 +103,7 @@ mod tests {
                     .collect();
                 let cfg = TriangulationConfig {
                     centroid_sigma_px: sigma,
-                    gate_px: 100.0,
+                    gate_px: Some(100.0),
                     ..TriangulationConfig::default()
                 };
                 let t = triangulate_robust(&cams, &obs, &cfg).expect("triangulates");

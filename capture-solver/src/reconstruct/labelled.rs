@@ -442,7 +442,8 @@ mod tests {
             mode: super::super::pipeline::Mode::Labelled,
             triangulation: tc,
             ..super::super::pipeline::ReconstructConfig::default()
-        };
+        }
+        .with_sigma(tc.centroid_sigma_px);
         let mut streamed = Vec::new();
         let mut frames = s.frames.iter();
         let r = super::super::pipeline::reconstruct_stream(

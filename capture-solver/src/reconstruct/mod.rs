@@ -1,17 +1,22 @@
 //! Reconstruction: 3D marker positions from calibrated 2D centroids.
 //!
 //! Entry points: [`triangulate::triangulate_dlt`] for one point from its observations,
+//! [`triangulate::triangulate_robust`] for one point with outlier views (a χ² residual gate
+//! scaled by the centroid noise σ), [`pipeline::reconstruct_stream`] for a streamed take in
+//! either mode (σ given, or estimated from the take's leading frames by [`sigma`]),
 //! [`labelled::reconstruct_labelled`] for a whole take whose centroids carry labels, and
 //! [`crlb`] for the Cramér–Rao bound that accuracy is measured against.
 //!
 //! ## Conventions
-//! Metres in the world frame (Z up); pixels for image residuals; every reconstructed point
-//! carries its provenance (cameras used, per-camera residuals).
+//! Metres in the world frame (Z up); pixels for image residuals; σ is the centroid noise per
+//! image axis, pixels; every reconstructed point carries its provenance (cameras used,
+//! per-camera residuals).
 
 pub mod crlb;
 pub mod labelled;
 pub mod metrics;
 pub mod pipeline;
+pub mod sigma;
 pub mod triangulate;
 pub mod unlabelled;
 

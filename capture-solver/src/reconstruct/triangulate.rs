@@ -215,15 +215,39 @@ impl Sym3Lanes {
 }
 
 /// Options of robust triangulation.
+///
+/// The residual gate is a χ² test by default: a view is an outlier when its reprojection
+/// residual `r` (2-vector, pixels), corrected for its leverage in the fit, exceeds the χ²
+/// quantile of 2 degrees of freedom at `gate_false_rejection`:
+/// `rᵀ (I − H_c)⁻¹ r / σ² > −2 ln p`, with `H_c = J_c (JᵀJ)⁻¹ J_cᵀ` the view's block of the
+/// fit's hat matrix (`I + H_c` for a view not in the fit). The correction matters with few
+/// views: a least-squares fit of `n` views leaves `Σ|r|² ≈ (2n − 3) σ²`, not `2n σ²`, and the
+/// view that pins a direction alone keeps almost none of its noise. At the default
+/// `p = 1e-4` the gate is `18.4 σ²`, a radius of 4.3 σ for a view of many. `gate_px`, when
+/// given, replaces the test by a fixed pixel radius on the raw residual (the behaviour before
+/// the χ² gate).
+///
+/// Why `1e-4` and not `1e-3`: a good view that fails the test is, more often than not, the
+/// one that corrects an error the other views made (that is why its residual is large), so
+/// dropping it costs far more than its share of the information. Measured on the default
+/// labelled scene: at `1e-3`, 0.11 % of views are dropped and the points that lost one have
+/// 2.4× their mean squared error with all views, +0.6 % on the take's RMS; at `1e-4` the
+/// RMS is 1.004× the Cramér–Rao bound, at `1e-5` 1.003×. Unlabelled reconstruction at
+/// σ = 1 px prefers `1e-3` slightly (a wider gate also admits a neighbouring marker's
+/// centroid): 1.021× against 1.023×.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TriangulationConfig {
     /// Fewest cameras a point needs.
     pub min_cameras: usize,
-    /// Expected centroid noise per axis, pixels (scales the covariance).
+    /// Centroid noise per axis, pixels: scales the covariance and the χ² residual gate.
     pub centroid_sigma_px: f64,
-    /// A view whose reprojection residual exceeds this is an outlier, pixels.
-    pub gate_px: f64,
+    /// An explicit residual gate, pixels: a view whose raw reprojection residual exceeds it is
+    /// an outlier, whatever σ and the number of views. `None` (the default): the χ² gate.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gate_px: Option<f64>,
+    /// Probability that the χ² gate rejects a good view (unused with `gate_px`).
+    pub gate_false_rejection: f64,
     /// Smallest angle between the most divergent pair of rays, degrees.
     pub min_ray_angle_deg: f64,
     /// Gauss–Newton iterations at most.
@@ -235,7 +259,8 @@ impl Default for TriangulationConfig {
         Self {
             min_cameras: 2,
             centroid_sigma_px: 0.2,
-            gate_px: 1.0,
+            gate_px: None,
+            gate_false_rejection: 1e-4,
             min_ray_angle_deg: 2.0,
             max_iterations: 10,
         }
@@ -258,8 +283,17 @@ impl TriangulationConfig {
                 format!("must be positive, got {}", self.centroid_sigma_px),
             );
         }
-        if !(self.gate_px.is_finite() && self.gate_px > 0.0) {
-            return bad("gate_px", format!("must be positive, got {}", self.gate_px));
+        if let Some(g) = self.gate_px {
+            if !(g.is_finite() && g > 0.0) {
+                return bad("gate_px", format!("must be positive, got {g}"));
+            }
+        }
+        let p = self.gate_false_rejection;
+        if !(p > 0.0 && p < 1.0) {
+            return bad(
+                "gate_false_rejection",
+                format!("must be in (0, 1), got {p}"),
+            );
         }
         if !(self.min_ray_angle_deg.is_finite() && (0.0..90.0).contains(&self.min_ray_angle_deg)) {
             return bad(
@@ -272,6 +306,120 @@ impl TriangulationConfig {
         }
         Ok(())
     }
+
+    /// The χ² quantile of 2 degrees of freedom at `gate_false_rejection`, `−2 ln p`
+    /// (18.4 at 1e-4, 13.8 at 1e-3): the gate on a view's leverage-corrected squared residual
+    /// over σ².
+    pub fn chi2_gate(&self) -> f64 {
+        -2.0 * self.gate_false_rejection.ln()
+    }
+
+    /// The gate as a radius on the raw residual of a view that keeps all its noise (no
+    /// leverage: a view not in the fit of a well-determined point), pixels: `gate_px` when
+    /// given, else `σ · sqrt(χ²)`.
+    pub fn gate_radius_px(&self) -> f64 {
+        self.gate_px
+            .unwrap_or_else(|| self.centroid_sigma_px * self.chi2_gate().sqrt())
+    }
+
+    fn gate(&self) -> Gate {
+        match self.gate_px {
+            Some(g) => Gate {
+                limit_px2: g * g,
+                leverage: false,
+            },
+            None => Gate {
+                limit_px2: self.chi2_gate() * self.centroid_sigma_px.powi(2),
+                leverage: true,
+            },
+        }
+    }
+}
+
+/// The residual gate of one configuration: the limit on a view's test statistic (its raw
+/// squared residual, or with `leverage` its leverage-corrected one), px².
+#[derive(Debug, Clone, Copy)]
+struct Gate {
+    limit_px2: f64,
+    leverage: bool,
+}
+
+impl Gate {
+    /// The test statistic of a view with residual `r` and Jacobian `j` (lanes, see
+    /// [`linearize`]), given `m = (JᵀJ)⁻¹` of the fit and whether the view is in it; NaN and
+    /// unknown leverage count as infinite or as no correction.
+    fn statistic(&self, r: DVec2, j: &[DVec2; 3], m: Option<&Matrix3<f64>>, in_fit: bool) -> f64 {
+        let raw = r.length_squared();
+        if !raw.is_finite() {
+            return f64::INFINITY;
+        }
+        let Some(m) = m.filter(|_| self.leverage) else {
+            return raw;
+        };
+        let ju = DVec3::new(j[0].x, j[1].x, j[2].x);
+        let jv = DVec3::new(j[0].y, j[1].y, j[2].y);
+        let d2 = leverage_corrected_residual2(r, ju, jv, m, in_fit).0;
+        if d2.is_nan() {
+            f64::INFINITY
+        } else {
+            d2
+        }
+    }
+}
+
+/// Eigenvalues of `I − H_c` below this are raised to it (see
+/// [`leverage_corrected_residual2`]).
+const LEVERAGE_FLOOR: f64 = 0.05;
+
+/// A view's squared reprojection residual corrected for its leverage, `rᵀ C⁻¹ r` with
+/// `C = I − J_c M J_cᵀ` for a view in the fit (`I + J_c M J_cᵀ` for one outside it),
+/// `M = (JᵀJ)⁻¹` of the fit and `ju`, `jv` the rows of the view's 2×3 Jacobian: to first order
+/// the residual's covariance is `σ² C`, so the result is `σ² χ²(2)` for a good view.
+///
+/// With two views (or a view that alone constrains a direction) `C` is (nearly) singular: the
+/// fit leaves no residual along that direction. Its eigenvalues are then raised to 0.05, so the
+/// statistic is `σ² χ²(1)` there (a test at the 2-dof quantile stays conservative) and
+/// rounding in the null direction cannot blow it up. Returns the statistic and whether `C`
+/// was well conditioned (no eigenvalue raised).
+pub(crate) fn leverage_corrected_residual2(
+    r: DVec2,
+    ju: DVec3,
+    jv: DVec3,
+    m: &Matrix3<f64>,
+    in_fit: bool,
+) -> (f64, bool) {
+    let times = |v: DVec3| {
+        let w = m * nalgebra::Vector3::new(v.x, v.y, v.z);
+        DVec3::new(w.x, w.y, w.z)
+    };
+    let (mu, mv) = (times(ju), times(jv));
+    let s = if in_fit { -1.0 } else { 1.0 };
+    let (a, b, c) = (1.0 + s * ju.dot(mu), s * ju.dot(mv), 1.0 + s * jv.dot(mv));
+    let mean = 0.5 * (a + c);
+    let half = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+    let (hi, lo) = (mean + half, mean - half);
+    if lo >= LEVERAGE_FLOOR {
+        let det = a * c - b * b;
+        return (
+            (c * r.x * r.x - 2.0 * b * r.x * r.y + a * r.y * r.y) / det,
+            true,
+        );
+    }
+    // The eigenvector of the larger eigenvalue: (b, hi − a) or (hi − c, b), whichever is the
+    // better conditioned.
+    let (e1, e2) = (DVec2::new(b, hi - a), DVec2::new(hi - c, b));
+    let e = if e1.length_squared() >= e2.length_squared() {
+        e1
+    } else {
+        e2
+    };
+    let e = e.try_normalize().unwrap_or(DVec2::X);
+    let along = e.dot(r);
+    let across2 = (r.length_squared() - along * along).max(0.0);
+    (
+        along * along / hi.max(LEVERAGE_FLOOR) + across2 / LEVERAGE_FLOOR,
+        false,
+    )
 }
 
 /// A robustly triangulated point.
@@ -492,13 +640,17 @@ fn residual(projectors: &[Projector], o: &Observation, x: DVec3) -> f64 {
         .map_or(f64::INFINITY, |px| (px - o.px).length())
 }
 
-/// One view evaluated at a point: its reprojection residual (infinite when the point is on
-/// or behind that camera), the point's depth, the camera's mean focal length, and the
-/// point in the camera frame at the last linearization (the ray is formed from it only
-/// when needed; see [`rays_diverge`]).
+/// One view evaluated at a point: its reprojection residual (length infinite when the point
+/// is on or behind that camera) and Jacobian, the gate's statistic of it, the point's depth,
+/// the camera's mean focal length, and the point in the camera frame at the last
+/// linearization (the ray is formed from it only when needed; see [`rays_diverge`]).
 #[derive(Debug, Clone, Copy, Default)]
 struct ViewAt {
     residual_px: f64,
+    residual: DVec2,
+    jacobian: [DVec2; 3],
+    /// [`Gate::statistic`] of the view, px² (see [`standardize`]).
+    test_px2: f64,
     camera: usize,
     depth_m: f64,
     focal_px: f64,
@@ -515,8 +667,8 @@ pub struct Workspace {
     ray_cos: Option<(f64, f64)>,
 }
 
-/// Evaluates the views `use_obs` of `obs` at `x` into `views` (one camera transform per
-/// view gives the residual and the depth).
+/// Evaluates the views `use_obs` of `obs` at `x` into `views` (one linearization per view
+/// gives the residual, its Jacobian and the depth).
 fn evaluate_views(
     projectors: &[Projector],
     obs: &[Observation],
@@ -525,33 +677,113 @@ fn evaluate_views(
     views: &mut Vec<ViewAt>,
 ) {
     views.clear();
-    views.extend(use_obs.iter().map(|&i| {
-        let Some((o, p)) = obs
-            .get(i)
-            .and_then(|o| projectors.get(o.camera).map(|p| (o, p)))
-        else {
-            return ViewAt {
-                residual_px: f64::INFINITY,
-                camera: usize::MAX,
-                depth_m: f64::NAN,
-                focal_px: f64::NAN,
-                linearized_in_camera: DVec3::NAN,
-            };
+    views.extend(
+        use_obs
+            .iter()
+            .map(|&i| evaluate_view(projectors, obs.get(i), x)),
+    );
+}
+
+/// One observation evaluated at `x` (see [`ViewAt`]).
+fn evaluate_view(projectors: &[Projector], o: Option<&Observation>, x: DVec3) -> ViewAt {
+    let Some((o, p)) = o.and_then(|o| projectors.get(o.camera).map(|p| (o, p))) else {
+        return ViewAt {
+            residual_px: f64::INFINITY,
+            test_px2: f64::INFINITY,
+            camera: usize::MAX,
+            depth_m: f64::NAN,
+            focal_px: f64::NAN,
+            linearized_in_camera: DVec3::NAN,
+            ..ViewAt::default()
         };
+    };
+    let focal_px = 0.5 * (p.intrinsics.fx + p.intrinsics.fy);
+    if let Some((px, jacobian, pc)) = linearize(p, x) {
+        let residual = px - o.px;
+        ViewAt {
+            residual_px: residual.length(),
+            residual,
+            jacobian,
+            test_px2: f64::INFINITY,
+            camera: o.camera,
+            depth_m: pc.z,
+            focal_px,
+            linearized_in_camera: pc,
+        }
+    } else {
         let pc = p.to_camera(x);
-        let residual_px = if pc.z > 0.0 && pc.z.is_finite() {
-            (p.pixel_from_normalized(DVec2::new(pc.x / pc.z, pc.y / pc.z)) - o.px).length()
+        ViewAt {
+            residual_px: f64::INFINITY,
+            residual: DVec2::splat(f64::INFINITY),
+            jacobian: [DVec2::ZERO; 3],
+            test_px2: f64::INFINITY,
+            camera: o.camera,
+            depth_m: pc.z,
+            focal_px,
+            linearized_in_camera: pc,
+        }
+    }
+}
+
+/// Fills each view's [`ViewAt::test_px2`] for the fit whose normal matrix is `jtj`; `in_fit`
+/// says whether the views took part in it.
+///
+/// Most views of a fit pass by one of two bounds on the leverage-corrected statistic `d²`
+/// (the floor of [`leverage_corrected_residual2`] only lowers it), which then stores the raw
+/// `|r_c|²` (within the limit, and below `d²`, so the worst view is still found exactly):
+/// - all views at once when the point's whole squared residual `Σ|r|²` is within the limit:
+///   a least-squares residual `r` lies in the range of `I − H`, and `d_c²` is the least `|z|²`
+///   over the vectors `z` of that range whose block is `r_c`, so `r` itself bounds it;
+/// - a view when `|r_c|² ≤ limit · (1 − h)`, with `h` a bound on the largest eigenvalue of its
+///   leverage `H_c`: `λ_max(H_c) ≤ ‖J_c‖²_F λ_max((JᵀJ)⁻¹)` and
+///   `λ_max((JᵀJ)⁻¹) ≤ tr(JᵀJ)² / (4 det JᵀJ)` (the two larger eigenvalues' product is at most
+///   `(tr/2)²`), and `d_c² ≤ |r_c|² / (1 − λ_max(H_c))`.
+///
+/// The inverse and the exact statistic are computed only for the views left.
+fn standardize(gate: Gate, jtj: &Matrix3<f64>, in_fit: bool, views: &mut [ViewAt]) {
+    if gate.leverage && in_fit {
+        let total: f64 = views.iter().map(|v| v.residual.length_squared()).sum();
+        if total <= gate.limit_px2 {
+            for v in views {
+                v.test_px2 = v.residual.length_squared();
+            }
+            return;
+        }
+        let (tr, det) = (jtj.trace(), jtj.determinant());
+        let m_max = if det > 0.0 {
+            tr * tr / (4.0 * det)
         } else {
             f64::INFINITY
         };
-        ViewAt {
-            residual_px,
-            camera: o.camera,
-            depth_m: pc.z,
-            focal_px: 0.5 * (p.intrinsics.fx + p.intrinsics.fy),
-            linearized_in_camera: pc,
+        let mut open = 0;
+        for v in views.iter_mut() {
+            let [a, b, c] = v.jacobian;
+            let h = (a.length_squared() + b.length_squared() + c.length_squared()) * m_max;
+            let raw = v.residual.length_squared();
+            if h < 1.0 && raw <= gate.limit_px2 * (1.0 - h) {
+                v.test_px2 = raw;
+            } else {
+                v.test_px2 = f64::NAN;
+                open += 1;
+            }
         }
-    }));
+        if open == 0 {
+            return;
+        }
+    }
+    let m = if gate.leverage {
+        jtj.try_inverse()
+    } else {
+        None
+    };
+    // Under the bounds, the views already decided hold a number; the others NaN.
+    let bounded = gate.leverage && in_fit;
+    for v in views {
+        if bounded && !v.test_px2.is_nan() {
+            continue;
+        }
+        v.test_px2 = gate.statistic(v.residual, &v.jacobian, m.as_ref(), in_fit);
+    }
 }
 
 /// Whether some pair of the views' rays meets at an angle whose cosine is at most `max_cos`
@@ -657,6 +889,9 @@ fn views_from_linearization(
         let r = l.residual + jx * step.x + jy * step.y + jz * step.z;
         ViewAt {
             residual_px: r.length(),
+            residual: r,
+            jacobian: l.jacobian,
+            test_px2: f64::INFINITY,
             camera: l.camera,
             depth_m: l.point_in_camera.z + dz,
             focal_px,
@@ -668,11 +903,14 @@ fn views_from_linearization(
 /// Robust triangulation: DLT, then Gauss–Newton on the reprojection error (the maximum
 /// likelihood estimate under Gaussian centroid noise), with outlier views removed.
 ///
-/// Outliers: while the worst view's residual exceeds `gate_px`, it is dropped and the point
-/// refitted. If no consistent set remains, a RANSAC-style search over camera pairs — at most
-/// `4n` pairs for `n` views, so the work grows linearly, not combinatorially — picks the pair
-/// whose two-view point has the most views within the gate. Dropped views that agree with the
-/// final point are taken back. Returns the point with its inliers, residuals and covariance
+/// Outliers: while the worst view fails the residual gate (the χ² test of
+/// [`TriangulationConfig`], or the explicit `gate_px`), it is dropped and the point refitted;
+/// "worst" is by the gate's statistic, so a view with high leverage, whose residual the fit
+/// shrinks, is judged by what is left of its noise. If no consistent set remains, a
+/// RANSAC-style search over camera pairs — at most `4n` pairs for `n` views, so the work
+/// grows linearly, not combinatorially — picks the pair whose two-view point has the most
+/// views within twice the gate's radius. Dropped views that agree with the final point are
+/// taken back. Returns the point with its inliers, residuals and covariance
 /// `σ² (JᵀJ)⁻¹`, or the reason it was rejected.
 pub fn triangulate_robust(
     projectors: &[Projector],
@@ -736,6 +974,7 @@ pub fn triangulate_robust_with(
     };
     let (mut x, mut jtj, mut iterations) = (g.point, g.jtj.to_matrix(), g.iterations);
     let mut last_step = g.last_step;
+    let gate = config.gate();
     // Whether `views` holds the views of `inliers` at `x`.
     let mut views_fresh = false;
     // The step from where `views` were evaluated to `x`.
@@ -748,12 +987,13 @@ pub fn triangulate_robust_with(
             evaluate_views(projectors, obs, inliers, x, views);
             views_shift = DVec3::ZERO;
         }
-        let (worst, worst_res) = views
+        standardize(gate, &jtj, true, views);
+        let (worst, worst_test) = views
             .iter()
-            .map(|v| v.residual_px)
+            .map(|v| v.test_px2)
             .enumerate()
             .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
-        if worst_res <= config.gate_px {
+        if worst_test <= gate.limit_px2 {
             views_fresh = true;
             break;
         }
@@ -771,20 +1011,42 @@ pub fn triangulate_robust_with(
         (x, jtj, iterations) = (g.point, g.jtj.to_matrix(), g.iterations);
         last_step = g.last_step;
     }
-    // Take back views that agree with the final point.
+    // Take back views that agree with the final point: tested as views outside the fit, then
+    // (once refitted with them) as views in it; a view that fails the second test is dropped
+    // and the point refitted without it.
     if inliers.len() < obs.len() {
+        let m = if gate.leverage {
+            jtj.try_inverse()
+        } else {
+            None
+        };
         let back: Vec<usize> = (0..obs.len())
-            .filter(|i| !inliers.contains(i) && residual(projectors, &obs[*i], x) <= config.gate_px)
+            .filter(|i| {
+                !inliers.contains(i) && {
+                    let v = evaluate_view(projectors, obs.get(*i), x);
+                    gate.statistic(v.residual, &v.jacobian, m.as_ref(), false) <= gate.limit_px2
+                }
+            })
             .collect();
         if !back.is_empty() {
             views_fresh = false;
             inliers.extend(back);
             inliers.sort_unstable();
-            let refit = fit(projectors, obs, inliers, Some(x), config)?;
-            (x, jtj, iterations) = refit;
-            inliers.retain(|&i| residual(projectors, &obs[i], x) <= config.gate_px);
+            (x, jtj, iterations) = fit(projectors, obs, inliers, Some(x), config)?;
+            evaluate_views(projectors, obs, inliers, x, views);
+            standardize(gate, &jtj, true, views);
+            let before = inliers.len();
+            let mut k = 0;
+            inliers.retain(|_| {
+                let keep = views.get(k).is_some_and(|v| v.test_px2 <= gate.limit_px2);
+                k += 1;
+                keep
+            });
             if inliers.len() < config.min_cameras.max(2) {
                 return Err(Rejection::NoConsensus);
+            }
+            if inliers.len() < before {
+                (x, jtj, iterations) = fit(projectors, obs, inliers, Some(x), config)?;
             }
         }
     }
@@ -829,6 +1091,7 @@ fn ransac_pairs(
     config: &TriangulationConfig,
 ) -> Result<Fit, Rejection> {
     let n = obs.len();
+    let gate = config.gate();
     let mut pairs: Vec<(usize, usize)> = Vec::new();
     if n * (n - 1) / 2 <= 4 * n {
         for a in 0..n {
@@ -843,6 +1106,9 @@ fn ransac_pairs(
             }
         }
     }
+    // A two-view point projects into a third camera with more than that camera's noise: its
+    // support is counted within twice the gate's radius, on the raw residual.
+    let support_px2 = 4.0 * gate.limit_px2;
     let mut best: Option<(usize, f64, Vec<usize>)> = None;
     for (a, b) in pairs {
         let Ok(x) = triangulate_dlt(projectors, &[obs[a], obs[b]]) else {
@@ -852,7 +1118,7 @@ fn ransac_pairs(
         let mut sum = 0.0;
         for (i, o) in obs.iter().enumerate() {
             let r = residual(projectors, o, x);
-            if r <= config.gate_px * 2.0 {
+            if r * r <= support_px2 {
                 set.push(i);
                 sum += r;
             }
@@ -872,8 +1138,17 @@ fn ransac_pairs(
         return Err(Rejection::NoConsensus);
     }
     let (x, jtj, it) = fit(projectors, obs, &set, None, config)?;
+    let m = if gate.leverage {
+        jtj.try_inverse()
+    } else {
+        None
+    };
     let inliers: Vec<usize> = (0..n)
-        .filter(|&i| residual(projectors, &obs[i], x) <= config.gate_px)
+        .filter(|&i| {
+            let v = evaluate_view(projectors, obs.get(i), x);
+            let in_fit = set.binary_search(&i).is_ok();
+            gate.statistic(v.residual, &v.jacobian, m.as_ref(), in_fit) <= gate.limit_px2
+        })
         .collect();
     if inliers.len() < config.min_cameras.max(2) {
         return Err(Rejection::NoConsensus);

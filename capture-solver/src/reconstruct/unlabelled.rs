@@ -3,15 +3,21 @@
 //!
 //! Per frame:
 //! 1. **Tracking** (when predictions are given): each predicted point is projected into every
-//!    camera and takes the nearest unused centroid within `prediction_gate_px`; the group is
-//!    triangulated robustly, Gauss–Newton starting from the prediction
-//!    ([`triangulate_robust_with`]), which drops views beyond the residual gate. Two views
-//!    suffice for a tracked point.
+//!    camera and takes the nearest unused centroid within the prediction gate
+//!    ([`UnlabelledConfig::prediction_gate_used_px`]); the group is triangulated robustly,
+//!    Gauss–Newton starting from the prediction ([`triangulate_robust_with`]), which drops
+//!    views that fail the residual gate. Two views suffice for a tracked point.
 //! 2. **Cold start** on the centroids left: for every camera pair, each centroid's epipolar
-//!    line selects candidates in the other camera (within `epipolar_gate_px`); each candidate
-//!    pair's two-view point is projected into every other camera to collect support (nearest
-//!    unused centroid within the residual gate). The candidate with the most support wins if
-//!    it has at least `min_cameras_cold` views; it is then triangulated robustly.
+//!    line selects candidates in the other camera (within
+//!    [`UnlabelledConfig::epipolar_gate_used_px`]); each candidate pair's two-view point is
+//!    projected into every other camera to collect support (nearest unused centroid within
+//!    twice the residual gate's radius, [`TriangulationConfig::gate_radius_px`]). The
+//!    candidate with the most support wins if it has at least `min_cameras_cold` views; it is
+//!    then triangulated robustly.
+//!
+//! Under the default χ² residual gate all three radii grow with the centroid noise σ, so the
+//! same config holds from 0.2 to 2 px; with an explicit `triangulation.gate_px` they are the
+//! fixed pixel values of the config.
 //!
 //! A centroid is used by at most one point (greedy assignment, in a fixed order, so the
 //! result is deterministic). Ghost centroids (reflections) rarely find support in a third
@@ -39,13 +45,19 @@ use crate::take::CentroidFrame;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct UnlabelledConfig {
-    /// Triangulation and outlier gate.
+    /// Triangulation and outlier gate (its radius, [`TriangulationConfig::gate_radius_px`],
+    /// also bounds the support search of the cold start: twice it around a two-view point's
+    /// projection).
     pub triangulation: TriangulationConfig,
     /// Views a point found without a prediction needs (ghost rejection).
     pub min_cameras_cold: usize,
-    /// Largest distance of a match from its epipolar line, pixels.
+    /// Largest distance of a match from its epipolar line, pixels; under the χ² gate (no
+    /// explicit `triangulation.gate_px`) at least `√2` times the gate's radius (both
+    /// centroids' noise moves the distance), see [`UnlabelledConfig::epipolar_gate_used_px`].
     pub epipolar_gate_px: f64,
-    /// Search radius around a predicted point's projection, pixels.
+    /// Search radius around a predicted point's projection, pixels; under the χ² gate at least
+    /// twice the gate's radius (the prediction's own error adds to the centroid's noise), see
+    /// [`UnlabelledConfig::prediction_gate_used_px`].
     pub prediction_gate_px: f64,
     /// Frames per independently processed chunk (the first of each starts cold).
     pub chunk_frames: usize,
@@ -90,6 +102,29 @@ impl UnlabelledConfig {
             return bad("chunk_frames", "must be at least 1".into());
         }
         Ok(())
+    }
+
+    /// The epipolar gate applied, pixels: `epipolar_gate_px`, widened under the χ² residual
+    /// gate to `√2 · σ · sqrt(χ²)` when σ is large (6.1 σ at the default 1e-4).
+    pub fn epipolar_gate_used_px(&self) -> f64 {
+        let t = &self.triangulation;
+        if t.gate_px.is_some() {
+            self.epipolar_gate_px
+        } else {
+            self.epipolar_gate_px
+                .max(std::f64::consts::SQRT_2 * t.gate_radius_px())
+        }
+    }
+
+    /// The prediction search radius applied, pixels: `prediction_gate_px`, widened under the
+    /// χ² residual gate to twice the gate's radius when σ is large (8.6 σ at the default 1e-4).
+    pub fn prediction_gate_used_px(&self) -> f64 {
+        let t = &self.triangulation;
+        if t.gate_px.is_some() {
+            self.prediction_gate_px
+        } else {
+            self.prediction_gate_px.max(2.0 * t.gate_radius_px())
+        }
     }
 }
 
@@ -354,12 +389,13 @@ impl FrameWork<'_> {
     }
 
     fn track(&mut self, previous: &[Track]) {
+        let radius_px = self.config.prediction_gate_used_px();
         for tr in previous {
             let x = tr.predict();
             self.obs.clear();
             self.refs.clear();
             for tc in 0..self.cams.len() {
-                if let Some((i, px)) = self.nearest_in(tc, x, self.config.prediction_gate_px) {
+                if let Some((i, px)) = self.nearest_in(tc, x, radius_px) {
                     self.obs.push(Observation {
                         camera: self.camera_of[tc],
                         px,
@@ -377,7 +413,8 @@ impl FrameWork<'_> {
 
     fn cold(&mut self) {
         let n = self.cams.len();
-        let gate = self.config.triangulation.gate_px;
+        let gate = self.config.triangulation.gate_radius_px();
+        let epipolar_gate_px = self.config.epipolar_gate_used_px();
         for a in 0..n {
             for b in a + 1..n {
                 let (ra, rb) = (self.camera_of[a], self.camera_of[b]);
@@ -404,7 +441,7 @@ impl FrameWork<'_> {
                             continue;
                         };
                         let d_px = (l.x * xb.x + l.y * xb.y + l.z).abs() / norm * fb;
-                        if d_px > self.config.epipolar_gate_px {
+                        if d_px > epipolar_gate_px {
                             continue;
                         }
                         let pair = [

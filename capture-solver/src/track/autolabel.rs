@@ -30,8 +30,12 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::cloud::PointCloudTake;
-use super::label::{Chirality, LabelConfig, LabelModel, CHIRALITY_MIN_EDGE_M};
+use super::label::{
+    label_with_progress, Chirality, LabelConfig, LabelModel, Labelling, CHIRALITY_MIN_EDGE_M,
+};
+use super::link::Trajectories;
 use super::{positive, TrackError};
+use crate::progress::Progress;
 
 /// Options of [`find_seeds`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -222,14 +226,83 @@ pub fn find_seeds(
     let mut frames: Vec<usize> = (0..cloud.frames().min(config.search_frames)).collect();
     frames.sort_by_key(|&f| (std::cmp::Reverse(cloud.frame(f).len()), f));
     frames.truncate(config.frames_tried);
+    let none = vec![None; cloud.len()];
+    Ok(seeds_among(
+        cloud,
+        &rigid,
+        label_config,
+        config,
+        &frames,
+        &none,
+    ))
+}
+
+/// Like [`find_seeds`], over the frames `from..from + search_frames` (those with the most
+/// points `labelled` leaves unnamed first), naming only points `labelled` leaves unnamed
+/// with labels it does not already place in that frame; a label whose rigid partners are
+/// already placed in that frame must agree with them (no `|z|` beyond `max_abs_z`).
+/// `labelled` holds one label per point of `cloud`.
+pub fn find_seeds_from(
+    cloud: &PointCloudTake,
+    model: &LabelModel,
+    label_config: &LabelConfig,
+    config: &AutoSeedConfig,
+    from: usize,
+    labelled: &[Option<u32>],
+) -> Result<Option<AutoSeed>, TrackError> {
+    config.validate()?;
+    label_config.validate()?;
+    let rigid = Rigid::new(model, label_config);
+    let end = cloud
+        .frames()
+        .min(from.saturating_add(config.search_frames));
+    let unnamed = |f: usize| {
+        cloud
+            .frame(f)
+            .filter(|&i| labelled.get(i).copied().flatten().is_none())
+            .count()
+    };
+    let mut frames: Vec<usize> = (from.min(end)..end).collect();
+    frames.sort_by_key(|&f| (std::cmp::Reverse(unnamed(f)), f));
+    frames.truncate(config.frames_tried);
+    Ok(seeds_among(
+        cloud,
+        &rigid,
+        label_config,
+        config,
+        &frames,
+        labelled,
+    ))
+}
+
+/// The best seed over `frames`, with the labels and points `labelled` already names in
+/// each frame set aside.
+fn seeds_among(
+    cloud: &PointCloudTake,
+    rigid: &Rigid,
+    label_config: &LabelConfig,
+    config: &AutoSeedConfig,
+    frames: &[usize],
+    labelled: &[Option<u32>],
+) -> Option<AutoSeed> {
     let mut best: Option<AutoSeed> = None;
-    for f in frames {
+    for &f in frames {
         let range = cloud.frame(f);
         let points: Vec<DVec3> = cloud.positions_m[range.clone()].to_vec();
         // Rounds: each names one connected set of rigid clusters (one subject, or a prop);
         // the next round searches what is left.
         let mut taken_labels = vec![false; rigid.n];
         let mut taken_points = vec![false; points.len()];
+        let mut placed: Vec<(usize, DVec3)> = Vec::new();
+        for (k, i) in range.clone().enumerate() {
+            if let Some(l) = labelled.get(i).copied().flatten() {
+                if let Some(t) = taken_labels.get_mut(l as usize) {
+                    *t = true;
+                    taken_points[k] = true;
+                    placed.push((l as usize, points[k]));
+                }
+            }
+        }
         let mut seed = AutoSeed {
             frame: f,
             labels: Vec::new(),
@@ -240,7 +313,7 @@ pub fn find_seeds(
         let (mut z2, mut residuals) = (0.0, 0usize);
         while let Some((h, count, runner_up)) = best_hypothesis(
             &points,
-            &rigid,
+            rigid,
             label_config,
             config,
             &taken_labels,
@@ -259,11 +332,20 @@ pub fn find_seeds(
                 if let Some(p) = *p {
                     taken_labels[l] = true;
                     taken_points[p] = true;
-                    seed.labels.push((range.start + p, l as u32));
+                    // A label that contradicts a marker already named in this frame is
+                    // not a seed.
+                    let agrees = placed.iter().all(|&(q, y)| {
+                        rigid.get(l, q).is_none_or(|(mean, sigma)| {
+                            ((points[p].distance(y) - mean) / sigma).abs() <= label_config.max_abs_z
+                        })
+                    });
+                    if agrees {
+                        seed.labels.push((range.start + p, l as u32));
+                    }
                 }
             }
         }
-        if seed.labels.is_empty() {
+        if seed.labels.len() < config.min_labels {
             continue;
         }
         seed.labels.sort_unstable();
@@ -275,7 +357,140 @@ pub fn find_seeds(
             best = Some(seed);
         }
     }
-    Ok(best)
+    best
+}
+
+/// Options of [`label_reseeding`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReseedConfig {
+    /// Span searched for a seed frame after a stretch where the labelling lost track, s.
+    pub window_secs: f64,
+    /// Trajectories shorter than this are not counted as lost markers (ghosts are short),
+    /// frames.
+    pub min_trajectory_frames: usize,
+    /// Most rounds of re-seeding and labelling.
+    pub max_rounds: usize,
+}
+
+impl Default for ReseedConfig {
+    fn default() -> Self {
+        Self {
+            window_secs: 1.0,
+            min_trajectory_frames: 5,
+            max_rounds: 6,
+        }
+    }
+}
+
+/// Labels `tracks` with `model` from the seeds `cloud.labels` holds, then finds seeds
+/// again wherever the labelling lost the subject: every frame where at least
+/// `config.min_labels` points of trajectories of at least `min_trajectory_frames` frames
+/// stayed unlabelled starts a search over the next `window_secs`
+/// ([`find_seeds_from`], which never renames a point already labelled and refuses a label
+/// that contradicts one); the new seeds join the old and the take is labelled again,
+/// until a round finds nothing. Returns the labelling and the seeds it added.
+pub fn label_reseeding(
+    cloud: &PointCloudTake,
+    tracks: &Trajectories,
+    model: &LabelModel,
+    label_config: &LabelConfig,
+    config: &AutoSeedConfig,
+    reseed: &ReseedConfig,
+    progress: &dyn Progress,
+) -> Result<(Labelling, Vec<AutoSeed>), TrackError> {
+    positive("window_secs", reseed.window_secs)?;
+    let mut seeded = cloud.clone();
+    let mut out = label_with_progress(&seeded, tracks, model, label_config, progress)?;
+    let window = ((reseed.window_secs * cloud.rate_hz).round() as usize).max(1);
+    let search = AutoSeedConfig {
+        search_frames: window,
+        ..*config
+    };
+    let mut added = Vec::new();
+    for _ in 0..reseed.max_rounds {
+        let lost = |f: usize, labels: &[Option<u32>]| {
+            cloud
+                .frame(f)
+                .filter(|&i| {
+                    labels.get(i).copied().flatten().is_none()
+                        && tracks
+                            .of_point
+                            .get(i)
+                            .and_then(|&t| tracks.trajectories.get(t as usize))
+                            .is_some_and(|t| t.len() >= reseed.min_trajectory_frames)
+                })
+                .count()
+        };
+        let mut found = Vec::new();
+        let mut f = 0;
+        while f < cloud.frames() {
+            if lost(f, &out.point_labels) < config.min_labels {
+                f += 1;
+                continue;
+            }
+            match find_seeds_from(cloud, model, label_config, &search, f, &out.point_labels)? {
+                Some(mut seed) => {
+                    f = seed.frame + window;
+                    if continuity_agrees(&mut seed, cloud, &out, label_config) {
+                        found.push(seed);
+                    }
+                }
+                None => f += window,
+            }
+        }
+        if found.is_empty() {
+            break;
+        }
+        for seed in &found {
+            apply_seeds(&mut seeded, seed);
+        }
+        added.extend(found);
+        out = label_with_progress(&seeded, tracks, model, label_config, progress)?;
+    }
+    Ok((out, added))
+}
+
+/// Checks a seed found after the labelling lost the subject against where the labelled
+/// markers were just before (within `bridge_secs`): a label whose last position is
+/// farther from its seed point than a bridge's gate allows is dropped, and when more
+/// than a quarter of the labels that can be checked are dropped the whole seed is refused
+/// (a mirror image, or another subject). Returns whether the seed is kept.
+fn continuity_agrees(
+    seed: &mut AutoSeed,
+    cloud: &PointCloudTake,
+    out: &Labelling,
+    config: &LabelConfig,
+) -> bool {
+    let bridge = (config.bridge_secs * cloud.rate_hz).round() as usize;
+    let (mut checked, mut bad) = (0usize, 0usize);
+    let mut keep = Vec::with_capacity(seed.labels.len());
+    for &(p, l) in &seed.labels {
+        let Some(x) = cloud.positions_m.get(p).copied() else {
+            continue;
+        };
+        let last = (seed.frame.saturating_sub(bridge)..seed.frame)
+            .rev()
+            .find_map(|f| out.take.position(l as usize, f).map(|y| (f, y)));
+        match last {
+            Some((f, y)) => {
+                checked += 1;
+                let dt = (seed.frame - f) as f64 / cloud.rate_hz;
+                let gate = config.bridge_gate_m + 0.5 * config.bridge_accel_m_s2 * dt * dt;
+                if x.distance(y) > gate {
+                    bad += 1;
+                } else {
+                    keep.push((p, l));
+                }
+            }
+            None => keep.push((p, l)),
+        }
+    }
+    if bad * 4 > checked {
+        return false;
+    }
+    seed.labels = keep;
+    true
 }
 
 /// Writes `seed`'s labels into `cloud` (the points of its frame; other labels untouched).
@@ -569,6 +784,87 @@ mod tests {
         assert!(wrong.is_empty(), "wrong labels {wrong:?}");
         // Every visible marker is named, and no ghost.
         assert_eq!(seed.labels.len(), take.markers() - 2, "{seed:?}");
+    }
+
+    #[test]
+    fn seeds_are_found_again_after_the_subject_was_lost() {
+        // The subject leaves the volume for half a second (longer than continuity
+        // bridges): without new seeds nothing after it is named.
+        let (train, _) = noisy_take(2, 2.0);
+        let model = LabelModel::train(&[&train]).expect("model");
+        let (mut take, _) = noisy_take(1, 2.0);
+        let (lost, back) = (100, 160);
+        for f in lost..back {
+            for m in 0..take.markers() {
+                take.clear(m, f);
+            }
+        }
+        let truth = PointCloudTake::from_marker_take(&take, take.frames).labels;
+        let mut cloud = PointCloudTake::from_marker_take(&take, 0);
+        let lc = LabelConfig::default();
+        let seed = find_seeds(&cloud, &model, &lc, &AutoSeedConfig::default())
+            .expect("valid")
+            .expect("seeds");
+        apply_seeds(&mut cloud, &seed);
+        let (tracks, _) =
+            crate::track::link::link(&cloud, &crate::track::link::LinkConfig::default())
+                .expect("links");
+        let plain = crate::track::label::label(&cloud, &tracks, &model, &lc).expect("labels");
+        let after = cloud.frame(back).start;
+        let named = |labels: &[Option<u32>]| labels[after..].iter().flatten().count();
+        assert_eq!(named(&plain.point_labels), 0);
+        let (out, added) = label_reseeding(
+            &cloud,
+            &tracks,
+            &model,
+            &lc,
+            &AutoSeedConfig::default(),
+            &ReseedConfig::default(),
+            &crate::progress::NoProgress,
+        )
+        .expect("labels");
+        assert!(added.iter().any(|s| s.frame >= back), "{added:?}");
+        let right = out.point_labels[after..]
+            .iter()
+            .zip(&truth[after..])
+            .filter(|(l, t)| l.is_some() && l == t)
+            .count();
+        let wrong = out.point_labels[after..]
+            .iter()
+            .zip(&truth[after..])
+            .filter(|(l, t)| l.is_some() && l != t)
+            .count();
+        let all = cloud.len() - after;
+        assert_eq!(wrong, 0);
+        assert!(right * 100 >= all * 99, "{right} of {all}");
+    }
+
+    #[test]
+    fn a_seed_search_from_a_frame_names_only_what_is_not_named() {
+        let (train, _) = noisy_take(2, 1.0);
+        let model = LabelModel::train(&[&train]).expect("model");
+        let (take, _) = noisy_take(1, 0.2);
+        let cloud = PointCloudTake::from_marker_take(&take, 0);
+        let truth = PointCloudTake::from_marker_take(&take, take.frames).labels;
+        // Half the markers of every frame are already named.
+        let labelled: Vec<Option<u32>> = truth.iter().map(|l| l.filter(|&m| m % 2 == 0)).collect();
+        let seed = find_seeds_from(
+            &cloud,
+            &model,
+            &LabelConfig::default(),
+            &AutoSeedConfig::default(),
+            10,
+            &labelled,
+        )
+        .expect("valid")
+        .expect("seeds");
+        assert!(seed.frame >= 10);
+        for &(p, l) in &seed.labels {
+            assert!(labelled[p].is_none(), "renamed a named point");
+            assert_eq!(truth[p], Some(l));
+            assert_eq!(l % 2, 1);
+        }
+        assert!(!seed.labels.is_empty());
     }
 
     #[test]

@@ -370,6 +370,16 @@ pub struct LabelConfig {
     /// Before each pass, pool the model with the statistics of what is labelled so far
     /// (the take teaches the model the motion its training did not show).
     pub adapt: bool,
+    /// Longest occlusion bridged by continuity: a trajectory that starts within this span
+    /// after a label's last sample, where that label's motion predicts it, takes the
+    /// label (when no other label predicts it nearly as well and the model does not
+    /// contradict it), seconds; 0 turns bridging off.
+    pub bridge_secs: f64,
+    /// Gate of a bridge at no elapsed time, metres; it grows with the gap as an
+    /// acceleration of `bridge_accel_m_s2` would.
+    pub bridge_gate_m: f64,
+    /// Acceleration a bridged prediction may miss, m/s².
+    pub bridge_accel_m_s2: f64,
 }
 
 impl Default for LabelConfig {
@@ -386,6 +396,9 @@ impl Default for LabelConfig {
             max_passes: 4,
             fix_swaps: true,
             adapt: true,
+            bridge_secs: 0.1,
+            bridge_gate_m: 0.005,
+            bridge_accel_m_s2: 100.0,
         }
     }
 }
@@ -397,6 +410,14 @@ impl LabelConfig {
         positive("sigma_floor_m", self.sigma_floor_m)?;
         positive("accept_rms_z", self.accept_rms_z)?;
         positive("max_abs_z", self.max_abs_z)?;
+        positive("bridge_gate_m", self.bridge_gate_m)?;
+        positive("bridge_accel_m_s2", self.bridge_accel_m_s2)?;
+        if !(self.bridge_secs.is_finite() && self.bridge_secs >= 0.0) {
+            return Err(TrackError::Config {
+                field: "bridge_secs",
+                what: format!("must be ≥ 0, got {}", self.bridge_secs),
+            });
+        }
         for (field, v) in [
             ("max_partners", self.max_partners),
             ("min_residuals", self.min_residuals),
@@ -421,6 +442,8 @@ pub struct LabelReport {
     pub seeded: usize,
     /// Trajectories labelled by the model.
     pub by_model: usize,
+    /// Trajectories labelled by continuity across an occlusion (`bridge_secs`).
+    pub bridged: usize,
     /// Trajectories left unlabelled (ghosts, or too little evidence).
     pub unlabelled: usize,
     /// Trajectories cut by the swap check.
@@ -550,6 +573,31 @@ impl State<'_> {
         (count > 0).then(|| ((sum / count as f64).sqrt(), count))
     }
 
+    /// Whether some sampled residual of `t` against label `l`'s partners exceeds
+    /// `max_abs_z` (the model contradicts the label).
+    fn contradicts(&self, l: usize, t: &Trajectory) -> bool {
+        let Some(partners) = self.partners.get(l) else {
+            return true;
+        };
+        let n = t.len();
+        let k = self.config.frames_sampled.min(n).max(1);
+        (0..k).any(|s| {
+            let i = if k == 1 { 0 } else { s * (n - 1) / (k - 1) };
+            let f = t.first_frame + i;
+            let Some(x) = t
+                .points
+                .get(i)
+                .and_then(|&p| self.cloud.positions_m.get(p as usize))
+            else {
+                return false;
+            };
+            partners.iter().any(|&(q, mean, sigma)| {
+                self.pos(q, f)
+                    .is_some_and(|y| ((x.distance(y) - mean) / sigma).abs() > self.config.max_abs_z)
+            })
+        })
+    }
+
     /// Whether trajectory point `i` of `t` (labelled `l`) agrees with its partners: fewer
     /// than two residuals, or their RMS within `accept_rms_z`.
     fn consistent(&self, l: usize, t: &Trajectory, i: usize) -> bool {
@@ -581,6 +629,103 @@ impl State<'_> {
         self.rms_z(l, t, i)
             .is_some_and(|z| z > self.config.max_abs_z)
     }
+}
+
+/// For each trajectory, the one it continues across a short occlusion, if any: the
+/// trajectory `e` whose last sample lies within `bridge_frames` before `t`'s first and
+/// whose constant-velocity motion predicts `t`'s first point within the gate
+/// (`bridge_gate_m` plus what `bridge_accel_m_s2` covers over the gap), where the next
+/// best trajectory's prediction is at least twice as far plus `bridge_gate_m`, and `t` is
+/// likewise `e`'s clear best successor (a ratio test both ways).
+fn continuations(
+    cloud: &PointCloudTake,
+    trajs: &[Trajectory],
+    config: &LabelConfig,
+) -> Vec<Option<usize>> {
+    let bridge_frames = (config.bridge_secs * cloud.rate_hz).round() as usize;
+    let mut out = vec![None; trajs.len()];
+    if bridge_frames == 0 {
+        return out;
+    }
+    let point = |i: u32| cloud.positions_m.get(i as usize).copied();
+    // Trajectories by the frame of their last sample, and by their first.
+    let frames = cloud.frames();
+    let mut ending: Vec<Vec<usize>> = vec![Vec::new(); frames];
+    let mut starting: Vec<Vec<usize>> = vec![Vec::new(); frames];
+    for (k, t) in trajs.iter().enumerate() {
+        if t.is_empty() {
+            continue;
+        }
+        if let Some(v) = ending.get_mut(t.end_frame() - 1) {
+            v.push(k);
+        }
+        if let Some(v) = starting.get_mut(t.first_frame) {
+            v.push(k);
+        }
+    }
+    // Where `e` is predicted at frame `f0`, and the gate there.
+    let predict = |e: &Trajectory, f0: usize| -> Option<(DVec3, f64)> {
+        let n = e.len();
+        let last = point(*e.points.last()?)?;
+        let v = if n >= 2 {
+            last - point(e.points[n - 2])?
+        } else {
+            DVec3::ZERO
+        };
+        let gap = (f0 + 1 - e.end_frame()) as f64;
+        let dt = gap / cloud.rate_hz;
+        Some((
+            last + v * gap,
+            config.bridge_gate_m + 0.5 * config.bridge_accel_m_s2 * dt * dt,
+        ))
+    };
+    let clear = |d: f64, second: f64| second >= 2.0 * d + config.bridge_gate_m;
+    for (k, t) in trajs.iter().enumerate() {
+        let Some(x0) = t.points.first().and_then(|&p| point(p)) else {
+            continue;
+        };
+        let f0 = t.first_frame;
+        let (mut best, mut second) = (None::<(f64, f64, usize)>, f64::INFINITY);
+        for enders in &ending[f0.saturating_sub(bridge_frames)..f0] {
+            for &e in enders {
+                let Some((pred, gate)) = predict(&trajs[e], f0) else {
+                    continue;
+                };
+                let d = pred.distance(x0);
+                match best {
+                    Some((b, _, _)) if d >= b => second = second.min(d),
+                    _ => {
+                        if let Some((b, _, _)) = best {
+                            second = second.min(b);
+                        }
+                        best = Some((d, gate, e));
+                    }
+                }
+            }
+        }
+        let Some((d, gate, e)) = best else { continue };
+        if d > gate || !clear(d, second) {
+            continue;
+        }
+        // `t` must be `e`'s clear best successor too.
+        let Some((pred_e, _)) = predict(&trajs[e], f0) else {
+            continue;
+        };
+        let end = (trajs[e].end_frame() + bridge_frames).min(frames);
+        let rival = (trajs[e].end_frame()..end)
+            .flat_map(|f| starting[f].iter())
+            .filter(|&&o| o != k)
+            .filter_map(|&o| {
+                let x = trajs[o].points.first().and_then(|&p| point(p))?;
+                let (pred, _) = predict(&trajs[e], trajs[o].first_frame)?;
+                Some(pred.distance(x))
+            })
+            .fold(f64::INFINITY, f64::min);
+        if clear(pred_e.distance(x0), rival) {
+            out[k] = Some(e);
+        }
+    }
+    out
 }
 
 /// Advances a stage's count up to a target (never back).
@@ -641,6 +786,8 @@ pub fn label_with_progress(
         config: *config,
     };
     let mut trajs: Vec<Trajectory> = tracks.trajectories.clone();
+    // Pieces cut by the swap check are appended later and continue nothing.
+    let continues = continuations(cloud, &trajs, config);
     let mut labels: Vec<Option<usize>> = vec![None; trajs.len()];
     let mut report = LabelReport::default();
     let mut swaps_fixed: Vec<SwapFix> = Vec::new();
@@ -669,10 +816,19 @@ pub fn label_with_progress(
         }
     }
     // 2 and 3: model passes, then the swap check, until nothing changes.
-    for _ in 0..config.max_passes {
+    // A trajectory that continues an unlabelled one waits for it (its label then comes by
+    // continuity) until the passes run out or stop changing anything.
+    let mut defer = true;
+    let mut pass = 0;
+    while pass < config.max_passes {
+        pass += 1;
+        if pass == config.max_passes {
+            defer = false;
+        }
         report.passes += 1;
         let mut changed = false;
-        let stage = format!("label pass {}/{}", report.passes, config.max_passes);
+        let mut deferred = false;
+        let stage = format!("label pass {}/{}", pass, config.max_passes);
         let total = frames as u64;
         progress.start(&stage, "frames", total);
         let mut reported = Reported { progress, at: 0 };
@@ -724,8 +880,36 @@ pub fn label_with_progress(
                 reported.to(swap_share + rest * (f as u64 + 1) / total.max(1));
             });
         }
+        // Continuity first: trajectories that pick up where a labelled one left off (in
+        // order of their first frame, so a chain of pieces is followed in one pass).
+        let mut order: Vec<usize> = (0..continues.len().min(trajs.len()))
+            .filter(|&k| labels[k].is_none() && continues[k].is_some())
+            .collect();
+        order.sort_by_key(|&k| (trajs[k].first_frame, k));
+        for k in order {
+            let Some(l) = continues[k].and_then(|e| labels.get(e).copied().flatten()) else {
+                continue;
+            };
+            let t = trajs[k].clone();
+            if st.free(l, t.first_frame, t.end_frame()) && !st.contradicts(l, &t) {
+                st.assign(l, &t);
+                labels[k] = Some(l);
+                report.bridged += 1;
+                changed = true;
+            }
+        }
         for k in 0..trajs.len() {
             if labels[k].is_some() {
+                continue;
+            }
+            if defer
+                && continues
+                    .get(k)
+                    .copied()
+                    .flatten()
+                    .is_some_and(|e| labels.get(e).is_some_and(Option::is_none))
+            {
+                deferred = true;
                 continue;
             }
             let t = &trajs[k];
@@ -754,6 +938,12 @@ pub fn label_with_progress(
         reported.to(total);
         progress.finish();
         if !changed {
+            if deferred && defer {
+                // One more pass in which nothing waits.
+                defer = false;
+                pass = pass.min(config.max_passes - 1);
+                continue;
+            }
             break;
         }
     }
@@ -827,6 +1017,62 @@ mod tests {
             assert_eq!(a.count, b.count);
             assert!((a.mean_m - b.mean_m).abs() < 1e-15 && (a.std_m - b.std_m).abs() < 1e-15);
         }
+    }
+
+    #[test]
+    fn every_marker_keeps_its_label_across_a_dropped_frame() {
+        // Frame 30 holds no point at all (a dropped frame): every trajectory ends there,
+        // and no labelled partner is left to score the pieces after it; continuity names
+        // them.
+        let mut t = take(60);
+        for m in 0..4 {
+            t.clear(m, 30);
+        }
+        let model = LabelModel::train(&[&t]).expect("trains");
+        let cloud = PointCloudTake::from_marker_take(&t, 1);
+        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+        let off = LabelConfig {
+            bridge_secs: 0.0,
+            ..LabelConfig::default()
+        };
+        let without = label(&cloud, &tracks, &model, &off).expect("labels");
+        assert!(
+            without.take.position(0, 40).is_none(),
+            "labelled without continuity"
+        );
+        let out = label(&cloud, &tracks, &model, &LabelConfig::default()).expect("labels");
+        assert!(out.report.bridged >= 3, "{:?}", out.report);
+        for f in 0..60 {
+            for m in 0..4 {
+                assert_eq!(
+                    out.take.position(m, f),
+                    t.position(m, f),
+                    "marker {m} frame {f}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn continuity_does_not_guess_between_two_close_markers() {
+        // Two markers 3 mm apart, both hidden for two frames: the ratio test refuses to
+        // say which piece continues which.
+        let names = ["A", "B"].map(String::from).to_vec();
+        let mut t = MarkerTake::new(names, 20, 100.0);
+        for f in (0..20).filter(|f| !(8..10).contains(f)) {
+            let o = DVec3::new(0.01 * f as f64, 0.0, 1.0);
+            t.set(0, f, o, Provenance::MEASURED_UNKNOWN);
+            t.set(
+                1,
+                f,
+                o + DVec3::new(0.0, 0.003, 0.0),
+                Provenance::MEASURED_UNKNOWN,
+            );
+        }
+        let cloud = PointCloudTake::from_marker_take(&t, 1);
+        let (tracks, _) = link(&cloud, &LinkConfig::default()).expect("links");
+        let c = continuations(&cloud, &tracks.trajectories, &LabelConfig::default());
+        assert!(c.iter().all(Option::is_none), "{c:?}");
     }
 
     #[test]

@@ -1,11 +1,20 @@
 //! Trajectories: linking points frame to frame.
 //!
 //! Each live trajectory predicts its next position with constant velocity,
-//! `x̂(f) = 2 x(f−1) − x(f−2)` (the last position when it has one point), and may take a
-//! point within its gate: `max(min_gate_m, max_accel_m_s2 · Δt²)` around a
-//! constant-velocity prediction (the largest acceleration that prediction can miss),
-//! `max_speed_m_s · Δt` around a one-point trajectory's position. Points and trajectories
-//! are then assigned by minimising
+//! `x̂(f) = 2 x(f−1) − x(f−2)` (the last position when it has one point), and keeps its own
+//! *prediction scale* `s`: the RMS of its past prediction errors `|x̂ − x|` over about
+//! `scale_window_secs` (each error clipped at `gate_sigmas · s`, so one outlier does not
+//! blow it up), pulled towards the take's running scale while it has few errors. Its gate
+//! is
+//!
+//! ```text
+//!   gate = max(min_gate_m, max_accel_m_s2 · Δt², gate_sigmas · s)
+//! ```
+//!
+//! (the noise floor; the largest acceleration a constant-velocity prediction may miss, in
+//! physical units, so the same settings hold at 50 and at 480 Hz; and the trajectory's own
+//! jitter), and `max(min_gate_m, max_speed_m_s · Δt)` around a one-point trajectory's
+//! position. Points and trajectories are then assigned by minimising
 //!
 //! ```text
 //!   Σ over matched (t, p) |x̂_t − x_p|²  +  Σ over unmatched t  gate_t²
@@ -13,10 +22,14 @@
 //!
 //! exactly (Kuhn–Munkres on each connected component of the gated bipartite graph; most
 //! components are one trajectory and one point). A match is *ambiguous* when another
-//! point was within `ambiguity_m` of the same distance to the prediction, or another
-//! trajectory predicted the point about as well; then the trajectory ends and the point
-//! starts a new one, so a trajectory never jumps between markers where it cannot tell
-//! them apart. Unmatched points start trajectories; unmatched trajectories end.
+//! point was within `max(ambiguity_m, ambiguity_sigmas · s)` of the same distance to the
+//! prediction, or another trajectory predicted the point about as well; then the
+//! trajectory ends and the point starts a new one, so a trajectory never jumps between
+//! markers where it cannot tell them apart. Points within `coincident_m` of each other
+//! (one marker reported twice, or a file listing a modelled point at a marker's place)
+//! are not rivals of each other, and neither are trajectories that followed such twins:
+//! each twin keeps its own trajectory. Unmatched points start trajectories; unmatched
+//! trajectories end.
 //!
 //! Deterministic: components are visited in order of their smallest trajectory index, and
 //! ties in the assignment are broken by the solver's fixed order.
@@ -40,8 +53,20 @@ pub struct LinkConfig {
     pub max_accel_m_s2: f64,
     /// Largest speed of a marker (gate of a one-point trajectory), m/s.
     pub max_speed_m_s: f64,
-    /// A second candidate this close to the best makes the match ambiguous, metres.
+    /// A second candidate this close to the best makes the match ambiguous, metres (at
+    /// least; see `ambiguity_sigmas`).
     pub ambiguity_m: f64,
+    /// Gate in units of the trajectory's own prediction scale (0: the fixed gates alone).
+    /// Off by default: on the C3D.org takes, 4 with `ambiguity_sigmas` 2 labelled fewer
+    /// samples right and more wrong than the fixed gates (see the README).
+    pub gate_sigmas: f64,
+    /// Ambiguity margin in units of the trajectory's own prediction scale (0: the fixed
+    /// `ambiguity_m` alone).
+    pub ambiguity_sigmas: f64,
+    /// Span over which a trajectory's prediction scale is averaged, seconds.
+    pub scale_window_secs: f64,
+    /// Points closer than this are twins, not rivals, metres (0: off, the default).
+    pub coincident_m: f64,
 }
 
 impl Default for LinkConfig {
@@ -51,6 +76,10 @@ impl Default for LinkConfig {
             max_accel_m_s2: 500.0,
             max_speed_m_s: 10.0,
             ambiguity_m: 0.002,
+            gate_sigmas: 0.0,
+            ambiguity_sigmas: 0.0,
+            scale_window_secs: 0.25,
+            coincident_m: 0.0,
         }
     }
 }
@@ -61,11 +90,19 @@ impl LinkConfig {
         positive("min_gate_m", self.min_gate_m)?;
         positive("max_accel_m_s2", self.max_accel_m_s2)?;
         positive("max_speed_m_s", self.max_speed_m_s)?;
-        if !(self.ambiguity_m.is_finite() && self.ambiguity_m >= 0.0) {
-            return Err(TrackError::Config {
-                field: "ambiguity_m",
-                what: format!("must be ≥ 0, got {}", self.ambiguity_m),
-            });
+        positive("scale_window_secs", self.scale_window_secs)?;
+        for (field, v) in [
+            ("gate_sigmas", self.gate_sigmas),
+            ("ambiguity_m", self.ambiguity_m),
+            ("ambiguity_sigmas", self.ambiguity_sigmas),
+            ("coincident_m", self.coincident_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(TrackError::Config {
+                    field,
+                    what: format!("must be ≥ 0, got {v}"),
+                });
+            }
         }
         Ok(())
     }
@@ -107,7 +144,7 @@ pub struct Trajectories {
 }
 
 /// Counts of a linking run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct LinkReport {
     /// Trajectories made.
     pub trajectories: usize,
@@ -115,12 +152,30 @@ pub struct LinkReport {
     pub ambiguous_ends: usize,
     /// Components solved by Kuhn–Munkres (more than one trajectory or point).
     pub assignments_solved: usize,
+    /// The take's prediction scale at the end (RMS prediction error of matched points),
+    /// metres.
+    pub prediction_scale_m: f64,
 }
 
 struct Live {
     id: u32,
     prev: Option<DVec3>,
     last: DVec3,
+    /// Running mean of clipped squared prediction errors, m², and how many went in.
+    err2: f64,
+    errors: usize,
+}
+
+/// Pseudo-errors of the take's scale behind each trajectory's own.
+const PRIOR_ERRORS: f64 = 3.0;
+
+impl Live {
+    /// The prediction scale: the trajectory's own errors pooled with `PRIOR_ERRORS` of
+    /// the take's.
+    fn scale(&self, take_err2: f64) -> f64 {
+        let n = self.errors as f64;
+        ((n * self.err2 + PRIOR_ERRORS * take_err2) / (n + PRIOR_ERRORS)).sqrt()
+    }
 }
 
 /// Costs are squared distances in µm² (integers for the exact solver).
@@ -148,6 +203,9 @@ pub fn link_with_progress(
     let dt = 1.0 / cloud.rate_hz;
     let accel_gate = config.min_gate_m.max(config.max_accel_m_s2 * dt * dt);
     let speed_gate = config.min_gate_m.max(config.max_speed_m_s * dt);
+    let window = (config.scale_window_secs * cloud.rate_hz).max(2.0);
+    // The take's scale starts at the noise floor's and follows the matched errors.
+    let mut take_err2 = (config.min_gate_m / config.gate_sigmas.max(1.0)).powi(2);
     let mut out = Trajectories {
         trajectories: Vec::new(),
         of_point: vec![u32::MAX; cloud.len()],
@@ -158,16 +216,25 @@ pub fn link_with_progress(
     let mut edges: Vec<(u32, u32, f64)> = Vec::new();
     let mut next_live: Vec<Live> = Vec::new();
     let mut point_taken: Vec<bool> = Vec::new();
+    let mut frame_err2: Vec<f64> = Vec::new();
+    let c2 = config.coincident_m * config.coincident_m;
     for f in 0..cloud.frames() {
         let range = cloud.frame(f);
         let pts = &cloud.positions_m[range.clone()];
-        let (pred, gate): (Vec<DVec3>, Vec<f64>) = live
-            .iter()
-            .map(|l| match l.prev {
-                Some(p) => (2.0 * l.last - p, accel_gate),
-                None => (l.last, speed_gate),
-            })
-            .unzip();
+        let mut pred = Vec::with_capacity(live.len());
+        let mut gate = Vec::with_capacity(live.len());
+        let mut margin = Vec::with_capacity(live.len());
+        for l in &live {
+            let s = l.scale(take_err2);
+            if let Some(p) = l.prev {
+                pred.push(2.0 * l.last - p);
+                gate.push(accel_gate.max(config.gate_sigmas * s));
+            } else {
+                pred.push(l.last);
+                gate.push(speed_gate.max(config.gate_sigmas * s));
+            }
+            margin.push(config.ambiguity_m.max(config.ambiguity_sigmas * s));
+        }
         edges.clear();
         for (t, (x, g)) in pred.iter().zip(&gate).enumerate() {
             for (p, y) in pts.iter().enumerate() {
@@ -182,13 +249,22 @@ pub fn link_with_progress(
         point_taken.clear();
         point_taken.resize(pts.len(), false);
         next_live.clear();
+        frame_err2.clear();
         for (t, l) in live.iter().enumerate() {
             let Some(p) = assignment[t] else { continue };
             let d = pred[t].distance(pts[p]);
             // Another point nearly as close to this prediction, or another trajectory
-            // that predicted this point nearly as well.
+            // that predicted this point nearly as well; twins are not rivals.
             let rival = edges.iter().any(|&(et, ep, d2)| {
-                ((et as usize == t) != (ep as usize == p)) && d2.sqrt() < d + config.ambiguity_m
+                let (et, ep) = (et as usize, ep as usize);
+                if (et == t) == (ep == p) || d2.sqrt() >= d + margin[t] {
+                    return false;
+                }
+                if et == t {
+                    pts[ep].distance_squared(pts[p]) > c2
+                } else {
+                    live[et].last.distance_squared(l.last) > c2
+                }
             });
             if rival {
                 report.ambiguous_ends += 1;
@@ -198,11 +274,33 @@ pub fn link_with_progress(
             let global = (range.start + p) as u32;
             out.trajectories[l.id as usize].points.push(global);
             out.of_point[global as usize] = l.id;
+            let (err2, errors) = if l.prev.is_some() {
+                let s = l.scale(take_err2);
+                let clip = if config.gate_sigmas > 0.0 {
+                    config.gate_sigmas * s
+                } else {
+                    f64::INFINITY
+                };
+                let e2 = (d * d).min(clip * clip);
+                frame_err2.push(d * d);
+                let n = (l.errors as f64 + 1.0).min(window);
+                (l.err2 + (e2 - l.err2) / n, l.errors + 1)
+            } else {
+                (l.err2, l.errors)
+            };
             next_live.push(Live {
                 id: l.id,
                 prev: Some(l.last),
                 last: pts[p],
+                err2,
+                errors,
             });
+        }
+        if !frame_err2.is_empty() {
+            // The frame's median error moves the take's scale (robust to a few jumps).
+            let mid = frame_err2.len() / 2;
+            let (_, m, _) = frame_err2.select_nth_unstable_by(mid, f64::total_cmp);
+            take_err2 += (*m - take_err2) / window;
         }
         for (p, taken) in point_taken.iter().enumerate() {
             if *taken {
@@ -219,6 +317,8 @@ pub fn link_with_progress(
                 id,
                 prev: None,
                 last: pts[p],
+                err2: 0.0,
+                errors: 0,
             });
         }
         std::mem::swap(&mut live, &mut next_live);
@@ -226,6 +326,7 @@ pub fn link_with_progress(
     }
     progress.finish();
     report.trajectories = out.trajectories.len();
+    report.prediction_scale_m = take_err2.sqrt();
     Ok((out, report))
 }
 
@@ -398,6 +499,63 @@ mod tests {
             ("link", "frames")
         );
         assert_eq!((s[0].done, s[0].total, s[0].finished), (40, 40, true));
+    }
+
+    #[test]
+    fn adaptive_gates_follow_a_jittery_marker_the_fixed_gate_breaks() {
+        // 240 Hz, a still marker with 3 mm jitter per axis: constant-velocity prediction
+        // errors often exceed the fixed 8 mm gate; the marker's own scale widens it.
+        use rand::SeedableRng;
+        use rand_distr::Distribution;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let n = rand_distr::Normal::new(0.0, 0.003).expect("normal");
+        let frames: Vec<Vec<DVec3>> = (0..480)
+            .map(|_| {
+                let e = DVec3::new(n.sample(&mut rng), n.sample(&mut rng), n.sample(&mut rng));
+                vec![DVec3::new(0.0, 0.0, 1.0) + e, DVec3::new(1.0, 0.0, 1.0)]
+            })
+            .collect();
+        let c = cloud(&frames, 240.0);
+        let (fixed, _) = link(&c, &LinkConfig::default()).expect("links");
+        let adaptive = LinkConfig {
+            gate_sigmas: 4.0,
+            ambiguity_sigmas: 2.0,
+            ..LinkConfig::default()
+        };
+        let (t, r) = link(&c, &adaptive).expect("links");
+        assert!(
+            fixed.trajectories.len() > 20,
+            "{}",
+            fixed.trajectories.len()
+        );
+        assert!(
+            t.trajectories.len() <= 6,
+            "{} trajectories",
+            t.trajectories.len()
+        );
+        // The scale reported is the jitter's: CV prediction error RMS is √6 · √3 · 3 mm.
+        assert!(r.prediction_scale_m > 0.005, "{}", r.prediction_scale_m);
+    }
+
+    #[test]
+    fn twins_keep_their_trajectories() {
+        // A marker reported twice, 0.2 mm apart: with coincident_m the two are not rivals.
+        let frames: Vec<Vec<DVec3>> = (0..30)
+            .map(|f| {
+                let x = DVec3::new(0.002 * f as f64, 0.0, 1.0);
+                vec![x, x + DVec3::new(0.0002, 0.0, 0.0)]
+            })
+            .collect();
+        let c = cloud(&frames, 100.0);
+        let (plain, _) = link(&c, &LinkConfig::default()).expect("links");
+        assert!(plain.trajectories.len() > 2);
+        let config = LinkConfig {
+            coincident_m: 0.0005,
+            ..LinkConfig::default()
+        };
+        let (t, r) = link(&c, &config).expect("links");
+        assert_eq!(t.trajectories.len(), 2);
+        assert_eq!(r.ambiguous_ends, 0);
     }
 
     #[test]
