@@ -220,21 +220,10 @@ pub fn find_seeds(
     label_config: &LabelConfig,
     config: &AutoSeedConfig,
 ) -> Result<Option<AutoSeed>, TrackError> {
-    config.validate()?;
-    label_config.validate()?;
-    let rigid = Rigid::new(model, label_config);
-    let mut frames: Vec<usize> = (0..cloud.frames().min(config.search_frames)).collect();
-    frames.sort_by_key(|&f| (std::cmp::Reverse(cloud.frame(f).len()), f));
-    frames.truncate(config.frames_tried);
+    // With nothing named, the frames with the most unnamed points are those with the most
+    // points.
     let none = vec![None; cloud.len()];
-    Ok(seeds_among(
-        cloud,
-        &rigid,
-        label_config,
-        config,
-        &frames,
-        &none,
-    ))
+    find_seeds_from(cloud, model, label_config, config, 0, &none)
 }
 
 /// Like [`find_seeds`], over the frames `from..from + search_frames` (those with the most
