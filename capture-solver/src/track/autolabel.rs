@@ -34,7 +34,7 @@ use super::label::{
     label_with_progress, Chirality, LabelConfig, LabelModel, Labelling, CHIRALITY_MIN_EDGE_M,
 };
 use super::link::Trajectories;
-use super::{positive, TrackError};
+use super::{positive, TrackError, TwoLeast};
 use crate::progress::Progress;
 
 /// Options of [`find_seeds`].
@@ -465,8 +465,7 @@ fn continuity_agrees(
             Some((f, y)) => {
                 checked += 1;
                 let dt = (seed.frame - f) as f64 / cloud.rate_hz;
-                let gate = config.bridge_gate_m + 0.5 * config.bridge_accel_m_s2 * dt * dt;
-                if x.distance(y) > gate {
+                if x.distance(y) > config.bridge_gate(dt) {
                     bad += 1;
                 } else {
                     keep.push((p, l));
@@ -633,8 +632,7 @@ fn grow(
         // whose partners so far cannot tell two points apart waits for more partners.
         let mut pick: Option<(bool, usize, f64, usize, usize)> = None;
         for l in (0..n).filter(|&l| h.point_of[l].is_none() && !taken_labels[l]) {
-            let mut best: Option<(f64, usize)> = None;
-            let mut second = f64::INFINITY;
+            let mut two = TwoLeast::new();
             for i in (0..m).filter(|&i| !point_used[i] && !refused[l * m + i]) {
                 let (c, z2, zmax) = acc[l * m + i];
                 if c < 2 {
@@ -645,17 +643,10 @@ fn grow(
                 } else {
                     (z2 / c as f64).sqrt()
                 };
-                match best {
-                    Some((b, _)) if rms >= b => second = second.min(rms),
-                    _ => {
-                        if let Some((b, _)) = best {
-                            second = second.min(b);
-                        }
-                        best = Some((rms, i));
-                    }
-                }
+                two.offer(rms, i);
             }
-            let Some((rms, i)) = best else {
+            let second = two.second;
+            let Some((rms, i)) = two.best else {
                 continue;
             };
             if rms > config.accept_rms_z {

@@ -43,7 +43,7 @@ use serde::{Deserialize, Serialize};
 use super::cloud::PointCloudTake;
 use super::link::{Trajectories, Trajectory};
 use super::take::MarkerTake;
-use super::{positive, TrackError};
+use super::{positive, TrackError, TwoLeast};
 use crate::progress::{NoProgress, Progress};
 
 /// The schema tag of a saved model.
@@ -404,6 +404,12 @@ impl Default for LabelConfig {
 }
 
 impl LabelConfig {
+    /// The gate of a bridge over `dt_secs`: `bridge_gate_m` plus what an acceleration of
+    /// `bridge_accel_m_s2` moves a marker in that time, metres.
+    pub fn bridge_gate(&self, dt_secs: f64) -> f64 {
+        self.bridge_gate_m + 0.5 * self.bridge_accel_m_s2 * dt_secs * dt_secs
+    }
+
     /// Checks ranges, naming the field at fault.
     pub fn validate(&self) -> Result<(), TrackError> {
         positive("max_partner_std_m", self.max_partner_std_m)?;
@@ -547,55 +553,50 @@ impl State<'_> {
         }
     }
 
+    /// The normalised residuals `z` of trajectory `t` against label `l`'s partners, over
+    /// up to `frames_sampled` evenly spaced frames of `t` (first and last included) and the
+    /// partners labelled there.
+    fn sampled_z<'s>(&'s self, l: usize, t: &'s Trajectory) -> impl Iterator<Item = f64> + 's {
+        let partners = self.partners.get(l).map_or(&[][..], Vec::as_slice);
+        let n = t.len();
+        let k = self.config.frames_sampled.min(n).max(1);
+        (0..k).flat_map(move |s| {
+            let i = if k == 1 { 0 } else { s * (n - 1) / (k - 1) };
+            let f = t.first_frame + i;
+            let x = t
+                .points
+                .get(i)
+                .and_then(|&p| self.cloud.positions_m.get(p as usize))
+                .copied();
+            partners.iter().filter_map(move |&(q, mean, sigma)| {
+                let y = self.pos(q, f)?;
+                Some((x?.distance(y) - mean) / sigma)
+            })
+        })
+    }
+
     /// Score of label `l` for trajectory `t`: (RMS z, residual count), `None` when a
     /// residual exceeds `max_abs_z`.
     fn score(&self, l: usize, t: &Trajectory) -> Option<(f64, usize)> {
-        let partners = self.partners.get(l)?;
-        let n = t.len();
-        let k = self.config.frames_sampled.min(n).max(1);
         let (mut sum, mut count) = (0.0, 0usize);
-        for s in 0..k {
-            // Evenly spaced, first and last included.
-            let i = if k == 1 { 0 } else { s * (n - 1) / (k - 1) };
-            let f = t.first_frame + i;
-            let x = self.cloud.positions_m.get(*t.points.get(i)? as usize)?;
-            for &(q, mean, sigma) in partners {
-                if let Some(y) = self.pos(q, f) {
-                    let z = (x.distance(y) - mean) / sigma;
-                    if z.abs() > self.config.max_abs_z {
-                        return None;
-                    }
-                    sum += z * z;
-                    count += 1;
-                }
+        for z in self.sampled_z(l, t) {
+            if z.abs() > self.config.max_abs_z {
+                return None;
             }
+            sum += z * z;
+            count += 1;
         }
         (count > 0).then(|| ((sum / count as f64).sqrt(), count))
     }
 
     /// Whether some sampled residual of `t` against label `l`'s partners exceeds
-    /// `max_abs_z` (the model contradicts the label).
+    /// `max_abs_z` (the model contradicts the label); a label without partners is
+    /// contradicted.
     fn contradicts(&self, l: usize, t: &Trajectory) -> bool {
-        let Some(partners) = self.partners.get(l) else {
-            return true;
-        };
-        let n = t.len();
-        let k = self.config.frames_sampled.min(n).max(1);
-        (0..k).any(|s| {
-            let i = if k == 1 { 0 } else { s * (n - 1) / (k - 1) };
-            let f = t.first_frame + i;
-            let Some(x) = t
-                .points
-                .get(i)
-                .and_then(|&p| self.cloud.positions_m.get(p as usize))
-            else {
-                return false;
-            };
-            partners.iter().any(|&(q, mean, sigma)| {
-                self.pos(q, f)
-                    .is_some_and(|y| ((x.distance(y) - mean) / sigma).abs() > self.config.max_abs_z)
-            })
-        })
+        self.partners.get(l).is_none()
+            || self
+                .sampled_z(l, t)
+                .any(|z| z.abs() > self.config.max_abs_z)
     }
 
     /// Whether trajectory point `i` of `t` (labelled `l`) agrees with its partners: fewer
@@ -673,11 +674,7 @@ fn continuations(
             DVec3::ZERO
         };
         let gap = (f0 + 1 - e.end_frame()) as f64;
-        let dt = gap / cloud.rate_hz;
-        Some((
-            last + v * gap,
-            config.bridge_gate_m + 0.5 * config.bridge_accel_m_s2 * dt * dt,
-        ))
+        Some((last + v * gap, config.bridge_gate(gap / cloud.rate_hz)))
     };
     let clear = |d: f64, second: f64| second >= 2.0 * d + config.bridge_gate_m;
     for (k, t) in trajs.iter().enumerate() {
@@ -685,32 +682,21 @@ fn continuations(
             continue;
         };
         let f0 = t.first_frame;
-        let (mut best, mut second) = (None::<(f64, f64, usize)>, f64::INFINITY);
+        let mut two = TwoLeast::new();
         for enders in &ending[f0.saturating_sub(bridge_frames)..f0] {
             for &e in enders {
-                let Some((pred, gate)) = predict(&trajs[e], f0) else {
-                    continue;
-                };
-                let d = pred.distance(x0);
-                match best {
-                    Some((b, _, _)) if d >= b => second = second.min(d),
-                    _ => {
-                        if let Some((b, _, _)) = best {
-                            second = second.min(b);
-                        }
-                        best = Some((d, gate, e));
-                    }
+                if let Some((pred, gate)) = predict(&trajs[e], f0) {
+                    two.offer(pred.distance(x0), (gate, e));
                 }
             }
         }
-        let Some((d, gate, e)) = best else { continue };
-        if d > gate || !clear(d, second) {
+        let Some((d, (gate, e))) = two.best else {
+            continue;
+        };
+        if d > gate || !clear(d, two.second) {
             continue;
         }
         // `t` must be `e`'s clear best successor too.
-        let Some((pred_e, _)) = predict(&trajs[e], f0) else {
-            continue;
-        };
         let end = (trajs[e].end_frame() + bridge_frames).min(frames);
         let rival = (trajs[e].end_frame()..end)
             .flat_map(|f| starting[f].iter())
@@ -721,7 +707,7 @@ fn continuations(
                 Some(pred.distance(x))
             })
             .fold(f64::INFINITY, f64::min);
-        if clear(pred_e.distance(x0), rival) {
+        if clear(d, rival) {
             out[k] = Some(e);
         }
     }
@@ -941,7 +927,6 @@ pub fn label_with_progress(
             if deferred && defer {
                 // One more pass in which nothing waits.
                 defer = false;
-                pass = pass.min(config.max_passes - 1);
                 continue;
             }
             break;

@@ -73,3 +73,36 @@ pub(crate) fn positive(field: &'static str, v: f64) -> Result<(), TrackError> {
         })
     }
 }
+
+/// The least of the values offered in turn, with its item, and the second least (ties:
+/// the first offered stays least).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct TwoLeast<T> {
+    /// The least value and its item.
+    pub best: Option<(f64, T)>,
+    /// The second least value (infinite until two were offered).
+    pub second: f64,
+}
+
+impl<T: Copy> TwoLeast<T> {
+    /// Nothing offered yet.
+    pub fn new() -> Self {
+        Self {
+            best: None,
+            second: f64::INFINITY,
+        }
+    }
+
+    /// Offers `value` with its `item`.
+    pub fn offer(&mut self, value: f64, item: T) {
+        match self.best {
+            Some((b, _)) if value >= b => self.second = self.second.min(value),
+            _ => {
+                if let Some((b, _)) = self.best {
+                    self.second = self.second.min(b);
+                }
+                self.best = Some((value, item));
+            }
+        }
+    }
+}
