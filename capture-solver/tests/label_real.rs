@@ -6,7 +6,9 @@
 //! the take's own first second.
 //!
 //! `cargo test --release -p capture-solver --test label_real -- --nocapture` prints the
-//! per-take table and the pooled figures.
+//! per-take table and the pooled figures; `LABEL_REAL_ONLY=<substring>` labels only the
+//! takes whose path contains it (with per-marker counts) and `LABEL_REAL_MODEL=<substring>`
+//! takes the model from that take instead (a wrong subject).
 // Helpers outside #[test] fns build fixtures; a failure there is a broken fixture.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
@@ -200,6 +202,15 @@ fn labels_stripped_real_takes() {
             s.sort();
             *j != i && s == set
         });
+        // `LABEL_REAL_MODEL=<substring>`: the model of that take instead (a wrong subject,
+        // to see what the labeller does with it).
+        let forced = std::env::var("LABEL_REAL_MODEL").ok().and_then(|m| {
+            takes
+                .iter()
+                .enumerate()
+                .find(|(_, (n, _))| n.contains(m.as_str()))
+        });
+        let other = forced.or(other);
         let (model, model_from) = if let Some((_, (other_name, t))) = other {
             (LabelModel::train(&[t]), other_name.clone())
         } else {
