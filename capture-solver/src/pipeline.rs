@@ -32,12 +32,16 @@ pub trait Processor {
 
 /// Joins runs of consecutive frames into one take (names: the union, in order of first
 /// appearance). Errors when a run does not follow the previous one or the rates differ.
+#[allow(clippy::needless_pass_by_value)] // takes the runs: they are freed once joined
 pub fn join(runs: Vec<MarkerTake>) -> Result<Option<MarkerTake>, TrackError> {
-    let mut runs = runs.into_iter();
-    let Some(mut out) = runs.next() else {
-        return Ok(None);
-    };
-    for run in runs {
+    check_consecutive(&runs)?;
+    Ok(MarkerTake::concat(&runs))
+}
+
+/// Errors when a run of frames does not follow the one before it (or its rate differs).
+fn check_consecutive(runs: &[MarkerTake]) -> Result<(), TrackError> {
+    for pair in runs.windows(2) {
+        let (out, run) = (&pair[0], &pair[1]);
         let expected = out.first_frame as usize + out.frames;
         if run.first_frame as usize != expected || run.rate_hz != out.rate_hz {
             return Err(TrackError::Mismatch {
@@ -51,9 +55,8 @@ pub fn join(runs: Vec<MarkerTake>) -> Result<Option<MarkerTake>, TrackError> {
                 ),
             });
         }
-        out = out.appended(&run);
     }
-    Ok(Some(out))
+    Ok(())
 }
 
 /// A whole-take stage: holds every frame until [`Processor::finish`], then runs `stage` on
@@ -96,6 +99,219 @@ impl<E: From<TrackError>, F: FnMut(MarkerTake) -> Result<MarkerTake, E>> Process
             Some(take) => Ok(vec![(self.stage)(take)?]),
             None => Ok(Vec::new()),
         }
+    }
+}
+
+/// What a [`Windowed`] stage is handed each step.
+#[derive(Debug, Clone)]
+pub struct Window {
+    /// Input frames around the core: up to `behind` frames before it, the core, and up to
+    /// `ahead` frames after it (fewer at the ends of the take).
+    pub input: MarkerTake,
+    /// The stage's own output for the input's frames before the core (the frames it handed
+    /// on in earlier steps; no frames in the first step).
+    pub behind_output: MarkerTake,
+    /// The frames of `input` the stage returns: `core.start` is the number of frames before.
+    pub core: std::ops::Range<usize>,
+    /// The first step of the take.
+    pub first: bool,
+}
+
+impl Window {
+    /// The stage's output before the core followed by the input from the core on: a stage
+    /// that seeds each step from what it decided before (labels) runs on this.
+    pub fn continued(&self) -> MarkerTake {
+        let rest = self
+            .input
+            .frames_range(self.core.start, self.input.frames - self.core.start);
+        if self.behind_output.frames == 0 {
+            return rest;
+        }
+        MarkerTake::concat(&[self.behind_output.clone(), rest])
+            .unwrap_or_else(|| MarkerTake::new(Vec::new(), 0, self.input.rate_hz))
+    }
+}
+
+/// How long a [`Windowed`] stage's steps are, in frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowFrames {
+    /// Frames handed on per step; `None`: the whole take in one step at the end.
+    pub core: Option<usize>,
+    /// Look-behind: input frames (and output frames) before the core a step sees.
+    pub behind: usize,
+    /// Look-ahead: input frames after the core a step sees.
+    pub ahead: usize,
+}
+
+impl WindowFrames {
+    /// A window of `secs` seconds (0: the whole take) with `behind_secs` and `ahead_secs` of
+    /// context, at `rate_hz`.
+    pub fn from_secs(secs: f64, behind_secs: f64, ahead_secs: f64, rate_hz: f64) -> Self {
+        let frames = |s: f64| (s.max(0.0) * rate_hz).round() as usize;
+        Self {
+            core: (secs > 0.0).then(|| frames(secs).max(1)),
+            behind: frames(behind_secs),
+            ahead: frames(ahead_secs),
+        }
+    }
+}
+
+/// A stage with a bounded window: it holds at most `behind + core + ahead` input frames and
+/// `behind` output frames, runs `stage` on each [`Window`] as soon as its look-ahead has
+/// arrived, and hands the core's frames on. With `core: None` it is a whole-take stage.
+/// The steps do not depend on how the input is cut into runs.
+pub struct Windowed<F, E> {
+    name: &'static str,
+    stage: F,
+    /// The window in frames; set from the first run's rate when `None`.
+    frames: Option<WindowFrames>,
+    /// Seconds of core, behind and ahead (used when `frames` is `None`).
+    secs: (f64, f64, f64),
+    /// Input runs from frame `held_from` on.
+    held: Vec<MarkerTake>,
+    /// Output of the last `behind` frames before `next`.
+    out_tail: Option<MarkerTake>,
+    /// Absolute index (from the take's first frame) of the next core's first frame.
+    next: usize,
+    /// Absolute index of the first held frame.
+    held_from: usize,
+    /// Frames held.
+    held_frames: usize,
+    /// Steps run.
+    steps: usize,
+    error: std::marker::PhantomData<E>,
+}
+
+impl<E: From<TrackError>, F: FnMut(Window) -> Result<MarkerTake, E>> Windowed<F, E> {
+    /// A stage called `name` running `stage` on windows of `secs` seconds (0: the whole
+    /// take) with `behind_secs` / `ahead_secs` of context (frames from the take's rate).
+    pub fn new(name: &'static str, secs: f64, behind_secs: f64, ahead_secs: f64, stage: F) -> Self {
+        Self {
+            name,
+            stage,
+            frames: None,
+            secs: (secs, behind_secs, ahead_secs),
+            held: Vec::new(),
+            out_tail: None,
+            next: 0,
+            held_from: 0,
+            held_frames: 0,
+            steps: 0,
+            error: std::marker::PhantomData,
+        }
+    }
+
+    /// A stage with its window given in frames.
+    pub fn with_frames(name: &'static str, frames: WindowFrames, stage: F) -> Self {
+        let mut s = Self::new(name, 0.0, 0.0, 0.0, stage);
+        s.frames = Some(frames);
+        s
+    }
+
+    /// Runs one step whose core is `next..next + len`, hands on its output.
+    fn step(&mut self, w: WindowFrames, len: usize, last: bool) -> Result<MarkerTake, E> {
+        let Some(all) = join(std::mem::take(&mut self.held))? else {
+            return Err(TrackError::Mismatch {
+                what: format!("stage {} has no frames to step on", self.name),
+            }
+            .into());
+        };
+        let start = self.next.saturating_sub(w.behind).max(self.held_from);
+        let end = if last {
+            self.held_from + all.frames
+        } else {
+            (self.next + len + w.ahead).min(self.held_from + all.frames)
+        };
+        let core_start = self.next - start;
+        // What the next step can see: `behind` input frames before its core, and on.
+        let keep_from = (self.next + len)
+            .saturating_sub(w.behind)
+            .max(self.held_from);
+        let kept = all.frames_range(keep_from - self.held_from, all.frames);
+        let rate = all.rate_hz;
+        let input = if start == self.held_from && end == self.held_from + all.frames {
+            all
+        } else {
+            all.frames_range(start - self.held_from, end - start)
+        };
+        let behind_output = match &self.out_tail {
+            Some(t) => t.frames_range(t.frames.saturating_sub(core_start), core_start),
+            None => MarkerTake::new(Vec::new(), 0, rate),
+        };
+        let window = Window {
+            input,
+            behind_output,
+            core: core_start..core_start + len,
+            first: self.steps == 0,
+        };
+        let expected_first = window.input.first_frame + core_start as u32;
+        let mut out = (self.stage)(window)?;
+        if out.frames != len || out.first_frame != expected_first {
+            return Err(TrackError::Mismatch {
+                what: format!(
+                    "stage {} handed on {} frames from frame {} for a core of {len} frames from frame {expected_first}",
+                    self.name, out.frames, out.first_frame
+                ),
+            }
+            .into());
+        }
+        out.rate_hz = rate;
+        self.steps += 1;
+        self.next += len;
+        self.held_frames = kept.frames;
+        self.held_from = keep_from;
+        if kept.frames > 0 {
+            self.held.push(kept);
+        }
+        let tail = match self.out_tail.take() {
+            Some(t) if w.behind > out.frames => {
+                MarkerTake::concat(&[t, out.clone()]).unwrap_or_else(|| out.clone())
+            }
+            _ => out.clone(),
+        };
+        let tail_len = tail.frames.min(w.behind);
+        self.out_tail = Some(tail.frames_range(tail.frames - tail_len, tail_len));
+        Ok(out)
+    }
+}
+
+impl<E: From<TrackError>, F: FnMut(Window) -> Result<MarkerTake, E>> Processor for Windowed<F, E> {
+    type Error = E;
+
+    fn name(&self) -> &'static str {
+        self.name
+    }
+
+    fn push(&mut self, frames: MarkerTake) -> Result<Vec<MarkerTake>, E> {
+        if frames.frames == 0 {
+            return Ok(Vec::new());
+        }
+        let (secs, behind, ahead) = self.secs;
+        let w = *self
+            .frames
+            .get_or_insert_with(|| WindowFrames::from_secs(secs, behind, ahead, frames.rate_hz));
+        self.held_frames += frames.frames;
+        self.held.push(frames);
+        let mut out = Vec::new();
+        let Some(core) = w.core else {
+            return Ok(out);
+        };
+        while self.held_from + self.held_frames >= self.next + core + w.ahead {
+            out.push(self.step(w, core, false)?);
+        }
+        Ok(out)
+    }
+
+    fn finish(&mut self) -> Result<Vec<MarkerTake>, E> {
+        let Some(w) = self.frames else {
+            return Ok(Vec::new());
+        };
+        let end = self.held_from + self.held_frames;
+        if end <= self.next {
+            return Ok(Vec::new());
+        }
+        let len = end - self.next;
+        Ok(vec![self.step(w, len, true)?])
     }
 }
 
@@ -212,6 +428,108 @@ mod tests {
         assert_eq!(one, run(50));
         assert_eq!(one.position(0, 10), Some(DVec3::X * 20.0));
         assert_eq!(one.present(), whole.present());
+    }
+
+    /// Marker 0's x at each frame: the mean of the input's x over frames f-2..=f+2 (as far
+    /// as the take reaches) plus the previous output frame's x / 2 — context both ways and
+    /// a dependence on the stage's own earlier output.
+    fn smooth(w: &Window) -> MarkerTake {
+        let t = &w.input;
+        let mut out = t.frames_range(w.core.start, w.core.len());
+        let mut prev = (w.behind_output.frames > 0)
+            .then(|| w.behind_output.position(0, w.behind_output.frames - 1))
+            .flatten()
+            .map_or(0.0, |p| p.x);
+        for (k, f) in w.core.clone().enumerate() {
+            let lo = f.saturating_sub(2);
+            let hi = (f + 2).min(t.frames - 1);
+            let xs: Vec<f64> = (lo..=hi)
+                .filter_map(|g| t.position(0, g))
+                .map(|p| p.x)
+                .collect();
+            let x = xs.iter().sum::<f64>() / xs.len().max(1) as f64 + prev / 2.0;
+            out.set(0, k, DVec3::X * x, Provenance::MEASURED_UNKNOWN);
+            prev = x;
+        }
+        out
+    }
+
+    fn run_windowed(take: &MarkerTake, frames: WindowFrames, chunk: usize) -> MarkerTake {
+        let mut chain: Chain<'_, TrackError> =
+            Chain::new().then(Windowed::with_frames("smooth", frames, |w: Window| {
+                Ok(smooth(&w))
+            }));
+        let mut out = Vec::new();
+        let mut f = 0;
+        while f < take.frames {
+            let n = chunk.min(take.frames - f);
+            out.extend(chain.push(take.frames_range(f, n)).expect("pushes"));
+            f += n;
+        }
+        out.extend(chain.finish().expect("finishes"));
+        join(out).expect("joins").expect("frames")
+    }
+
+    #[test]
+    fn a_bounded_window_with_enough_context_gives_the_whole_take_result() {
+        let whole = take(97);
+        let reference = run_windowed(
+            &whole,
+            WindowFrames {
+                core: None,
+                behind: 0,
+                ahead: 0,
+            },
+            97,
+        );
+        assert_eq!(reference.frames, 97);
+        for core in [1, 5, 10, 96, 97, 200] {
+            for chunk in [1, 3, 16, 97] {
+                let w = WindowFrames {
+                    core: Some(core),
+                    behind: 2,
+                    ahead: 2,
+                };
+                let got = run_windowed(&whole, w, chunk);
+                assert_eq!(got, reference, "core {core}, chunk {chunk}");
+            }
+        }
+        // Too little look-ahead changes the result near the window edges: the test can fail.
+        let short = WindowFrames {
+            core: Some(10),
+            behind: 2,
+            ahead: 0,
+        };
+        assert_ne!(run_windowed(&whole, short, 7), reference);
+    }
+
+    #[test]
+    fn a_bounded_window_holds_only_its_frames() {
+        let whole = take(1000);
+        let mut seen = Vec::new();
+        let w = WindowFrames {
+            core: Some(50),
+            behind: 10,
+            ahead: 20,
+        };
+        let mut chain: Chain<'_, TrackError> =
+            Chain::new().then(Windowed::with_frames("record", w, |win: Window| {
+                seen.push((win.input.frames, win.behind_output.frames, win.core.clone()));
+                Ok(win.input.frames_range(win.core.start, win.core.len()))
+            }));
+        let mut handed = 0;
+        for f in (0..1000).step_by(25) {
+            handed += chain.push(whole.frames_range(f, 25)).expect("pushes").len();
+        }
+        handed += chain.finish().expect("finishes").len();
+        drop(chain);
+        assert_eq!(handed, 20);
+        assert!(
+            seen.iter().all(|(n, b, _)| *n <= 80 && *b <= 10),
+            "{seen:?}"
+        );
+        assert_eq!(seen[0], (70, 0, 0..50));
+        assert_eq!(seen[1], (80, 10, 10..60));
     }
 
     #[test]

@@ -66,6 +66,29 @@ pub struct ProcessConfig {
     pub filter: FilterArgs,
     /// Skeleton solving (`solve`).
     pub solve: SolveSection,
+    /// How the stages after reconstruction stream the take.
+    pub stream: StreamSection,
+}
+
+/// `[stream]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StreamSection {
+    /// Track, label, fill and filter work in windows of this many seconds (each with a few
+    /// seconds of context either side), so a take of any length holds only a window in
+    /// memory; 0 works on the whole take at once.
+    pub window_secs: f64,
+}
+
+/// Default of [`StreamSection::window_secs`], seconds.
+pub const DEFAULT_WINDOW_SECS: f64 = 20.0;
+
+impl Default for StreamSection {
+    fn default() -> Self {
+        Self {
+            window_secs: DEFAULT_WINDOW_SECS,
+        }
+    }
 }
 
 /// `[solve]`.
@@ -168,6 +191,12 @@ cold_restart_mm = 5.0
 smoothness_weight = 0.0
 # Weight factor of gap-filled marker samples in IK (measured ones weigh 1).
 filled_weight = 0.2
+
+[stream]
+# Track, label, fill and filter work in windows of this many seconds, each with a few
+# seconds of context either side (labels of the last 2 s seed the next window), so a take
+# of any length holds only a window in memory; 0 works on the whole take at once.
+window_secs = 20.0
 "#;
 
 impl ProcessConfig {
@@ -267,13 +296,16 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         fill: config.fill.clone(),
         filter: config.filter.clone(),
         track_anonymous: true,
+        window_secs: config.stream.window_secs,
         swaps: std::cell::RefCell::default(),
         fits: std::cell::RefCell::default(),
         fill_report: std::cell::RefCell::default(),
     };
-    // Reconstruction hands runs of frames to the chain of stages after it as it goes.
+    // Reconstruction hands runs of frames to the chain of stages after it as it goes; what
+    // the chain hands on goes to cleaned.c3d as it comes (and is kept for IK when there is
+    // a skeleton to solve).
     let mut chain = track::clean_chain(&stages)?;
-    let mut done = Vec::new();
+    let mut sink = Cleaned::new(&cleaned_path, skeleton.is_some())?;
     let mut samples_in = 0usize;
     let t = Instant::now();
     let (info, rec, mode) = super::reconstruct_runs(
@@ -284,8 +316,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         RUN_FRAMES,
         |run| {
             samples_in += run.present();
-            done.extend(chain.push(run)?);
-            Ok(())
+            sink.take(chain.push(run)?)
         },
     )?;
     let rec_secs = t.elapsed().as_secs_f64();
@@ -298,25 +329,39 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         super::sigma_summary(&rec)
     );
     let t = Instant::now();
-    done.extend(chain.finish()?);
+    sink.take(chain.finish()?)?;
     drop(chain);
-    let cleaned = crate::pipeline::join(done)?
-        .with_context(|| format!("{}: no frames", centroids.display()))?;
+    if let Some(r) = stages.fill_report.borrow().as_ref() {
+        track::print_fill(r);
+    }
     let clean_secs = t.elapsed().as_secs_f64();
-    track::save_take(&cleaned_path, &cleaned, None)?;
-    let counts = cleaned.counts();
+    if sink.writer.frames() == 0 {
+        bail!("{}: no frames", centroids.display());
+    }
+    let names: Vec<String> = sink.writer.labels().to_vec();
+    let (counts, unnamed_samples, fill_rows) = (
+        sink.counts,
+        sink.unnamed_samples,
+        std::mem::take(&mut sink.fill_rows),
+    );
+    let kept = sink.kept.take();
+    let preview = std::mem::take(&mut sink.preview);
+    sink.writer.finish()?;
+    track::write_fill_table_rows(&cleaned_path, &fill_rows)?;
+    let cleaned = match kept {
+        Some(runs) => crate::pipeline::join(runs)?,
+        None => None,
+    };
     let mut written = vec![track::written_take(&cleaned_path)];
 
     let mut report = Report::new();
     report.input.frames = Some(rec.frames);
     report.input.cameras = Some(rig.cameras.len());
-    report.input.markers = Some(
-        cleaned
-            .names
-            .iter()
-            .filter(|n| !crate::track::unnamed::is_unnamed(n))
-            .count(),
-    );
+    let named = names
+        .iter()
+        .filter(|n| !crate::track::unnamed::is_unnamed(n))
+        .count();
+    report.input.markers = Some(named);
     report.input.rate_hz = Some(info.rate_hz);
     report.reconstruction.mean_residual_px = rec.mean_residual_px();
     report.reconstruction.sigma_px = Some(rec.sigma_px);
@@ -325,10 +370,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     if model.is_some() || skeleton.is_some() {
         report.labelling.frames_per_second = Some(rec.frames as f64 / clean_secs.max(1e-9));
     }
-    let unnamed: Vec<usize> = (0..cleaned.markers())
-        .filter(|&m| crate::track::unnamed::is_unnamed(&cleaned.names[m]))
-        .collect();
-    report.labelling.unnamed_trajectories = Some(unnamed.len());
+    report.labelling.unnamed_trajectories = Some(names.len() - named);
     if model.is_some() {
         report.labelling.swaps_fixed = Some(stages.swaps.take());
         let fits = stages.fits.take();
@@ -340,25 +382,20 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         report.labelling.trajectories_file = Some("labels.csv".into());
         written.push(table.display().to_string());
     }
-    report.labelling.unnamed_samples = Some(
-        unnamed
-            .iter()
-            .map(|&m| cleaned.trajectory(m).iter().flatten().count())
-            .sum(),
-    );
+    report.labelling.unnamed_samples = Some(unnamed_samples);
     if let Some(fr) = stages.fill_report.take() {
         report.gap_fill = crate::io::report::GapFillSection::from_fill(&fr);
     }
-    report.gap_fill.filled_samples = Some(counts.filled() - counts.imported);
+    report.gap_fill.filled_samples = Some(counts.filled - counts.imported);
     println!(
         "cleaned: {} named markers and {} unnamed trajectories (*N); {} samples in, {} measured + {} filled out",
         report.input.markers.unwrap_or(0),
-        cleaned.markers() - report.input.markers.unwrap_or(0),
+        names.len() - named,
         samples_in,
         counts.measured,
-        counts.filled()
+        counts.filled
     );
-    if let Some(sk) = skeleton.clone() {
+    if let (Some(sk), Some(cleaned)) = (skeleton.clone(), cleaned) {
         let options = super::solve::SolveOptions {
             marker_map: None,
             keep_prefixes: false,
@@ -384,8 +421,99 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     write_text_atomic(&report_path, &report.to_json())?;
     written.push(report_path.display().to_string());
     println!("wrote {}", written.join(", "));
-    super::report::write_report(out)?;
+    super::report::write_report_with(out, preview.take())?;
     Ok(())
+}
+
+/// Where the chain's output goes: cleaned.c3d (streamed), its fill table, the counts the
+/// report gives, and, when `kept` is `Some`, the runs themselves (for IK).
+struct Cleaned {
+    writer: crate::io::c3d::C3dStreamWriter,
+    fill_rows: String,
+    counts: Counts,
+    unnamed_samples: usize,
+    kept: Option<Vec<crate::track::take::MarkerTake>>,
+    preview: Preview,
+}
+
+/// Most frames of the thinned copy of the cleaned take the report page draws.
+const PREVIEW_FRAMES: usize = 8192;
+
+/// An evenly thinned copy of a take as it streams by: every `stride`-th frame, the stride
+/// doubling whenever more than [`PREVIEW_FRAMES`] frames are kept.
+#[derive(Default)]
+struct Preview {
+    stride: usize,
+    seen: usize,
+    frames: Vec<crate::track::take::MarkerTake>,
+}
+
+impl Preview {
+    fn add(&mut self, run: &crate::track::take::MarkerTake) {
+        self.stride = self.stride.max(1);
+        for f in 0..run.frames {
+            if (self.seen + f) % self.stride == 0 {
+                self.frames.push(run.frames_range(f, 1));
+            }
+            if self.frames.len() > PREVIEW_FRAMES {
+                self.frames = std::mem::take(&mut self.frames)
+                    .into_iter()
+                    .step_by(2)
+                    .collect();
+                self.stride *= 2;
+            }
+        }
+        self.seen += run.frames;
+    }
+
+    /// The kept frames as one take at the thinned rate.
+    fn take(self) -> Option<crate::track::take::MarkerTake> {
+        let mut t = crate::track::take::MarkerTake::concat(&self.frames)?;
+        t.rate_hz /= self.stride as f64;
+        Some(t)
+    }
+}
+
+/// Sample counts of the cleaned take.
+#[derive(Default, Clone, Copy)]
+struct Counts {
+    measured: usize,
+    filled: usize,
+    imported: usize,
+}
+
+impl Cleaned {
+    fn new(path: &Path, keep: bool) -> Result<Self> {
+        Ok(Self {
+            writer: crate::io::c3d::C3dStreamWriter::create(path, crate::io::c3d::UpAxis::Z)?,
+            fill_rows: String::new(),
+            counts: Counts::default(),
+            unnamed_samples: 0,
+            kept: keep.then(Vec::new),
+            preview: Preview::default(),
+        })
+    }
+
+    fn take(&mut self, runs: Vec<crate::track::take::MarkerTake>) -> Result<()> {
+        for run in runs {
+            let c = run.counts();
+            self.counts.measured += c.measured;
+            self.counts.filled += c.filled();
+            self.counts.imported += c.imported;
+            self.unnamed_samples += (0..run.markers())
+                .filter(|&m| crate::track::unnamed::is_unnamed(&run.names[m]))
+                .map(|m| run.trajectory(m).iter().flatten().count())
+                .sum::<usize>();
+            self.fill_rows
+                .push_str(&track::fill_table_rows(&run, self.writer.frames()));
+            self.writer.push(&track::c3d_from_take(&run))?;
+            self.preview.add(&run);
+            if let Some(k) = &mut self.kept {
+                k.push(run);
+            }
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

@@ -28,7 +28,21 @@ pub fn run(dir: &Path) -> Result<()> {
 /// Reads the output folder `dir`, writes `dir/report.html` (atomically) and prints its
 /// path; returns it.
 pub fn write_report(dir: &Path) -> Result<PathBuf> {
-    let inputs = read_inputs(dir)?;
+    write_report_with(dir, None)
+}
+
+/// [`write_report`], with `take` (when given) standing for the folder's cleaned.c3d: a
+/// streamed run hands over an evenly thinned copy of a long take instead of the page
+/// reading the whole file back.
+pub fn write_report_with(
+    dir: &Path,
+    take: Option<crate::track::take::MarkerTake>,
+) -> Result<PathBuf> {
+    let given = take.is_some();
+    let mut inputs = read_inputs(dir, given)?;
+    if given {
+        inputs.take = take;
+    }
     let page = html::render(&inputs);
     let path = dir.join("report.html");
     crate::io::write_text_atomic(&path, &page)?;
@@ -41,7 +55,7 @@ pub fn write_report(dir: &Path) -> Result<PathBuf> {
 }
 
 /// The page's inputs from the files found in `dir`.
-fn read_inputs(dir: &Path) -> Result<ReportInputs> {
+fn read_inputs(dir: &Path, take_given: bool) -> Result<ReportInputs> {
     let title = dir
         .canonicalize()
         .ok()
@@ -76,7 +90,9 @@ fn read_inputs(dir: &Path) -> Result<ReportInputs> {
         inputs.points = Some(read_points(&p)?);
         files.push("points.csv");
     }
-    if let Some(p) = found("cleaned.c3d") {
+    if found("cleaned.c3d").is_some() && take_given {
+        files.push("cleaned.c3d");
+    } else if let Some(p) = found("cleaned.c3d") {
         inputs.take = Some(super::track::load_take(&p)?.0);
         files.push("cleaned.c3d");
     }

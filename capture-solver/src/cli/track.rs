@@ -43,7 +43,7 @@ use std::cell::RefCell;
 use super::progress::CliProgress;
 use super::stages::{FillArgs, FilterArgs, LabelArgs, TrackArgs};
 use crate::io::report::{label_fits_csv, LabelFit, SwapFixed};
-use crate::pipeline::{self, Chain, Processor, WholeTake};
+use crate::pipeline::{self, Chain, Processor, Window, Windowed};
 
 /// The input take of a command.
 #[derive(Debug, Clone, clap::Args)]
@@ -380,6 +380,7 @@ pub fn run(command: TrackCommand) -> Result<()> {
                 fill,
                 filter,
                 track_anonymous: false,
+                window_secs: 0.0,
                 swaps: RefCell::default(),
                 fits: RefCell::default(),
                 fill_report: RefCell::default(),
@@ -453,6 +454,8 @@ pub struct CleanStages<'a> {
     /// Without a labeller, link the take's anonymous `*k` markers into trajectories first
     /// (a reconstruction's per-frame slots are not trajectories; a labelled take's `*N` are).
     pub track_anonymous: bool,
+    /// Length of the windows the stages work in, seconds (0: the whole take at once).
+    pub window_secs: f64,
 }
 
 /// The take with its anonymous (`*k`) samples re-linked into trajectories `*0`, `*1`, …
@@ -492,43 +495,229 @@ pub fn clean_chain<'a>(s: &'a CleanStages<'a>) -> Result<Chain<'a, anyhow::Error
     let link_config = s.track.config()?;
     let fill_config = s.fill.config()?;
     let filter_config = s.filter.config()?;
+    let window = s.window_secs;
+    if !(window.is_finite() && window >= 0.0) {
+        bail!("stream config field window_secs: must be ≥ 0, got {window}");
+    }
     let mut chain = Chain::new();
+    let mut labels = WindowLabels::default();
     match (s.model, s.skeleton) {
         (Some(m), _) => {
-            chain = chain.then(WholeTake::new("label", move |t: MarkerTake| {
-                let (take, fits) = relabel_with_fits(&t, m, &s.label, &link_config, &s.swaps)?;
-                s.fits.borrow_mut().extend(fits);
-                Ok(take)
-            }));
+            chain = chain.then(Windowed::new(
+                "label",
+                window,
+                LABEL_CONTEXT_SECS,
+                LABEL_CONTEXT_SECS,
+                move |w: Window| {
+                    labels.step(
+                        w,
+                        |t, args| {
+                            let (take, fits) =
+                                relabel_with_fits(t, m, args, &link_config, &s.swaps)?;
+                            Ok((take, Some(fits)))
+                        },
+                        &link_config,
+                        s,
+                    )
+                },
+            ));
         }
         (None, Some(sk)) => {
-            chain = chain.then(WholeTake::new("label", move |t: MarkerTake| {
-                relabel_with_skeleton(&t, sk, &s.label, &link_config)
-            }));
+            chain = chain.then(Windowed::new(
+                "label",
+                window,
+                LABEL_CONTEXT_SECS,
+                LABEL_CONTEXT_SECS,
+                move |w: Window| {
+                    labels.step(
+                        w,
+                        |t, args| Ok((relabel_with_skeleton(t, sk, args, &link_config)?, None)),
+                        &link_config,
+                        s,
+                    )
+                },
+            ));
         }
         (None, None) if s.track_anonymous => {
-            chain = chain.then(WholeTake::new("track", move |t: MarkerTake| {
-                track_anonymous(&t, &link_config)
-            }));
+            chain = chain.then(Windowed::new(
+                "track",
+                window,
+                0.0,
+                LABEL_CONTEXT_SECS,
+                move |w: Window| {
+                    let t = track_anonymous(&w.input, &link_config)?;
+                    Ok(labels.unique_unnamed(t.frames_range(w.core.start, w.core.len())))
+                },
+            ));
         }
         (None, None) => {}
     }
-    chain = chain.then(WholeTake::new("fill", move |mut t: MarkerTake| {
-        if let Some(a) = s.filter.spike_accel_m_s2 {
-            remove_spikes(&mut t, a)?;
-        }
-        let r = fill_take(&mut t, &fill_config, s.skeleton)?;
-        print_fill(&r);
-        *s.fill_report.borrow_mut() = Some(r);
-        Ok(t)
-    }));
+    let fill_context = fill_config.max_gap_secs + FILL_CONTEXT_SECS;
+    chain = chain.then(Windowed::new(
+        "fill",
+        window,
+        fill_context,
+        fill_context,
+        move |w: Window| {
+            let mut t = w.input;
+            if let Some(a) = s.filter.spike_accel_m_s2 {
+                remove_spikes(&mut t, a)?;
+            }
+            let r = fill_take(&mut t, &fill_config, s.skeleton)?;
+            let core = t.frames_range(w.core.start, w.core.len());
+            let mut report = s.fill_report.borrow_mut();
+            merge_fill_report(
+                report.get_or_insert_with(FillReport::default),
+                &r,
+                &core,
+                &w.core,
+                t.first_frame as usize,
+            );
+            Ok(core)
+        },
+    ));
     if let Some(config) = filter_config {
-        chain = chain.then(WholeTake::new("filter", move |mut t: MarkerTake| {
-            butterworth_with_progress(&mut t, &config, &CliProgress::new())?;
-            Ok(t)
-        }));
+        let context = (FILTER_CONTEXT_CYCLES / config.cutoff_hz).max(FILTER_CONTEXT_MIN_SECS);
+        chain = chain.then(Windowed::new(
+            "filter",
+            window,
+            context,
+            context,
+            move |w: Window| {
+                let mut t = w.input;
+                butterworth_with_progress(&mut t, &config, &CliProgress::new())?;
+                Ok(t.frames_range(w.core.start, w.core.len()))
+            },
+        ));
     }
     Ok(chain)
+}
+
+/// Look-behind and look-ahead of the labelling's windows, seconds: the labels of the last
+/// this many seconds it handed on seed the next window.
+pub const LABEL_CONTEXT_SECS: f64 = 2.0;
+/// Context of the gap fill's windows beyond the longest gap it fills, seconds.
+pub const FILL_CONTEXT_SECS: f64 = 1.0;
+/// Context of the filter's windows: this many periods of the cut-off ...
+pub const FILTER_CONTEXT_CYCLES: f64 = 6.0;
+/// ... and at least this many seconds.
+pub const FILTER_CONTEXT_MIN_SECS: f64 = 0.5;
+
+/// The labelling's state across windows: where the take starts and how many unnamed
+/// trajectories it has handed on (each window's `*N` are renumbered after those).
+#[derive(Default)]
+struct WindowLabels {
+    take_first: Option<usize>,
+    unnamed: usize,
+}
+
+impl WindowLabels {
+    /// Labels one window: the first as a take of its own; every later one continues from the
+    /// labels it handed on in the look-behind (its seeds). A later window in which no label
+    /// can be seeded (nobody named in the look-behind, no match to the model) hands its
+    /// trajectories on unnamed, with a warning, instead of stopping the take.
+    fn step(
+        &mut self,
+        w: Window,
+        mut label: impl FnMut(&MarkerTake, &LabelArgs) -> Result<(MarkerTake, Option<Vec<LabelFit>>)>,
+        link_config: &LinkConfig,
+        s: &CleanStages,
+    ) -> Result<MarkerTake> {
+        let take_first = *self.take_first.get_or_insert(w.input.first_frame as usize);
+        let (first, core) = (w.first, w.core.clone());
+        let (window_first, window_end) = (
+            w.input.first_frame as usize + core.start,
+            w.input.first_frame as usize + core.end,
+        );
+        let (input, args) = if first {
+            (w.input, s.label.clone())
+        } else {
+            let args = LabelArgs {
+                seed_secs: core.start as f64 / w.input.rate_hz,
+                from_scratch: false,
+                ..s.label.clone()
+            };
+            (w.continued(), args)
+        };
+        let (take, fits) = match label(&input, &args) {
+            Ok(r) => r,
+            Err(e) if !first => {
+                println!(
+                    "warning: frames {window_first}..{window_end}: {e:#}; their trajectories are left unnamed"
+                );
+                (track_anonymous(&input, link_config)?, None)
+            }
+            Err(e) => return Err(e),
+        };
+        if let Some(fits) = fits {
+            // Each window reports its trajectories' part in its core, numbered from the
+            // take's first frame: a trajectory across windows is a row per window.
+            let offset = input.first_frame as usize - take_first;
+            s.fits
+                .borrow_mut()
+                .extend(fits.into_iter().filter_map(|mut f| {
+                    let from = f.first_frame.max(core.start);
+                    let to = (f.first_frame + f.frames).min(core.end);
+                    (from < to).then(|| {
+                        f.first_frame = from + offset;
+                        f.frames = to - from;
+                        f
+                    })
+                }));
+        }
+        Ok(self.unique_unnamed(take.frames_range(core.start, core.len())))
+    }
+
+    /// Renumbers a window's unnamed trajectories `*k` after those of earlier windows (two
+    /// windows' `*0` are different trajectories).
+    fn unique_unnamed(&mut self, mut t: MarkerTake) -> MarkerTake {
+        let base = self.unnamed;
+        for n in &mut t.names {
+            if let Some(k) = n.strip_prefix('*').and_then(|k| k.parse::<usize>().ok()) {
+                *n = format!("*{}", base + k);
+                self.unnamed = self.unnamed.max(base + k + 1);
+            }
+        }
+        t
+    }
+}
+
+/// Adds one window's fill to the take's report: the gaps that start in the core (a gap
+/// across two cores counts once, in the first), the samples filled in the core.
+fn merge_fill_report(
+    into: &mut FillReport,
+    r: &FillReport,
+    core: &MarkerTake,
+    range: &std::ops::Range<usize>,
+    window_first: usize,
+) {
+    for o in &r.outcomes {
+        if !range.contains(&o.gap.first) {
+            continue;
+        }
+        into.gaps += 1;
+        match o.method {
+            Some(m) => {
+                if let Some(k) = FillMethod::ALL.iter().position(|x| *x == m) {
+                    into.gaps_filled[k] += 1;
+                }
+            }
+            None => into.gaps_unfilled += 1,
+        }
+        let mut o = o.clone();
+        o.gap.first += window_first;
+        into.outcomes.push(o);
+    }
+    for m in 0..core.markers() {
+        for p in core.trajectory_provenance(m) {
+            if let Some(k) = p
+                .fill_method()
+                .and_then(|x| FillMethod::ALL.iter().position(|y| *y == x))
+            {
+                into.samples_filled[k] += 1;
+            }
+        }
+    }
 }
 
 /// Runs [`clean_chain`] on a whole take.
@@ -536,10 +725,15 @@ pub fn clean_take(t: MarkerTake, s: &CleanStages) -> Result<MarkerTake> {
     let mut chain = clean_chain(s)?;
     let mut out = chain.push(t)?;
     out.extend(chain.finish()?);
+    drop(chain);
+    if let Some(r) = s.fill_report.borrow().as_ref() {
+        print_fill(r);
+    }
     pipeline::join(out)?.context("the take has no frames")
 }
 
-fn print_fill(r: &FillReport) {
+/// Prints what the gap fill did, in one line.
+pub fn print_fill(r: &FillReport) {
     let per: Vec<String> = FillMethod::ALL
         .iter()
         .zip(r.samples_filled)
@@ -1061,6 +1255,12 @@ pub fn fill_table_path(path: &Path) -> PathBuf {
 /// first frame; the estimate blank when unknown) beside `path`; a take with no fill of a
 /// known method removes a stale table instead.
 fn write_fill_table(path: &Path, take: &MarkerTake) -> Result<()> {
+    write_fill_table_rows(path, &fill_table_rows(take, 0))
+}
+
+/// The fill table's rows of `take` (no header), frame indices offset by `offset` (the
+/// take's first frame's index in the whole take).
+pub fn fill_table_rows(take: &MarkerTake, offset: usize) -> String {
     let mut rows = String::new();
     for m in 0..take.markers() {
         let prov = take.trajectory_provenance(m);
@@ -1086,13 +1286,19 @@ fn write_fill_table(path: &Path, take: &MarkerTake) -> Result<()> {
                 .map_or_else(String::new, |e| format!("{:.3}", e * 1e3));
             let _ = writeln!(
                 rows,
-                "{},{start},{},{},{estimate}",
+                "{},{},{},{},{estimate}",
                 take.names[m],
+                offset + start,
                 f - start,
                 method.name()
             );
         }
     }
+    rows
+}
+
+/// Writes a fill table of `rows` beside `path` (or removes a stale one when there are none).
+pub fn write_fill_table_rows(path: &Path, rows: &str) -> Result<()> {
     let side = fill_table_path(path);
     if rows.is_empty() {
         match std::fs::remove_file(&side) {

@@ -1671,14 +1671,14 @@ fn parameter_records(params: &Parameters) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
-/// Serialises `file` as an Intel, float C3D file (see the module docs).
-pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
+/// The header and parameter section of `file` (for `file.points.frames` frames, whatever
+/// its sample arrays hold): what precedes the data section.
+fn head_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
     let fail = |msg: String| IoError::Format {
         what: "C3D writer".to_owned(),
         offset: 0,
         msg,
     };
-    check_shapes(file).map_err(fail)?;
     // The data block depends on the parameter size, which depends (only through
     // POINT:DATA_START's value, not its size) on the data block: one pass suffices.
     let probe = parameter_records(&synced_parameters(file, 0)).map_err(fail)?;
@@ -1735,6 +1735,20 @@ pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
     section.resize(param_blocks * BLOCK, 0);
     out.extend_from_slice(&section);
 
+    Ok(out)
+}
+
+/// Serialises `file` as an Intel, float C3D file (see the module docs).
+pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
+    check_shapes(file).map_err(|msg| IoError::Format {
+        what: "C3D writer".to_owned(),
+        offset: 0,
+        msg,
+    })?;
+    let mut out = head_bytes(file)?;
+    let p = &file.points;
+    let a = &file.analog;
+
     // Data section.
     let scale = p.scale.abs();
     let n_points = p.labels.len();
@@ -1748,27 +1762,13 @@ pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
     for f in 0..frames_to_write {
         for pt in 0..n_points {
             let i = f * n_points + pt;
-            if let Some(v) = p.positions[i] {
-                for c in v.to_array() {
-                    out.extend_from_slice(&(c as f32).to_le_bytes());
-                }
-                let res = p.residuals[i].max(0.0);
-                let byte = if scale > 0.0 {
-                    (res / scale).round().clamp(0.0, 255.0) as i32
-                } else {
-                    0
-                };
-                let byte = if res > 0.0 { byte.max(1) } else { byte };
-                let mask = i32::from(p.camera_masks[i] & 0x7f);
-                out.extend_from_slice(&(((mask << 8) | byte) as f32).to_le_bytes());
-            } else {
-                // Negative (missing) with the stored mask in bits 8–14: −1 when all seven
-                // bits are set, as most writers store a missing sample.
-                let mask = i32::from(p.camera_masks[i] & 0x7f);
-                let w = (mask << 8) + 255 - 32768;
-                out.extend_from_slice(&[0; 12]);
-                out.extend_from_slice(&(w as f32).to_le_bytes());
-            }
+            encode_sample(
+                &mut out,
+                p.positions[i],
+                p.residuals[i],
+                p.camera_masks[i],
+                scale,
+            );
         }
         for v in &a.values[f * per_frame..(f + 1) * per_frame] {
             out.extend_from_slice(&v.to_le_bytes());
@@ -1777,6 +1777,203 @@ pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
     let padded = out.len().div_ceil(BLOCK) * BLOCK;
     out.resize(padded, 0);
     Ok(out)
+}
+
+/// Appends one float point sample (x, y, z and the residual word) in file units.
+fn encode_sample(out: &mut Vec<u8>, position: Option<DVec3>, residual: f64, mask: u8, scale: f64) {
+    let mask = i32::from(mask & 0x7f);
+    if let Some(v) = position {
+        for c in v.to_array() {
+            out.extend_from_slice(&(c as f32).to_le_bytes());
+        }
+        let res = residual.max(0.0);
+        let byte = if scale > 0.0 {
+            (res / scale).round().clamp(0.0, 255.0) as i32
+        } else {
+            0
+        };
+        let byte = if res > 0.0 { byte.max(1) } else { byte };
+        out.extend_from_slice(&(((mask << 8) | byte) as f32).to_le_bytes());
+    } else {
+        // Negative (missing) with the stored mask in bits 8–14: −1 when all seven bits are
+        // set, as most writers store a missing sample.
+        let w = (mask << 8) + 255 - 32768;
+        out.extend_from_slice(&[0; 12]);
+        out.extend_from_slice(&(w as f32).to_le_bytes());
+    }
+}
+
+/// A C3D file written from runs of frames as they come, in constant memory: the runs'
+/// samples go to a spool file beside the output; [`C3dStreamWriter::finish`] writes the
+/// header and parameters (which name every label and the frame count, known only at the
+/// end), then the frames from the spool, to a temporary name renamed over the output.
+/// Labels are the union of the runs' labels in order of first appearance; a label absent
+/// from a run is missing in its frames. Written by our own writer, so the bytes are those
+/// [`write_c3d`] writes for the same take.
+pub struct C3dStreamWriter {
+    path: std::path::PathBuf,
+    spool_path: std::path::PathBuf,
+    spool: std::io::BufWriter<std::fs::File>,
+    up: UpAxis,
+    rate_hz: f64,
+    first_frame: u32,
+    frames: usize,
+    labels: Vec<String>,
+    index: std::collections::HashMap<String, usize>,
+    /// Per run: its frames and the file columns of its labels.
+    runs: Vec<(usize, Vec<usize>)>,
+    buf: Vec<u8>,
+}
+
+/// Residual unit (`POINT:SCALE`) and length unit of the files the stream writer makes.
+const STREAM_SCALE: f64 = 0.1;
+
+impl C3dStreamWriter {
+    /// Starts a file at `path` (nothing is there until [`Self::finish`]).
+    pub fn create(path: &Path, up: UpAxis) -> Result<Self, IoError> {
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let spool_path = path.with_file_name(format!(".{name}.frames-{}", std::process::id()));
+        let file = std::fs::File::create(&spool_path).map_err(|e| IoError::os(&spool_path, e))?;
+        Ok(Self {
+            path: path.to_owned(),
+            spool_path,
+            spool: std::io::BufWriter::new(file),
+            up,
+            rate_hz: 0.0,
+            first_frame: 1,
+            frames: 0,
+            labels: Vec::new(),
+            index: std::collections::HashMap::new(),
+            runs: Vec::new(),
+            buf: Vec::new(),
+        })
+    }
+
+    /// Appends the frames of `markers` (the run after the previous one; the first run sets
+    /// the rate and first frame).
+    pub fn push(&mut self, markers: &C3dMarkers) -> Result<(), IoError> {
+        if self.runs.is_empty() {
+            self.rate_hz = markers.rate_hz;
+            self.first_frame = markers.first_frame;
+        }
+        let n = markers.labels.len();
+        if markers.positions_m.len() != n * markers.frames
+            || markers.kinds.len() != n * markers.frames
+        {
+            return Err(IoError::Format {
+                what: self.path.display().to_string(),
+                offset: 0,
+                msg: format!(
+                    "a run of {} frames × {n} markers holds {} samples",
+                    markers.frames,
+                    markers.positions_m.len()
+                ),
+            });
+        }
+        let columns: Vec<usize> = markers
+            .labels
+            .iter()
+            .map(|l| {
+                let next = self.labels.len();
+                *self.index.entry(l.clone()).or_insert_with(|| {
+                    self.labels.push(l.clone());
+                    next
+                })
+            })
+            .collect();
+        let k = 1e-3; // millimetres
+        self.buf.clear();
+        for i in 0..n * markers.frames {
+            let (position, residual, mask) = match (markers.positions_m[i], markers.kinds[i]) {
+                (Some(p), SampleKind::Filled) => (Some(p), 0.0, 0),
+                (
+                    Some(p),
+                    SampleKind::Measured {
+                        residual_m,
+                        camera_mask,
+                    },
+                ) => (Some(p), (residual_m / k).max(STREAM_SCALE), camera_mask),
+                _ => (None, -1.0, 0),
+            };
+            let position = position.map(|p| self.up.file_from_world(p) / k);
+            encode_sample(&mut self.buf, position, residual, mask, STREAM_SCALE);
+        }
+        std::io::Write::write_all(&mut self.spool, &self.buf)
+            .map_err(|e| IoError::os(&self.spool_path, e))?;
+        self.frames += markers.frames;
+        self.runs.push((markers.frames, columns));
+        Ok(())
+    }
+
+    /// Frames written so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    /// The labels so far.
+    pub fn labels(&self) -> &[String] {
+        &self.labels
+    }
+
+    /// Writes the file (header, parameters, frames) and removes the spool.
+    pub fn finish(mut self) -> Result<(), IoError> {
+        let result = self.write_out();
+        let _ = std::fs::remove_file(&self.spool_path);
+        result
+    }
+
+    fn write_out(&mut self) -> Result<(), IoError> {
+        use std::io::{Read as _, Write as _};
+        self.spool
+            .flush()
+            .map_err(|e| IoError::os(&self.spool_path, e))?;
+        let mut file = C3dFile::from_markers(
+            &C3dMarkers::new(self.labels.clone(), 0, self.rate_hz),
+            self.up,
+        )?;
+        file.points.frames = self.frames;
+        file.points.first_frame = self.first_frame;
+        file.points.scale = STREAM_SCALE;
+        let head = head_bytes(&file)?;
+        let mut spool = std::io::BufReader::new(
+            std::fs::File::open(&self.spool_path).map_err(|e| IoError::os(&self.spool_path, e))?,
+        );
+        let width = self.labels.len();
+        let mut missing = Vec::with_capacity(16);
+        encode_sample(&mut missing, None, -1.0, 0, STREAM_SCALE);
+        let runs = std::mem::take(&mut self.runs);
+        let spool_path = self.spool_path.clone();
+        let spool_error = move |e: std::io::Error| {
+            std::io::Error::new(e.kind(), format!("{}: {e}", spool_path.display()))
+        };
+        write_atomic(&self.path, |w| {
+            w.write_all(&head)?;
+            let mut written = head.len();
+            let mut frame = vec![0u8; width * 16];
+            let mut run_frame = Vec::new();
+            for (frames, columns) in &runs {
+                run_frame.resize(columns.len() * 16, 0);
+                for _ in 0..*frames {
+                    spool.read_exact(&mut run_frame).map_err(&spool_error)?;
+                    for c in 0..width {
+                        frame[c * 16..c * 16 + 16].copy_from_slice(&missing);
+                    }
+                    for (k, &c) in columns.iter().enumerate() {
+                        frame[c * 16..c * 16 + 16].copy_from_slice(&run_frame[k * 16..k * 16 + 16]);
+                    }
+                    if width > 0 {
+                        w.write_all(&frame)?;
+                        written += frame.len();
+                    }
+                }
+            }
+            let pad = written.div_ceil(BLOCK) * BLOCK - written;
+            w.write_all(&vec![0u8; pad])
+        })
+    }
 }
 
 /// Writes `file` atomically (see [`to_bytes`]).
@@ -2790,5 +2987,109 @@ mod tests {
                 assert!((*a - *b).length() < 1e-6, "{a} {b}");
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod stream_tests {
+    use super::*;
+
+    /// Three labels over 30 frames, some samples missing, filled or measured.
+    fn markers() -> C3dMarkers {
+        let labels: Vec<String> = ["A", "B", "*0"].map(String::from).to_vec();
+        let mut m = C3dMarkers::new(labels, 30, 120.0);
+        m.first_frame = 5;
+        for f in 0..30 {
+            for k in 0..3 {
+                if (f + k) % 7 == 0 {
+                    continue;
+                }
+                let p = DVec3::new(f as f64 * 0.01, k as f64, 1.0 + 0.001 * f as f64);
+                let kind = if f % 5 == 0 {
+                    SampleKind::Filled
+                } else {
+                    SampleKind::Measured {
+                        residual_m: 0.0003 * k as f64,
+                        camera_mask: (f % 128) as u8,
+                    }
+                };
+                m.set(f, k, p, kind);
+            }
+        }
+        m
+    }
+
+    /// Frames `first..first + n` keeping only the labels in `keep`.
+    fn run(m: &C3dMarkers, first: usize, n: usize, keep: &[usize]) -> C3dMarkers {
+        let labels = keep.iter().map(|&k| m.labels[k].clone()).collect();
+        let mut out = C3dMarkers::new(labels, n, m.rate_hz);
+        out.first_frame = m.first_frame + first as u32;
+        for f in 0..n {
+            for (j, &k) in keep.iter().enumerate() {
+                let i = (first + f) * m.labels.len() + k;
+                if let Some(p) = m.positions_m[i] {
+                    out.set(f, j, p, m.kinds[i]);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_streamed_file_is_the_file_written_at_once() {
+        let dir = std::env::temp_dir().join(format!("c3d-stream-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let whole = markers();
+        let at_once = dir.join("once.c3d");
+        write_c3d(
+            &at_once,
+            &C3dFile::from_markers(&whole, UpAxis::Z).expect("file"),
+        )
+        .expect("writes");
+        // Runs of 7, 11 and 12 frames; the third label appears only from the second run on
+        // (where the first run has none of its samples, as a window that had not named it).
+        let mut first_run = run(&whole, 0, 7, &[0, 1, 2]);
+        for f in 0..7 {
+            first_run.kinds[f * 3 + 2] = SampleKind::Missing;
+            first_run.positions_m[f * 3 + 2] = None;
+        }
+        let mut expected = whole.clone();
+        for f in 0..7 {
+            expected.kinds[f * 3 + 2] = SampleKind::Missing;
+            expected.positions_m[f * 3 + 2] = None;
+        }
+        write_c3d(
+            &at_once,
+            &C3dFile::from_markers(&expected, UpAxis::Z).expect("file"),
+        )
+        .expect("writes");
+        let streamed = dir.join("streamed.c3d");
+        let mut w = C3dStreamWriter::create(&streamed, UpAxis::Z).expect("creates");
+        w.push(&run(&first_run, 0, 7, &[0, 1])).expect("pushes");
+        w.push(&run(&whole, 7, 11, &[2, 0, 1])).expect("pushes");
+        w.push(&run(&whole, 18, 12, &[1, 0, 2])).expect("pushes");
+        assert!(
+            !streamed.exists(),
+            "nothing is at the output's name before finish"
+        );
+        assert_eq!(w.frames(), 30);
+        w.finish().expect("finishes");
+        let a = std::fs::read(&at_once).expect("reads");
+        let b = std::fs::read(&streamed).expect("reads");
+        assert_eq!(a.len(), b.len());
+        assert!(
+            a == b,
+            "the streamed file differs from the one written at once"
+        );
+        let back = read_c3d(&streamed).expect("reads back");
+        assert_eq!(back.points.frames, 30);
+        assert_eq!(back.points.first_frame, 5);
+        let leftovers: Vec<_> = std::fs::read_dir(&dir)
+            .expect("lists")
+            .filter_map(Result::ok)
+            .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+            .collect();
+        assert!(leftovers.is_empty(), "spool left behind: {leftovers:?}");
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -217,6 +217,43 @@ impl MarkerTake {
         out
     }
 
+    /// Runs of consecutive frames as one take, in one pass (names: the union, in order of
+    /// first appearance; rate and first frame of the first run). `None` for no runs. The
+    /// caller checks that the runs follow each other.
+    pub fn concat(runs: &[Self]) -> Option<Self> {
+        let first = runs.first()?;
+        let mut names: Vec<String> = Vec::new();
+        let mut index = std::collections::HashMap::new();
+        for run in runs {
+            for n in &run.names {
+                if !index.contains_key(n.as_str()) {
+                    index.insert(n.as_str(), names.len());
+                    names.push(n.clone());
+                }
+            }
+        }
+        let frames = runs.iter().map(|r| r.frames).sum();
+        let mut out = Self::new(names, frames, first.rate_hz);
+        out.first_frame = first.first_frame;
+        let mut offset = 0;
+        for run in runs {
+            for (m, n) in run.names.iter().enumerate() {
+                let Some(&k) = index.get(n.as_str()) else {
+                    continue;
+                };
+                let (src, dst) = (m * run.frames, k * frames + offset);
+                out.positions_m[dst..dst + run.frames]
+                    .copy_from_slice(&run.positions_m[src..src + run.frames]);
+                out.provenance[dst..dst + run.frames]
+                    .copy_from_slice(&run.provenance[src..src + run.frames]);
+                out.fill_error_m[dst..dst + run.frames]
+                    .copy_from_slice(&run.fill_error_m[src..src + run.frames]);
+            }
+            offset += run.frames;
+        }
+        Some(out)
+    }
+
     /// This take followed by the frames of `next` (its frames come after this take's;
     /// names are the union, in order of first appearance).
     pub fn appended(&self, next: &Self) -> Self {
