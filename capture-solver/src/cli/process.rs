@@ -305,7 +305,19 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     // the chain hands on goes to cleaned.c3d as it comes (and is kept for IK when there is
     // a skeleton to solve).
     let mut chain = track::clean_chain(&stages)?;
-    let mut sink = Cleaned::new(&cleaned_path, skeleton.is_some())?;
+    let solve_options = super::solve::SolveOptions {
+        marker_map: None,
+        keep_prefixes: false,
+        calibrate_frames: config.solve.calibrate_frames,
+        ik,
+        threads: None,
+    };
+    let cleaned_name = cleaned_path.display().to_string();
+    let solve = skeleton
+        .clone()
+        .map(|sk| super::solve::SolveStream::new(sk, &solve_options, out, &cleaned_name))
+        .transpose()?;
+    let mut sink = Cleaned::new(&cleaned_path, solve)?;
     let mut samples_in = 0usize;
     let t = Instant::now();
     let (info, rec, mode) = super::reconstruct_runs(
@@ -344,14 +356,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         sink.unnamed_samples,
         std::mem::take(&mut sink.fill_rows),
     );
-    let kept = sink.kept.take();
+    let solve = sink.solve.take();
     let preview = std::mem::take(&mut sink.preview);
     sink.writer.finish()?;
     track::write_fill_table_rows(&cleaned_path, &fill_rows)?;
-    let cleaned = match kept {
-        Some(runs) => crate::pipeline::join(runs)?,
-        None => None,
-    };
     let mut written = vec![track::written_take(&cleaned_path)];
 
     let mut report = Report::new();
@@ -395,21 +403,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         counts.measured,
         counts.filled
     );
-    if let (Some(sk), Some(cleaned)) = (skeleton.clone(), cleaned) {
-        let options = super::solve::SolveOptions {
-            marker_map: None,
-            keep_prefixes: false,
-            calibrate_frames: config.solve.calibrate_frames,
-            ik,
-            threads: None,
-        };
-        let s = super::solve::solve_take(
-            &cleaned,
-            sk,
-            &options,
-            out,
-            &cleaned_path.display().to_string(),
-        )?;
+    if let Some(stream) = solve {
+        let s = stream.finish()?;
         report.ik.marker_rms_mm = s.marker_rms_mm;
         report.ik.marker_max_mm = s.marker_max_mm;
         report.ik.frames_per_second = Some(s.frames as f64 / s.secs.max(1e-9));
@@ -426,13 +421,13 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
 }
 
 /// Where the chain's output goes: cleaned.c3d (streamed), its fill table, the counts the
-/// report gives, and, when `kept` is `Some`, the runs themselves (for IK).
-struct Cleaned {
+/// report gives, and, with a skeleton, IK as the frames come.
+struct Cleaned<'a> {
     writer: crate::io::c3d::C3dStreamWriter,
     fill_rows: String,
     counts: Counts,
     unnamed_samples: usize,
-    kept: Option<Vec<crate::track::take::MarkerTake>>,
+    solve: Option<super::solve::SolveStream<'a>>,
     preview: Preview,
 }
 
@@ -482,14 +477,14 @@ struct Counts {
     imported: usize,
 }
 
-impl Cleaned {
-    fn new(path: &Path, keep: bool) -> Result<Self> {
+impl<'a> Cleaned<'a> {
+    fn new(path: &Path, solve: Option<super::solve::SolveStream<'a>>) -> Result<Self> {
         Ok(Self {
             writer: crate::io::c3d::C3dStreamWriter::create(path, crate::io::c3d::UpAxis::Z)?,
             fill_rows: String::new(),
             counts: Counts::default(),
             unnamed_samples: 0,
-            kept: keep.then(Vec::new),
+            solve,
             preview: Preview::default(),
         })
     }
@@ -508,8 +503,8 @@ impl Cleaned {
                 .push_str(&track::fill_table_rows(&run, self.writer.frames()));
             self.writer.push(&track::c3d_from_take(&run))?;
             self.preview.add(&run);
-            if let Some(k) = &mut self.kept {
-                k.push(run);
+            if let Some(k) = &mut self.solve {
+                k.push(run)?;
             }
         }
         Ok(())

@@ -590,165 +590,329 @@ pub fn solve_take(
     out: &Path,
     source: &str,
 ) -> Result<SolveSummary> {
-    let config = &options.ik;
-    check_ik_config(config)?;
-    let rate = take.rate_hz;
-    if !(rate.is_finite() && rate > 0.0) {
-        bail!("{source}: frame rate {rate} Hz is not positive");
+    let mut stream = SolveStream::new(skeleton, options, out, source)?;
+    stream.push(take.clone())?;
+    stream.finish()
+}
+
+/// Frames IK solves at a time in a [`SolveStream`], in [`IkConfig::chunk_frames`]: the
+/// chunks of a block run in parallel, and blocks start on chunk boundaries of the take, so
+/// the solution is the one [`ik::solve_take`] gives on the whole take.
+const STREAM_BLOCK_CHUNKS: usize = 32;
+
+/// [`solve_take`] on a take that arrives in runs of frames: the checks (markers matched,
+/// scale) and the calibration run on the first block, IK on each block as it fills, and
+/// the outputs are written at [`SolveStream::finish`]. What it holds is one block of the
+/// take and the solution (coordinates and a report per frame), not the take.
+pub struct SolveStream<'a> {
+    skeleton: Skeleton,
+    options: &'a SolveOptions,
+    out: PathBuf,
+    source: String,
+    rate_hz: f64,
+    held: Vec<TrackTake>,
+    held_frames: usize,
+    prepared: bool,
+    solved: SkeletonTake,
+    ignored: Vec<String>,
+    warnings: Vec<String>,
+    written: Vec<PathBuf>,
+    secs: f64,
+}
+
+impl<'a> SolveStream<'a> {
+    /// A solve of a take to come with `skeleton` into `out`; `source` names it in messages.
+    pub fn new(
+        skeleton: Skeleton,
+        options: &'a SolveOptions,
+        out: &Path,
+        source: &str,
+    ) -> Result<Self> {
+        check_ik_config(&options.ik)?;
+        let dof_count = skeleton.dof_count();
+        Ok(Self {
+            skeleton,
+            options,
+            out: out.to_owned(),
+            source: source.to_owned(),
+            rate_hz: 0.0,
+            held: Vec::new(),
+            held_frames: 0,
+            prepared: false,
+            solved: SkeletonTake {
+                dof_count,
+                coordinates: Vec::new(),
+                reports: Vec::new(),
+            },
+            ignored: Vec::new(),
+            warnings: Vec::new(),
+            written: Vec::new(),
+            secs: 0.0,
+        })
     }
-    if take.frames == 0 {
-        bail!("{source}: the take has no frames");
+
+    fn block_frames(&self) -> usize {
+        self.options.ik.chunk_frames.max(1) * STREAM_BLOCK_CHUNKS
     }
-    let mut warnings = Vec::new();
-    let matched = match_markers(take, &skeleton, options, source)?;
-    let input = ik_input(take, &skeleton, &matched.target);
-    let present: Vec<&str> = take
-        .names
-        .iter()
-        .enumerate()
-        .zip(&matched.target)
-        .filter(|((m, _), s)| s.is_some() && take.trajectory(*m).iter().any(Option::is_some))
-        .map(|((_, n), _)| skeleton_name(n, options))
-        .collect();
-    if present.len() < config.min_markers {
-        let has: Vec<&str> = take
+
+    /// Takes the next run of frames; solves every block that is complete.
+    pub fn push(&mut self, run: TrackTake) -> Result<()> {
+        if run.frames == 0 {
+            return Ok(());
+        }
+        if self.held.is_empty() && self.solved.reports.is_empty() {
+            self.rate_hz = run.rate_hz;
+            if !(run.rate_hz.is_finite() && run.rate_hz > 0.0) {
+                bail!(
+                    "{}: frame rate {} Hz is not positive",
+                    self.source,
+                    run.rate_hz
+                );
+            }
+        }
+        self.held_frames += run.frames;
+        self.held.push(run);
+        let block = self.block_frames();
+        let first = block.max(self.options.calibrate_frames.unwrap_or(0));
+        if !self.prepared && self.held_frames < first {
+            return Ok(());
+        }
+        while self.held_frames >= block {
+            self.solve_held(block)?;
+        }
+        Ok(())
+    }
+
+    /// Solves the first `frames` held frames (all of them when more are asked for).
+    fn solve_held(&mut self, frames: usize) -> Result<()> {
+        let Some(all) = crate::pipeline::join(std::mem::take(&mut self.held))? else {
+            return Ok(());
+        };
+        let frames = frames.min(all.frames);
+        let block = if frames == all.frames {
+            all
+        } else {
+            let rest = all.frames_range(frames, all.frames - frames);
+            let block = all.frames_range(0, frames);
+            self.held = vec![rest];
+            block
+        };
+        self.held_frames -= block.frames;
+        let matched = match_markers(&block, &self.skeleton, self.options, &self.source)?;
+        for n in matched.ignored {
+            if !self.ignored.contains(&n) {
+                self.ignored.push(n);
+            }
+        }
+        let input = ik_input(&block, &self.skeleton, &matched.target);
+        if !self.prepared {
+            self.prepare(&block, &matched.target, &input)?;
+        }
+        let config = &self.options.ik;
+        let t = Instant::now();
+        let solve = |progress: &dyn crate::progress::Progress| match self.options.threads {
+            Some(n) => rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .context("building the thread pool")
+                .map(|pool| {
+                    pool.install(|| {
+                        ik::solve_take_with_progress(&self.skeleton, &input, config, progress)
+                    })
+                }),
+            None => Ok(ik::solve_take_with_progress(
+                &self.skeleton,
+                &input,
+                config,
+                progress,
+            )),
+        };
+        let solved = if self.prepared_whole() {
+            solve(&super::progress::CliProgress::new())?
+        } else {
+            solve(&crate::progress::NoProgress)?
+        };
+        self.secs += t.elapsed().as_secs_f64();
+        let offset = self.solved.reports.len();
+        self.solved.coordinates.extend(solved.coordinates);
+        self.solved
+            .reports
+            .extend(solved.reports.into_iter().map(|mut r| {
+                r.frame += offset;
+                r
+            }));
+        Ok(())
+    }
+
+    /// Whether a block is the whole take so far (a take solved at once shows a progress
+    /// bar; a streamed one's progress is the reconstruction's).
+    fn prepared_whole(&self) -> bool {
+        self.solved.reports.is_empty() && self.held_frames == 0
+    }
+
+    /// The checks and the calibration, on the first block.
+    fn prepare(
+        &mut self,
+        block: &TrackTake,
+        target: &[Option<usize>],
+        input: &MarkerTake,
+    ) -> Result<()> {
+        let (config, options, source) = (&self.options.ik, self.options, self.source.as_str());
+        let skeleton = &self.skeleton;
+        let present: Vec<&str> = block
             .names
             .iter()
-            .map(|n| skeleton_name(n, options))
+            .enumerate()
+            .zip(target)
+            .filter(|((m, _), s)| s.is_some() && block.trajectory(*m).iter().any(Option::is_some))
+            .map(|((_, n), _)| skeleton_name(n, options))
             .collect();
-        bail!(
-            "{source}: only {} of the take's markers are in the skeleton's marker set ({} needed); \
-             the take has {}; the skeleton has {} (rename with --marker-map{})",
-            present.len(),
-            config.min_markers,
-            if has.is_empty() { "none".to_owned() } else { has.join(", ") },
-            skeleton.marker_names().join(", "),
-            if options.keep_prefixes { ", or drop --keep-prefixes" } else { "" }
-        );
-    }
-    if !matched.ignored.is_empty() {
-        let labelled: Vec<&str> = matched
-            .ignored
-            .iter()
-            .filter(|n| !is_unlabelled(n))
-            .map(String::as_str)
-            .collect();
-        let unlabelled: Vec<&str> = matched
-            .ignored
-            .iter()
-            .filter(|n| is_unlabelled(n))
-            .map(String::as_str)
-            .collect();
-        let mut w = format!(
-            "{source}: ignoring {} of the take's markers the skeleton lacks",
-            matched.ignored.len()
-        );
-        if !labelled.is_empty() {
-            let _ = write!(w, ": {}", labelled.join(", "));
-        }
-        if !unlabelled.is_empty() {
-            let shown: Vec<&str> = unlabelled.iter().take(10).copied().collect();
-            let _ = write!(
-                w,
-                "{} {} unlabelled trajector{} ({}{})",
-                if labelled.is_empty() { ":" } else { " and" },
-                unlabelled.len(),
-                if unlabelled.len() == 1 { "y" } else { "ies" },
-                shown.join(", "),
-                if unlabelled.len() > shown.len() {
-                    ", …"
-                } else {
-                    ""
-                }
-            );
-        }
-        warn(&mut warnings, w);
-    }
-    if let Some((ratio, frames)) = scale_ratio(&skeleton, &input) {
-        if !(1.0 / SCALE_RATIO_LIMIT..=SCALE_RATIO_LIMIT).contains(&ratio) {
+        if present.len() < config.min_markers {
+            let has: Vec<&str> = block
+                .names
+                .iter()
+                .map(|n| skeleton_name(n, options))
+                .collect();
             bail!(
-                "{source}: the markers are {ratio:.4}× the size of the skeleton's rest pose \
-                 (median marker-pair distance over {frames} frames; accepted 1/{SCALE_RATIO_LIMIT}–{SCALE_RATIO_LIMIT}×): {}",
-                scale_hint(ratio)
+                "{source}: only {} of the take's markers are in the skeleton's marker set ({} needed); \
+                 the take has {}; the skeleton has {} (rename with --marker-map{})",
+                present.len(),
+                config.min_markers,
+                if has.is_empty() { "none".to_owned() } else { has.join(", ") },
+                skeleton.marker_names().join(", "),
+                if options.keep_prefixes { ", or drop --keep-prefixes" } else { "" }
             );
         }
+        if let Some((ratio, frames)) = scale_ratio(skeleton, input) {
+            if !(1.0 / SCALE_RATIO_LIMIT..=SCALE_RATIO_LIMIT).contains(&ratio) {
+                bail!(
+                    "{source}: the markers are {ratio:.4}× the size of the skeleton's rest pose \
+                     (median marker-pair distance over {frames} frames; accepted 1/{SCALE_RATIO_LIMIT}–{SCALE_RATIO_LIMIT}×): {}",
+                    scale_hint(ratio)
+                );
+            }
+        }
+        std::fs::create_dir_all(&self.out)
+            .with_context(|| format!("creating {}", self.out.display()))?;
+        if let Some(n) = options.calibrate_frames {
+            let n = n.min(input.frame_count()).max(1);
+            let k = n * input.marker_count;
+            let first = MarkerTake {
+                marker_count: input.marker_count,
+                rate_hz: input.rate_hz,
+                positions_m: input.positions_m.get(..k).unwrap_or(&[]).to_vec(),
+                filled: input.filled.get(..k).unwrap_or(&[]).to_vec(),
+            };
+            let (calibrated, report) =
+                calibrate::calibrate(skeleton, &first, &CalibrationConfig::default());
+            let path = self.out.join("skeleton_calibrated.json");
+            write_text_atomic(&path, &calibrated.to_json())?;
+            self.written.push(path);
+            println!(
+                "calibrated on {n} frames: {} markers placed, residual {} mm",
+                report.markers_placed,
+                report
+                    .rms_m
+                    .map_or_else(|| "-".to_owned(), |r| format!("{:.3}", r * 1e3))
+            );
+            self.skeleton = calibrated;
+        }
+        self.prepared = true;
+        Ok(())
     }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let mut written = Vec::new();
-    let mut skeleton = skeleton;
-    if let Some(n) = options.calibrate_frames {
-        let n = n.min(input.frame_count()).max(1);
-        let k = n * input.marker_count;
-        let first = MarkerTake {
-            marker_count: input.marker_count,
-            rate_hz: rate,
-            positions_m: input.positions_m.get(..k).unwrap_or(&[]).to_vec(),
-            filled: input.filled.get(..k).unwrap_or(&[]).to_vec(),
-        };
-        let (calibrated, report) =
-            calibrate::calibrate(&skeleton, &first, &CalibrationConfig::default());
-        let path = out.join("skeleton_calibrated.json");
-        write_text_atomic(&path, &calibrated.to_json())?;
-        written.push(path);
-        println!(
-            "calibrated on {n} frames: {} markers placed, residual {} mm",
-            report.markers_placed,
-            report
-                .rms_m
-                .map_or_else(|| "-".to_owned(), |r| format!("{:.3}", r * 1e3))
-        );
-        skeleton = calibrated;
-    }
-    let progress = super::progress::CliProgress::new();
-    let t = Instant::now();
-    let solved = match options.threads {
-        Some(n) => rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .context("building the thread pool")?
-            .install(|| ik::solve_take_with_progress(&skeleton, &input, config, &progress)),
-        None => ik::solve_take_with_progress(&skeleton, &input, config, &progress),
-    };
-    let secs = t.elapsed().as_secs_f64();
 
-    written.extend(write_outputs(out, &skeleton, &solved, rate)?);
-    let (rms, max) = solved.marker_rms_max_m();
-    let (rms_mm, max_mm) = (rms.map(|r| r * 1e3), max.map(|r| r * 1e3));
-    let sparse = solved
-        .reports
-        .iter()
-        .filter(|r| r.termination == Termination::TooFewMarkers)
-        .count();
-    if sparse > 0 {
-        warn(
-            &mut warnings,
-            format!(
-                "{source}: {sparse} of {} frames had fewer than {} markers and were not solved (they keep the previous pose; see ik_frames.csv)",
-                solved.frame_count(),
-                config.min_markers
-            ),
-        );
+    /// Solves what is still held, writes every output, and sums up.
+    pub fn finish(mut self) -> Result<SolveSummary> {
+        let source = self.source.clone();
+        let rate = self.rate_hz;
+        if self.held_frames + self.solved.reports.len() == 0 {
+            bail!("{source}: the take has no frames");
+        }
+        while self.held_frames > 0 {
+            let n = self.held_frames;
+            self.solve_held(n)?;
+        }
+        let mut warnings = std::mem::take(&mut self.warnings);
+        if !self.ignored.is_empty() {
+            let labelled: Vec<&str> = self
+                .ignored
+                .iter()
+                .filter(|n| !is_unlabelled(n))
+                .map(String::as_str)
+                .collect();
+            let unlabelled: Vec<&str> = self
+                .ignored
+                .iter()
+                .filter(|n| is_unlabelled(n))
+                .map(String::as_str)
+                .collect();
+            let mut w = format!(
+                "{source}: ignoring {} of the take's markers the skeleton lacks",
+                self.ignored.len()
+            );
+            if !labelled.is_empty() {
+                let _ = write!(w, ": {}", labelled.join(", "));
+            }
+            if !unlabelled.is_empty() {
+                let shown: Vec<&str> = unlabelled.iter().take(10).copied().collect();
+                let _ = write!(
+                    w,
+                    "{} {} unlabelled trajector{} ({}{})",
+                    if labelled.is_empty() { ":" } else { " and" },
+                    unlabelled.len(),
+                    if unlabelled.len() == 1 { "y" } else { "ies" },
+                    shown.join(", "),
+                    if unlabelled.len() > shown.len() {
+                        ", …"
+                    } else {
+                        ""
+                    }
+                );
+            }
+            warn(&mut warnings, w);
+        }
+        let config = &self.options.ik;
+        let solved = &self.solved;
+        let mut written = std::mem::take(&mut self.written);
+        written.extend(write_outputs(&self.out, &self.skeleton, solved, rate)?);
+        let (rms, max) = solved.marker_rms_max_m();
+        let (rms_mm, max_mm) = (rms.map(|r| r * 1e3), max.map(|r| r * 1e3));
+        let sparse = solved
+            .reports
+            .iter()
+            .filter(|r| r.termination == Termination::TooFewMarkers)
+            .count();
+        if sparse > 0 {
+            warn(
+                &mut warnings,
+                format!(
+                    "{source}: {sparse} of {} frames had fewer than {} markers and were not solved (they keep the previous pose; see ik_frames.csv)",
+                    solved.frame_count(),
+                    config.min_markers
+                ),
+            );
+        }
+        if let Some(r) = rms_mm.filter(|&r| r > RMS_WARNING_MM) {
+            warn(
+                &mut warnings,
+                format!(
+                    "{source}: marker RMS {r:.1} mm over the take is above {RMS_WARNING_MM} mm: the skeleton does not fit \
+                     these markers; calibrate it to the subject (--calibrate-frames N on a static or calm stretch at the \
+                     start) and check the marker labels (ik_frames.csv names the worst marker per frame)"
+                ),
+            );
+        }
+        Ok(SolveSummary {
+            frames: solved.frame_count(),
+            dof: self.skeleton.dof_count(),
+            marker_rms_mm: rms_mm,
+            marker_max_mm: max_mm,
+            ignored_markers: std::mem::take(&mut self.ignored),
+            warnings,
+            written,
+            secs: self.secs,
+        })
     }
-    if let Some(r) = rms_mm.filter(|&r| r > RMS_WARNING_MM) {
-        warn(
-            &mut warnings,
-            format!(
-                "{source}: marker RMS {r:.1} mm over the take is above {RMS_WARNING_MM} mm: the skeleton does not fit \
-                 these markers; calibrate it to the subject (--calibrate-frames N on a static or calm stretch at the \
-                 start) and check the marker labels (ik_frames.csv names the worst marker per frame)"
-            ),
-        );
-    }
-    Ok(SolveSummary {
-        frames: solved.frame_count(),
-        dof: skeleton.dof_count(),
-        marker_rms_mm: rms_mm,
-        marker_max_mm: max_mm,
-        ignored_markers: matched.ignored,
-        warnings,
-        written,
-        secs,
-    })
 }
 
 /// Writes `solved.bvh`, `solved.glb`, `ik_frames.csv`, `solved_joints.csv`, `solved.mot`
@@ -759,67 +923,81 @@ pub fn write_outputs(
     solved: &SkeletonTake,
     rate_hz: f64,
 ) -> Result<Vec<PathBuf>> {
+    use std::io::Write as _;
+    // Each file is written as it is made (no copy of an hour's text in memory).
     let mut written = Vec::new();
     let anim = Animation::from_solution(skeleton, solved, rate_hz);
     let bvh = io::bvh_export::bvh_from_animation(&anim);
     let path = out.join("solved.bvh");
-    write_text_atomic(&path, &io::bvh::write_bvh(&bvh))?;
+    write_atomic(&path, |w| write!(w, "{bvh}"))?;
     written.push(path);
+    drop(bvh);
     let glb = io::gltf::glb_from_animation(&anim, "solved")?;
     let path = out.join("solved.glb");
     write_atomic(&path, |w| std::io::Write::write_all(w, &glb))?;
     written.push(path);
-    let mut csv = String::from(
-        "frame,markers_used,rms_mm,max_mm,worst_marker,iterations,termination,final_cost,cold_start\n",
-    );
+    drop(glb);
     let mm = |v: Option<f64>| v.map(|x| (x * 1e3).to_string()).unwrap_or_default();
-    for r in &solved.reports {
-        let worst = r
-            .worst_marker
-            .and_then(|m| skeleton.markers.get(m))
-            .map_or("", |m| m.name.as_str());
-        let term = serde_json::to_value(r.termination)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default();
-        let _ = writeln!(
-            csv,
-            "{},{},{},{},{worst},{},{term},{},{}",
-            r.frame,
-            r.markers_used,
-            mm(r.rms_m),
-            mm(r.max_m),
-            r.iterations,
-            r.final_cost,
-            r.cold_start
-        );
-    }
     let path = out.join("ik_frames.csv");
-    write_text_atomic(&path, &csv)?;
-    written.push(path);
-    let mut joints = String::from("frame,joint,x_m,y_m,z_m\n");
-    for f in 0..anim.frame_count() {
-        for (j, w) in anim.world_from_joints(f).iter().enumerate() {
-            let name = anim.joints.get(j).map_or("", |x| x.name.as_str());
-            let _ = writeln!(
-                joints,
-                "{f},{name},{},{},{}",
-                w.translation.x, w.translation.y, w.translation.z
-            );
+    write_atomic(&path, |w| {
+        writeln!(
+            w,
+            "frame,markers_used,rms_mm,max_mm,worst_marker,iterations,termination,final_cost,cold_start"
+        )?;
+        for r in &solved.reports {
+            let worst = r
+                .worst_marker
+                .and_then(|m| skeleton.markers.get(m))
+                .map_or("", |m| m.name.as_str());
+            let term = serde_json::to_value(r.termination)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_owned))
+                .unwrap_or_default();
+            writeln!(
+                w,
+                "{},{},{},{},{worst},{},{term},{},{}",
+                r.frame,
+                r.markers_used,
+                mm(r.rms_m),
+                mm(r.max_m),
+                r.iterations,
+                r.final_cost,
+                r.cold_start
+            )?;
         }
-    }
-    let path = out.join("solved_joints.csv");
-    write_text_atomic(&path, &joints)?;
+        Ok(())
+    })?;
     written.push(path);
+    let path = out.join("solved_joints.csv");
+    write_atomic(&path, |w| {
+        writeln!(w, "frame,joint,x_m,y_m,z_m")?;
+        for f in 0..anim.frame_count() {
+            for (j, p) in anim.world_from_joints(f).iter().enumerate() {
+                let name = anim.joints.get(j).map_or("", |x| x.name.as_str());
+                writeln!(
+                    w,
+                    "{f},{name},{},{},{}",
+                    p.translation.x, p.translation.y, p.translation.z
+                )?;
+            }
+        }
+        Ok(())
+    })?;
+    written.push(path);
+    drop(anim);
     let mot = io::mot::mot_from_solution(skeleton, solved, rate_hz, "solved");
     let path = out.join("solved.mot");
-    write_text_atomic(&path, &io::mot::write_mot(&mot))?;
+    write_atomic(&path, |w| {
+        io::write_text_to(w, |s| io::mot::write_mot_into(s, &mot))
+    })?;
     written.push(path);
+    drop(mot);
     let path = out.join("joint_angles.csv");
-    write_text_atomic(
-        &path,
-        &io::mot::write_joint_angles_csv(skeleton, solved, rate_hz),
-    )?;
+    write_atomic(&path, |w| {
+        io::write_text_to(w, |s| {
+            io::mot::write_joint_angles_csv_into(s, skeleton, solved, rate_hz)
+        })
+    })?;
     written.push(path);
     Ok(written)
 }

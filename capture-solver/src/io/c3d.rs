@@ -1918,11 +1918,10 @@ impl C3dStreamWriter {
         &self.labels
     }
 
-    /// Writes the file (header, parameters, frames) and removes the spool.
+    /// Writes the file (header, parameters, frames); the spool is removed (as it is when
+    /// the writer is dropped unfinished, leaving nothing at the output's name).
     pub fn finish(mut self) -> Result<(), IoError> {
-        let result = self.write_out();
-        let _ = std::fs::remove_file(&self.spool_path);
-        result
+        self.write_out()
     }
 
     fn write_out(&mut self) -> Result<(), IoError> {
@@ -1973,6 +1972,12 @@ impl C3dStreamWriter {
             let pad = written.div_ceil(BLOCK) * BLOCK - written;
             w.write_all(&vec![0u8; pad])
         })
+    }
+}
+
+impl Drop for C3dStreamWriter {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.spool_path);
     }
 }
 

@@ -74,6 +74,33 @@ impl IoError {
     }
 }
 
+/// Writes text made by `f` (through [`std::fmt::Write`]) to `w` as it is made, with no copy
+/// of the whole text in memory; the first I/O error is the result.
+pub fn write_text_to(
+    w: &mut impl std::io::Write,
+    f: impl FnOnce(&mut dyn std::fmt::Write) -> std::fmt::Result,
+) -> std::io::Result<()> {
+    struct Sink<'a, W: std::io::Write> {
+        w: &'a mut W,
+        error: Option<std::io::Error>,
+    }
+    impl<W: std::io::Write> std::fmt::Write for Sink<'_, W> {
+        fn write_str(&mut self, s: &str) -> std::fmt::Result {
+            self.w.write_all(s.as_bytes()).map_err(|e| {
+                self.error = Some(e);
+                std::fmt::Error
+            })
+        }
+    }
+    let mut sink = Sink { w, error: None };
+    match f(&mut sink) {
+        Ok(()) => Ok(()),
+        Err(std::fmt::Error) => Err(sink
+            .error
+            .unwrap_or_else(|| std::io::Error::other("formatting failed"))),
+    }
+}
+
 /// Writes a file under a temporary name in the same folder, then renames it into place.
 /// `fill` writes the content; on any error the temporary file is removed.
 pub fn write_atomic(

@@ -34,8 +34,6 @@
 //! `joint_angles.csv` holds the same values with the unit in each column name:
 //! `time_s,frame,Hips_tx_m,…,LeftHip_rx_deg,…`.
 
-use std::fmt::Write as _;
-
 use glam::DVec3;
 
 use super::IoError;
@@ -205,43 +203,49 @@ pub fn coordinates_from_mot(
 
 /// `.mot` text (header version 1, tab-separated, `inDegrees` as the table says).
 pub fn write_mot(table: &MotTable) -> String {
+    let mut s = String::new();
+    let _ = write_mot_into(&mut s, table);
+    s
+}
+
+/// [`write_mot`] into any text sink (a file's writer: no copy of the text in memory).
+pub fn write_mot_into(s: &mut dyn std::fmt::Write, table: &MotTable) -> std::fmt::Result {
     let name = if table.name.trim().is_empty() {
         "Coordinates"
     } else {
         table.name.lines().next().unwrap_or("Coordinates")
     };
-    let mut s = String::new();
-    let _ = writeln!(s, "{name}");
-    let _ = writeln!(s, "version=1");
-    let _ = writeln!(s, "nRows={}", table.rows.len());
-    let _ = writeln!(s, "nColumns={}", table.columns.len() + 1);
-    let _ = writeln!(
+    writeln!(s, "{name}")?;
+    writeln!(s, "version=1")?;
+    writeln!(s, "nRows={}", table.rows.len())?;
+    writeln!(s, "nColumns={}", table.columns.len() + 1)?;
+    writeln!(
         s,
         "inDegrees={}",
         if table.in_degrees { "yes" } else { "no" }
-    );
-    s.push('\n');
-    s.push_str("Units are S.I. units (second, meters, Newtons, ...)\n");
+    )?;
+    s.write_char('\n')?;
+    s.write_str("Units are S.I. units (second, meters, Newtons, ...)\n")?;
     if table.in_degrees {
-        s.push_str("Angles are in degrees.\n");
+        s.write_str("Angles are in degrees.\n")?;
     } else {
-        s.push_str("Angles are in radians.\n");
+        s.write_str("Angles are in radians.\n")?;
     }
-    s.push('\n');
-    s.push_str("endheader\ntime");
+    s.write_char('\n')?;
+    s.write_str("endheader\ntime")?;
     for c in &table.columns {
-        s.push('\t');
-        s.push_str(c);
+        s.write_char('\t')?;
+        s.write_str(c)?;
     }
-    s.push('\n');
+    s.write_char('\n')?;
     for (t, row) in table.time_s.iter().zip(&table.rows) {
-        let _ = write!(s, "{t}");
+        write!(s, "{t}")?;
         for v in row {
-            let _ = write!(s, "\t{v}");
+            write!(s, "\t{v}")?;
         }
-        s.push('\n');
+        s.write_char('\n')?;
     }
-    s
+    Ok(())
 }
 
 /// Parses `.mot`/`.sto` text (header version 1, as OpenSim writes it). `what` names the
@@ -374,21 +378,33 @@ pub fn parse_mot(text: &str, what: &str) -> Result<MotTable, IoError> {
 /// `joint_angles.csv` text: `time_s,frame,<coordinate>_m|_deg,…`, one row per frame,
 /// rotations in degrees, translations in metres.
 pub fn write_joint_angles_csv(skeleton: &Skeleton, solved: &SkeletonTake, rate_hz: f64) -> String {
+    let mut s = String::new();
+    let _ = write_joint_angles_csv_into(&mut s, skeleton, solved, rate_hz);
+    s
+}
+
+/// [`write_joint_angles_csv`] into any text sink.
+pub fn write_joint_angles_csv_into(
+    s: &mut dyn std::fmt::Write,
+    skeleton: &Skeleton,
+    solved: &SkeletonTake,
+    rate_hz: f64,
+) -> std::fmt::Result {
     let table = mot_from_solution(skeleton, solved, rate_hz, "");
     let rotation = coordinate_is_rotation(skeleton);
-    let mut s = String::from("time_s,frame");
+    s.write_str("time_s,frame")?;
     for (c, &rot) in table.columns.iter().zip(&rotation) {
-        let _ = write!(s, ",{c}_{}", if rot { "deg" } else { "m" });
+        write!(s, ",{c}_{}", if rot { "deg" } else { "m" })?;
     }
-    s.push('\n');
+    s.write_char('\n')?;
     for (f, (t, row)) in table.time_s.iter().zip(&table.rows).enumerate() {
-        let _ = write!(s, "{t},{f}");
+        write!(s, "{t},{f}")?;
         for v in row {
-            let _ = write!(s, ",{v}");
+            write!(s, ",{v}")?;
         }
-        s.push('\n');
+        s.write_char('\n')?;
     }
-    s
+    Ok(())
 }
 
 /// Parses `joint_angles.csv` as a table in degrees: column names lose their `_deg`/`_m`
