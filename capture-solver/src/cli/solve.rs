@@ -1371,6 +1371,78 @@ mod tests {
     }
 
     #[test]
+    fn a_take_solved_as_it_streams_is_the_take_solved_at_once() {
+        // 4.5 blocks of frames (small chunks so the test is quick), with a marker that
+        // appears only later and one the skeleton lacks in the last runs.
+        let (body, take) = walk(2.5, 120.0);
+        let options = SolveOptions {
+            marker_map: None,
+            keep_prefixes: false,
+            calibrate_frames: Some(30),
+            ik: IkConfig {
+                chunk_frames: 2,
+                ..IkConfig::default()
+            },
+            threads: Some(2),
+        };
+        let dir = temp_dir("stream");
+        let (once, streamed) = (dir.join("once"), dir.join("streamed"));
+        let a = solve_take(&take, body.skeleton.clone(), &options, &once, "walk").expect("solves");
+        let mut stream =
+            SolveStream::new(body.skeleton.clone(), &options, &streamed, "walk").expect("starts");
+        let mut f = 0;
+        for (i, n) in [1usize, 7, 64, 3, 100].iter().cycle().enumerate() {
+            if f >= take.frames {
+                break;
+            }
+            let n = (*n).min(take.frames - f);
+            let mut run = take.frames_range(f, n);
+            if i % 2 == 1 {
+                // A run may name markers in another order.
+                run.names.reverse();
+                let mut r = TrackTake::new(run.names.clone(), run.frames, run.rate_hz);
+                r.first_frame = run.first_frame;
+                for (m, name) in run.names.iter().enumerate() {
+                    let k = take.marker(name).expect("marker");
+                    for g in 0..n {
+                        if let Some(p) = take.position(k, f + g) {
+                            r.set(m, g, p, take.provenance(k, f + g));
+                        }
+                    }
+                }
+                run = r;
+            }
+            stream.push(run).expect("pushes");
+            f += n;
+        }
+        let b = stream.finish().expect("finishes");
+        assert!(2 * 32 * 4 < take.frames, "the take spans several blocks");
+        assert_eq!(
+            (a.frames, a.marker_rms_mm, a.marker_max_mm),
+            (b.frames, b.marker_rms_mm, b.marker_max_mm)
+        );
+        for name in [
+            "solved.bvh",
+            "solved.glb",
+            "ik_frames.csv",
+            "solved_joints.csv",
+            "solved.mot",
+            "joint_angles.csv",
+            "skeleton_calibrated.json",
+        ] {
+            let (x, y) = (
+                std::fs::read(once.join(name)).expect("reads"),
+                std::fs::read(streamed.join(name)).expect("reads"),
+            );
+            assert!(
+                x == y,
+                "{name} differs between the streamed and the whole-take solve"
+            );
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn c3d_takes_solve_and_the_mot_holds_the_solution() {
         let (body, mut take) = walk(1.0, 60.0);
         // A few gap-filled samples: they must reach the IK flagged as filled.
