@@ -92,6 +92,14 @@ def test_blender_imports_bvh_and_glb_with_our_joint_positions(demo_out: Path) ->
     assert bvh["frame_range"] == [1.0, float(frames)]
     glb = result["glb"]
     assert glb["frame_range"] == [0.0, float(frames - 1)]
+    # solved.glb carries a skin: Blender makes one armature whose bones are our segments
+    # (plus an `_end` bone per end site) and one skinned preview mesh.
+    assert glb["armatures"] == 1, glb["objects"]
+    bones = glb["bones"]
+    assert set(segments) <= set(bones), sorted(set(segments) - set(bones))
+    extra = [b for b in bones if b not in segments]
+    assert all(b.endswith("_end") and b[: -len("_end")] in segments for b in extra), extra
+    assert glb["meshes"] == 1
 
     # Blender converts Y up to its Z up as (x, y, z)_yup -> (x, -z, y); ours is (z, x, y).
     def to_ours(b: list[float]) -> np.ndarray:
@@ -104,6 +112,22 @@ def test_blender_imports_bvh_and_glb_with_our_joint_positions(demo_out: Path) ->
             got_glb = to_ours(glb["joints"][str(f)][name])
             assert np.linalg.norm(got_bvh - want) < 1e-3, (f, name, got_bvh, want)
             assert np.linalg.norm(got_glb - want) < 1e-3, (f, name, got_glb, want)
+
+    # The preview mesh deforms: beyond following the hips, its vertices move between frames
+    # (limbs swing), and it stays on the skeleton (every vertex within 0.25 m of a joint).
+    a, b = FRAMES[0], FRAMES[1]
+    va = np.array(glb["mesh_vertices"][str(a)])
+    vb = np.array(glb["mesh_vertices"][str(b)])
+    assert va.shape == vb.shape and len(va) > 100
+    hips = lambda f: np.array(glb["joints"][str(f)]["Hips"])  # noqa: E731
+    moved = np.linalg.norm((vb - hips(b)) - (va - hips(a)), axis=1)
+    print(f"preview mesh: {len(va)} vertices; relative to the hips they move up to "
+          f"{1e3 * moved.max():.0f} mm between frames {a} and {b}")
+    assert moved.max() > 0.05, moved.max()
+    for f, v in ((a, va), (b, vb)):
+        js = np.array(list(glb["joints"][str(f)].values()))
+        nearest = np.min(np.linalg.norm(v[:, None, :] - js[None, :, :], axis=2), axis=1)
+        assert nearest.max() < 0.25, (f, nearest.max())
 
 
 #: The root offset of the issue's report: a skeleton whose root joint sits 1.015 m up.

@@ -47,16 +47,34 @@ def main() -> None:
     bpy.ops.import_scene.gltf(filepath=f"{out}/solved.glb")
     scene = bpy.context.scene
     ranges = [list(a.frame_range) for a in bpy.data.actions]
+    arms = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    # The skinned mesh (the importer adds an unparented "Icosphere" as a bone display shape).
+    meshes = [o for o in bpy.data.objects if o.type == "MESH" and any(m.type == "ARMATURE" for m in o.modifiers)]
     result["glb"] = {
         "objects": len(bpy.data.objects),
+        "armatures": len(arms),
+        "bones": [b.name for b in arms[0].data.bones] if arms else [],
+        "meshes": len(meshes),
         "frame_range": [min(r[0] for r in ranges), max(r[1] for r in ranges)] if ranges else None,
         "joints": {},
+        "mesh_vertices": {},
     }
     for f in frames:
         scene.frame_set(f)  # glTF time 0 is frame 0
-        result["glb"]["joints"][str(f)] = {
-            o.name: list(o.matrix_world.translation) for o in bpy.data.objects
-        }
+        if arms:
+            arm = arms[0]
+            joints = {b.name: list(arm.matrix_world @ b.head) for b in arm.pose.bones}
+        else:
+            joints = {o.name: list(o.matrix_world.translation) for o in bpy.data.objects}
+        result["glb"]["joints"][str(f)] = joints
+        if meshes:
+            # The deformed (armature-evaluated) mesh, world frame: the preview must move.
+            depsgraph = bpy.context.evaluated_depsgraph_get()
+            ev = meshes[0].evaluated_get(depsgraph)
+            m = ev.to_mesh()
+            world = meshes[0].matrix_world
+            result["glb"]["mesh_vertices"][str(f)] = [list(world @ v.co) for v in m.vertices]
+            ev.to_mesh_clear()
     print("RESULT " + json.dumps(result), flush=True)
 
 

@@ -1687,6 +1687,25 @@ mod tests {
             .map(|n| n.name().unwrap_or("").to_owned())
             .collect();
         assert_eq!(names[0], "Hips");
+        // One skin over every joint node (end sites included), bound to the preview mesh.
+        let skin = doc.skins().next().expect("a skin");
+        let ends = body
+            .skeleton
+            .segments
+            .iter()
+            .filter(|s| s.end_site_m.is_some())
+            .count();
+        assert_eq!(skin.joints().count(), segments + ends);
+        let ibms = skin
+            .reader(|_| Some(&bin[..]))
+            .read_inverse_bind_matrices()
+            .expect("ibm");
+        assert_eq!(ibms.count(), segments + ends);
+        let preview = doc
+            .nodes()
+            .find(|n| n.skin().is_some())
+            .expect("skinned node");
+        assert!(preview.mesh().is_some());
         // Sample the animation at the last frame and compare world joint positions (Y up).
         let last = motion.frame_count() - 1;
         let mut local = vec![glam::Mat4::IDENTITY; doc.nodes().count()];

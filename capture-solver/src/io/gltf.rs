@@ -10,7 +10,7 @@ use std::borrow::Cow;
 use gltf_json as json;
 use json::validation::{Checked::Valid, USize64};
 
-use super::{axes, IoError};
+use super::{axes, gltf_skin, IoError};
 use crate::skeleton::animation::Animation;
 
 /// Appends a linearly interpolated sampler from `input` (times) to `output` (values) and the
@@ -48,12 +48,14 @@ fn f32x3(v: glam::DVec3) -> [f32; 3] {
     [v.x as f32, v.y as f32, v.z as f32]
 }
 
-struct BinBuilder {
-    bytes: Vec<u8>,
+/// The binary chunk being built and the accessors that point into it.
+pub(super) struct BinBuilder {
+    pub(super) bytes: Vec<u8>,
 }
 
 impl BinBuilder {
-    fn push(
+    /// Appends `values` (f32) as one buffer view and accessor of `count` elements.
+    pub(super) fn push(
         &mut self,
         root: &mut json::Root,
         values: &[f32],
@@ -61,37 +63,75 @@ impl BinBuilder {
         type_: json::accessor::Type,
         min_max: Option<(f32, f32)>,
     ) -> json::Index<json::Accessor> {
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.push_bytes(
+            root,
+            &bytes,
+            AccessorSpec {
+                count,
+                component: json::accessor::ComponentType::F32,
+                type_,
+                min: min_max.map(|(lo, _)| vec![lo]),
+                max: min_max.map(|(_, hi)| vec![hi]),
+                target: None,
+            },
+        )
+    }
+
+    /// Appends raw little-endian `bytes` as one buffer view (padded to 4 bytes) and an
+    /// accessor over it.
+    pub(super) fn push_bytes(
+        &mut self,
+        root: &mut json::Root,
+        bytes: &[u8],
+        spec: AccessorSpec,
+    ) -> json::Index<json::Accessor> {
         let offset = self.bytes.len();
-        for v in values {
-            self.bytes.extend_from_slice(&v.to_le_bytes());
+        self.bytes.extend_from_slice(bytes);
+        while self.bytes.len() % 4 != 0 {
+            self.bytes.push(0);
         }
         let view = root.push(json::buffer::View {
             buffer: json::Index::new(0),
-            byte_length: USize64::from(values.len() * 4),
+            byte_length: USize64::from(bytes.len()),
             byte_offset: Some(USize64::from(offset)),
             byte_stride: None,
             name: None,
-            target: None,
+            target: spec.target.map(Valid),
             extensions: None,
             extras: json::Extras::default(),
         });
         root.push(json::Accessor {
             buffer_view: Some(view),
             byte_offset: Some(USize64(0)),
-            count: USize64::from(count),
-            component_type: Valid(json::accessor::GenericComponentType(
-                json::accessor::ComponentType::F32,
-            )),
+            count: USize64::from(spec.count),
+            component_type: Valid(json::accessor::GenericComponentType(spec.component)),
             extensions: None,
             extras: json::Extras::default(),
-            type_: Valid(type_),
-            min: min_max.map(|(lo, _)| json::Value::from(vec![lo])),
-            max: min_max.map(|(_, hi)| json::Value::from(vec![hi])),
+            type_: Valid(spec.type_),
+            min: spec.min.map(json::Value::from),
+            max: spec.max.map(json::Value::from),
             name: None,
             normalized: false,
             sparse: None,
         })
     }
+}
+
+/// What an accessor pushed by [`BinBuilder::push_bytes`] holds.
+pub(super) struct AccessorSpec {
+    /// Number of elements.
+    pub(super) count: usize,
+    /// Component type.
+    pub(super) component: json::accessor::ComponentType,
+    /// Element type.
+    pub(super) type_: json::accessor::Type,
+    /// Per-component minimum (required for positions and animation inputs).
+    pub(super) min: Option<Vec<f32>>,
+    /// Per-component maximum.
+    pub(super) max: Option<Vec<f32>>,
+    /// Buffer view target (vertex attributes, indices).
+    pub(super) target: Option<json::buffer::Target>,
 }
 
 /// The GLB bytes of an animation (see the module doc). An animation without frames gives
@@ -139,9 +179,24 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
             None => roots.push(json::Index::new(j as u32)),
         }
     }
-    // End sites become leaf nodes so that viewers draw the last bone.
+    // End sites become leaf nodes so that viewers draw the last bone; they are joints of
+    // the skin too, so that importers make them bones rather than loose objects.
+    let mut rest: Vec<gltf_skin::RestNode> = anim
+        .joints
+        .iter()
+        .map(|j| gltf_skin::RestNode {
+            parent: j.parent,
+            offset_m: j.offset_m,
+            end_site: false,
+        })
+        .collect();
     for (j, joint) in anim.joints.iter().enumerate() {
         if let Some(end) = joint.end_site_m {
+            rest.push(gltf_skin::RestNode {
+                parent: Some(j),
+                offset_m: end,
+                end_site: true,
+            });
             let index = json::Index::new(nodes.len() as u32);
             nodes.push(json::Node {
                 name: Some(format!("{}_end", joint.name)),
@@ -156,6 +211,10 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
     for node in nodes {
         root.push(node);
     }
+    let mut bin = BinBuilder { bytes: Vec::new() };
+    if let Some(preview) = gltf_skin::add_skinned_preview(&mut root, &mut bin, &rest) {
+        roots.push(preview);
+    }
     let scene = root.push(json::Scene {
         nodes: roots,
         name: Some(name.to_owned()),
@@ -164,7 +223,6 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
     });
     root.scene = Some(scene);
 
-    let mut bin = BinBuilder { bytes: Vec::new() };
     if frames > 0 {
         let times: Vec<f32> = (0..frames)
             .map(|f| (f as f64 / anim.rate_hz) as f32)
@@ -237,6 +295,8 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
             extensions: None,
             extras: json::Extras::default(),
         });
+    }
+    if !bin.bytes.is_empty() {
         root.push(json::Buffer {
             byte_length: USize64::from(bin.bytes.len()),
             name: None,
