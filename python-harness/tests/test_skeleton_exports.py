@@ -181,3 +181,37 @@ def test_blender_places_a_bvh_whose_root_has_an_offset(solver, demo_out: Path, t
     print(f"Blender BVH joint error with a root offset of 1.015 m: max {worst:.4f} mm "
           f"over {len(errors_mm)} joints")
     assert worst < 1.0, f"Blender puts joints up to {worst:.1f} mm from ours"
+
+
+def run_script(py: str, *args: object) -> dict:
+    done = subprocess.run(
+        [py, *map(str, args)], capture_output=True, text=True, check=False,
+    )
+    assert done.returncode == 0, done.stderr[-4000:]
+    line = next(ln for ln in done.stdout.splitlines() if ln.startswith("RESULT "))
+    return json.loads(line[len("RESULT "):])
+
+
+@pytest.mark.parametrize("source", ["solved.glb", "solved.bvh"])
+def test_fbx_from_the_script_reimports_with_our_bones_and_frames(demo_out: Path, tmp_path, source) -> None:
+    """tools/to_fbx.py converts solved.glb / solved.bvh to FBX; Blender imports the FBX back
+    with the same bone names and frame count (and, from the GLB, the skinned preview mesh)."""
+    py = blender_python()
+    if py is None:
+        pytest.fail(
+            f"bpy not installed: `pip install -r {HARNESS / 'requirements-blender.txt'}` "
+            "(Python 3.11) or set BLENDER_PYTHON"
+        )
+    fbx = tmp_path / (Path(source).stem + ".fbx")
+    wrote = run_script(py, HARNESS / "tools" / "to_fbx.py", demo_out / source, fbx)
+    assert fbx.is_file() and not list(tmp_path.glob("*.tmp.fbx"))
+    back = run_script(py, HARNESS / "tools" / "to_fbx.py", "--inspect", fbx)
+    frames = len(our_joints(demo_out))
+    segments = [s["name"] for s in json.loads((demo_out / "skeleton.json").read_text())["segments"]]
+    print(f"{source} -> FBX: {len(back['bones'])} bones, {back['frames']} frames, "
+          f"{back['meshes']} meshes")
+    assert back["bones"] == wrote["bones"]
+    assert set(segments) <= set(back["bones"])
+    assert back["frames"] == wrote["frames"] == frames
+    if source.endswith(".glb"):
+        assert back["meshes"] == 1
