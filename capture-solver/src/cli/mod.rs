@@ -9,6 +9,7 @@ mod osim;
 mod process;
 pub mod progress;
 mod report;
+pub mod retarget;
 pub mod solve;
 pub mod stages;
 pub mod track;
@@ -68,6 +69,10 @@ enum Command {
     /// Fits a skeleton to labelled markers (.c3d, .trc or points.csv); writes solved.bvh,
     /// solved.glb, solved.mot, joint_angles.csv, ik_frames.csv, solved_joints.csv.
     Solve(solve::SolveArgs),
+    /// Puts a solved motion (solved.glb or solved.bvh) on a character given as a skinned
+    /// GLB; writes retargeted.glb (the character with one animation added),
+    /// retargeted.bvh and retarget.json.
+    Retarget(retarget::RetargetArgs),
     /// Generates a synthetic capture (rig, centroids, ground truth) from a scene config.
     #[command(
         after_help = "Example:\n  capture-solver synth --config datasets-synthetic/small-walk/scene.json --out walk"
@@ -239,6 +244,7 @@ pub fn run() -> Result<()> {
         } => demo::run(&out, config.as_deref(), labelled),
         Command::Synth { config, out } => synth(&config, &out),
         Command::Solve(args) => solve::run(&args),
+        Command::Retarget(args) => retarget::run(&args),
         Command::Calibrate(args) => calibrate::run(&args),
         Command::SynthWand(args) => calibrate::synth_wand(&args),
         Command::Bench {
