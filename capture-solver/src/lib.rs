@@ -4,7 +4,8 @@
 //!
 //! Entry points, in pipeline order: [`reconstruct`] (triangulation, multi-view
 //! correspondence), [`track`] (trajectories, labelling, gap filling, filtering), [`skeleton`]
-//! (IK, subject calibration), [`io`] (C3D, TRC, points.csv, BVH, glTF, OpenSim .mot,
+//! (IK, subject calibration), [`retarget`] (a solved motion onto another character's
+//! skeleton), [`io`] (C3D, TRC, points.csv, BVH, glTF, OpenSim .mot,
 //! report.json), [`pipeline`] (stages as processors that take frames in and hand frames on),
 //! [`synthetic`] (seeded captures with ground truth) and [`cli`] (the command line).
 //!

@@ -221,6 +221,12 @@ def test_end_effectors_follow_and_feet_stay_planted(built: dict) -> None:
             for out, pose in ((slides, tgt), (free_slides, free)):
                 q = pose[t_joint][a:b]
                 out.append(1e3 * float(np.max(np.linalg.norm(q - q[0], axis=1))))
+    # Feet on the floor: in contact, the target's ankle is as high as in its bind pose (the
+    # character's ankle height, 1.2 x 0.06 m), within 1 cm.
+    ankle_rest_m = 1.2 * 0.06
+    lows = [float(tgt[j][:, 2].min()) for j in ("LeftFoot", "RightFoot")]
+    print(f"target ankle lowest heights {lows} m (rest {ankle_rest_m} m)")
+    assert all(abs(z - ankle_rest_m) < 0.01 for z in lows), lows
     print(f"{count} foot contacts; target ankle slide per contact: max {max(slides):.2f} mm "
           f"(without the foot lock: max {max(free_slides):.1f} mm)")
     assert count >= 6

@@ -130,21 +130,18 @@ fn target_animation(rig: &Rig, locals: &[DAffine3], rate_hz: f64) -> Animation {
             .collect();
         for (k, j) in anim_joints.iter().enumerate() {
             let g = aligned.get(k).copied().unwrap_or_default();
-            match j.parent {
-                Some(p) => {
-                    let gp = aligned.get(p).copied().unwrap_or_default();
-                    local_rotations.push((gp.inverse() * g).normalize());
-                    local_translations_m.push(j.offset_m);
-                }
-                None => {
-                    local_rotations.push(g);
-                    local_translations_m.push(
-                        joints
-                            .get(k)
-                            .and_then(|&i| world.get(i))
-                            .map_or(j.offset_m, |w| w.translation),
-                    );
-                }
+            if let Some(p) = j.parent {
+                let gp = aligned.get(p).copied().unwrap_or_default();
+                local_rotations.push((gp.inverse() * g).normalize());
+                local_translations_m.push(j.offset_m);
+            } else {
+                local_rotations.push(g);
+                local_translations_m.push(
+                    joints
+                        .get(k)
+                        .and_then(|&i| world.get(i))
+                        .map_or(j.offset_m, |w| w.translation),
+                );
             }
         }
     }

@@ -3,7 +3,9 @@
 //! Formats: centroid takes ([`centroids`]), BVH ([`bvh`]), Acclaim ASF/AMC skeletons and
 //! motions ([`acclaim`]), NumPy arrays ([`npy`]) for
 //! ground truth, `report.json` ([`report`]), reconstructed points ([`points`]), exports of
-//! an animated skeleton to BVH ([`bvh_export`]) and glTF binary ([`gltf`]), OpenSim motion
+//! an animated skeleton to BVH ([`bvh_export`]) and glTF binary ([`gltf`], skinned with a
+//! preview mesh by [`gltf_skin`]), rigs for retargeting read from GLB or BVH and a character
+//! GLB written back with an animation added ([`gltf_retarget`]), OpenSim motion
 //! files ([`mot`]), and the take report page ([`html`]).
 //! Every writer goes through [`write_atomic`]: the file is written under a temporary name
 //! beside the target and renamed, so a failed run never leaves a half-written output.

@@ -187,20 +187,21 @@ pub struct Pair {
 /// Pairs target joints with source joints by canonical name; `overrides` (target name →
 /// source name) replace or add pairs. Sorted in [`CANONICAL`] order, custom pairs last.
 pub fn pair_by_name<'a>(
-    source: impl IntoIterator<Item = &'a str> + Clone,
+    source: impl IntoIterator<Item = &'a str>,
     target: impl IntoIterator<Item = &'a str>,
     overrides: &BTreeMap<String, String>,
 ) -> Vec<Pair> {
+    let source: Vec<&str> = source.into_iter().collect();
     let mut by_target: BTreeMap<String, Pair> = BTreeMap::new();
     for t in target {
         let Some(c) = canonical(t) else { continue };
-        if let Some(s) = source.clone().into_iter().find(|s| canonical(s) == Some(c)) {
+        if let Some(s) = source.iter().find(|s| canonical(s) == Some(c)) {
             by_target.insert(
                 t.to_owned(),
                 Pair {
                     canonical: c.to_owned(),
                     target: t.to_owned(),
-                    source: s.to_owned(),
+                    source: (*s).to_owned(),
                 },
             );
         }

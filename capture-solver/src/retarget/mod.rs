@@ -20,7 +20,9 @@
 //!
 //! **Root motion.** The target's hips follow the source's, scaled by the ratio of leg lengths
 //! (thigh + shin, mean of both sides, at bind): horizontally `p_t = k · p_s`, vertically
-//! `z_t = z_t₀ + k · (z_s − z_s₀)` with `z₀` the bind height of the hips.
+//! `z_t = floor_t + h_t + k · (z_s − h_s)` with `h` the standing height of the hips (above
+//! the lowest joint of the bind pose), the source's floor at z = 0 and the target's at its
+//! bind pose's lowest joint.
 //!
 //! Conventions: Z-up world, metres, radians; rigs are given in that frame (io converts).
 
@@ -448,6 +450,33 @@ pub fn retarget(
         .bind_world
         .get(hips)
         .map_or(DVec3::ZERO, |w| w.translation);
+    // Standing heights: the hips above the lowest joint of each bind pose (a BVH's rest may
+    // hang below its origin); the source's floor is the world's z = 0, the target's the
+    // lowest joint of its bind pose.
+    let lowest = |rig: &Rig| {
+        rig.nodes
+            .iter()
+            .zip(&rig.bind_world)
+            .filter(|(n, _)| n.joint)
+            .map(|(_, w)| w.translation.z)
+            .fold(f64::INFINITY, f64::min)
+    };
+    let (source_low, target_floor) = (lowest(&source.rig), lowest(target));
+    let source_stand_m = if source_low.is_finite() {
+        source_hips0.z - source_low
+    } else {
+        source_hips0.z
+    };
+    let target_stand_m = if target_floor.is_finite() {
+        target_hips0.z - target_floor
+    } else {
+        target_hips0.z
+    };
+    let target_floor = if target_floor.is_finite() {
+        target_floor
+    } else {
+        0.0
+    };
 
     let rest = target.rest_locals();
     let frames = source.frame_count();
@@ -480,7 +509,7 @@ pub fn retarget(
         hips_m.push(DVec3::new(
             leg_scale * ps.x,
             leg_scale * ps.y,
-            target_hips0.z + leg_scale * (ps.z - source_hips0.z),
+            target_floor + target_stand_m + leg_scale * (ps.z - source_stand_m),
         ));
     }
     // Locals and worlds of frame `f` given its wanted world rotations (`n` of them).
