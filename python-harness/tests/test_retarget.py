@@ -1,7 +1,8 @@
 """`capture-solver retarget` onto a character built here with Blender
 (``tools/make_test_character.py``: Mixamo names, an A-pose rest, every bone rolled, legs 20 %
-longer with the thigh gaining more than the shin). Sources: the demo's solved.glb and a
-synthetic walk with planted feet on our skeleton (``tools/make_test_walk.py``).
+longer with the thigh gaining more than the shin), and onto that character's skeleton as a
+BVH target. Sources: the demo's solved.glb and a synthetic walk with planted feet on our
+skeleton (``tools/make_test_walk.py``).
 
 Checked: the Khronos glTF validator on the character and the retargeted GLB (0 errors,
 0 warnings); the retargeted GLB keeps the character byte for byte (its binary chunk is a
@@ -139,6 +140,9 @@ def built(solver, demo_out: Path, tmp_path_factory) -> dict:  # noqa: F811
     ):
         said[name] = solver.run("retarget", "--source", source, "--target", character,
                                 "--out", d / name, *extra)
+    # A BVH target: the character's skeleton as retarget wrote it (A-pose rest, Mixamo names).
+    said["walk_bvh"] = solver.run("retarget", "--source", walk, "--target",
+                                  d / "walk" / "retargeted.bvh", "--out", d / "walk_bvh")
     return {"py": py, "dir": d, "character": character, "walk": walk, "said": said}
 
 
@@ -191,10 +195,16 @@ def test_mapping_is_found_by_name_and_printed(built: dict) -> None:
     assert abs(report["report"]["leg_scale"] - 0.986 / 0.82) < 1e-3
 
 
-def test_end_effectors_follow_and_feet_stay_planted(built: dict) -> None:
+@pytest.mark.parametrize("target", ["retargeted.glb", "bvh target: retargeted.bvh"])
+def test_end_effectors_follow_and_feet_stay_planted(built: dict, target: str) -> None:
     py, d = built["py"], built["dir"]
     src = joints(py, built["walk"], d / "walk_joints.json")
-    tgt = joints(py, d / "walk" / "retargeted.glb", d / "walk_target.json")
+    if target.startswith("bvh"):
+        assert not (d / "walk_bvh" / "retargeted.glb").exists()
+        tgt = joints(py, d / "walk_bvh" / "retargeted.bvh", d / "walk_bvh_target.json")
+        assert len(tgt) == 27, sorted(tgt)
+    else:
+        tgt = joints(py, d / "walk" / "retargeted.glb", d / "walk_target.json")
     free = joints(py, d / "walk_free" / "retargeted.glb", d / "walk_free.json")
     frames = len(src["Hips"])
     assert len(tgt["Hips"]) == frames
@@ -210,7 +220,7 @@ def test_end_effectors_follow_and_feet_stay_planted(built: dict) -> None:
         dt = directions(ft, tgt["Hips"], tgt[t_joint])
         angle = np.degrees(np.arccos(np.clip(np.sum(ds * dt, axis=1), -1.0, 1.0)))
         worst[label] = float(angle.max())
-    print("hips->end effector direction, target vs source, max over frames (deg): "
+    print(f"{target}: hips->end effector direction, target vs source, max over frames (deg): "
           + ", ".join(f"{k} {v:.2f}" for k, v in worst.items()))
     assert max(worst.values()) < MAX_DIRECTION_DEG, worst
 

@@ -1,5 +1,5 @@
 //! `capture-solver retarget`: the solved motion (solved.glb or solved.bvh) onto a character
-//! given as a skinned GLB. Writes `retargeted.glb` (the character, untouched, with one
+//! given as a skinned GLB (or a BVH skeleton). Writes `retargeted.glb` (the character, untouched, with one
 //! animation added), `retargeted.bvh` (the character's skeleton, its bind pose as rest) and
 //! `retarget.json` (the mapping used and the figures), and prints the mapping.
 
@@ -22,7 +22,8 @@ pub struct RetargetArgs {
     /// The motion: our solved.glb (or any skinned, animated GLB) or solved.bvh (metres).
     #[arg(long)]
     pub source: PathBuf,
-    /// The character: a skinned GLB (its first skin is the skeleton).
+    /// The character: a skinned GLB (its first skin is the skeleton), or a BVH skeleton
+    /// (metres, its rest pose as bind pose; then only retargeted.bvh is written).
     #[arg(long)]
     pub target: PathBuf,
     /// Output folder (created with its parents).
@@ -156,10 +157,23 @@ fn target_animation(rig: &Rig, locals: &[DAffine3], rate_hz: f64) -> Animation {
 /// Runs `capture-solver retarget`.
 pub fn run(args: &RetargetArgs) -> Result<()> {
     let source = read_source(&args.source)?;
-    let target_bytes = std::fs::read(&args.target)
-        .with_context(|| format!("reading {}", args.target.display()))?;
     let target_name = args.target.display().to_string();
-    let target = gltf_retarget::rig_from_glb(&target_bytes, &target_name)?;
+    let target_is_bvh = args
+        .target
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("bvh"));
+    // A GLB target keeps its bytes (the output is that file plus an animation); a BVH target
+    // (metres, its rest pose as bind pose) gets a BVH only.
+    let (target_rig, glb_target) = if target_is_bvh {
+        let bvh = io::bvh::read_bvh(&args.target).with_context(|| target_name.clone())?;
+        (gltf_retarget::take_from_bvh(&bvh).rig, None)
+    } else {
+        let bytes =
+            std::fs::read(&args.target).with_context(|| format!("reading {target_name}"))?;
+        let rig = gltf_retarget::rig_from_glb(&bytes, &target_name)?;
+        (rig.rig.clone(), Some((bytes, rig)))
+    };
     let overrides = match &args.mapping {
         Some(p) => read_mapping(p)?,
         None => BTreeMap::new(),
@@ -171,8 +185,7 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
             .iter()
             .filter(|n| n.joint)
             .map(|n| n.name.as_str()),
-        target
-            .rig
+        target_rig
             .nodes
             .iter()
             .filter(|n| n.joint)
@@ -189,7 +202,7 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
         speed_mps: args.contact_speed_mps,
         ..retarget::ContactConfig::default()
     };
-    let done = retarget::retarget(&source, &target.rig, &pairs, &contacts)
+    let done = retarget::retarget(&source, &target_rig, &pairs, &contacts)
         .with_context(|| format!("retargeting {} onto {target_name}", args.source.display()))?;
     let r = &done.report;
     println!(
@@ -212,27 +225,32 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
     );
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let tracks = gltf_retarget::tracks_from_locals(
-        &target.gltf_nodes,
-        &done.locals,
-        &done.rotated,
-        done.translated,
-    );
-    let glb = gltf_retarget::glb_with_animation(
-        &target_bytes,
-        &target_name,
-        "retargeted",
-        done.rate_hz,
-        &tracks,
-    )?;
-    let glb_path = args.out.join("retargeted.glb");
-    io::write_atomic(&glb_path, |w| std::io::Write::write_all(w, &glb))?;
-    let anim = target_animation(&target.rig, &done.locals, done.rate_hz);
+    let mut written = Vec::new();
+    if let Some((bytes, glb_rig)) = &glb_target {
+        let tracks = gltf_retarget::tracks_from_locals(
+            &glb_rig.gltf_nodes,
+            &done.locals,
+            &done.rotated,
+            done.translated,
+        );
+        let glb = gltf_retarget::glb_with_animation(
+            bytes,
+            &target_name,
+            "retargeted",
+            done.rate_hz,
+            &tracks,
+        )?;
+        let glb_path = args.out.join("retargeted.glb");
+        io::write_atomic(&glb_path, |w| std::io::Write::write_all(w, &glb))?;
+        written.push(glb_path);
+    }
+    let anim = target_animation(&target_rig, &done.locals, done.rate_hz);
     let bvh_path = args.out.join("retargeted.bvh");
     io::write_text_atomic(
         &bvh_path,
         &io::bvh::write_bvh(&io::bvh_export::bvh_from_animation(&anim)),
     )?;
+    written.push(bvh_path);
     let json_path = args.out.join("retarget.json");
     let report = serde_json::json!({
         "source": args.source.display().to_string(),
@@ -243,7 +261,8 @@ pub fn run(args: &RetargetArgs) -> Result<()> {
         "report": r,
     });
     io::write_text_atomic(&json_path, &serde_json::to_string_pretty(&report)?)?;
-    for p in [&glb_path, &bvh_path, &json_path] {
+    written.push(json_path);
+    for p in &written {
         println!("wrote {}", p.display());
     }
     Ok(())

@@ -1,9 +1,10 @@
-//! glTF 2.0 binary (GLB) export of an animated joint hierarchy: a skin-free tree of nodes,
-//! one per joint, and one animation with a rotation sampler per joint and a translation
-//! sampler per joint whose translation moves (the root). Times in seconds, linear
-//! interpolation, metres. glTF is Y up: every local transform is converted by
-//! [`axes::vec_yup_from_zup`] / [`axes::rot_yup_from_zup`], which conjugates the whole chain
-//! by one rotation, so world poses convert exactly as well.
+//! glTF 2.0 binary (GLB) export of an animated joint hierarchy: a tree of nodes, one per
+//! joint (then one per end site), one animation with a rotation sampler per joint and a
+//! translation sampler per joint whose translation moves (the root), and a skin over every
+//! joint node with a skinned preview mesh ([`super::gltf_skin`]), so importers make an
+//! armature. Times in seconds, linear interpolation, metres. glTF is Y up: every local
+//! transform is converted by [`axes::vec_yup_from_zup`] / [`axes::rot_yup_from_zup`], which
+//! conjugates the whole chain by one rotation, so world poses convert exactly as well.
 
 use std::borrow::Cow;
 
