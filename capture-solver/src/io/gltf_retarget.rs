@@ -500,3 +500,110 @@ pub fn glb_with_animation(
     };
     out.to_vec().map_err(|e| err(what, e.to_string()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::skeleton::animation::{AnimJoint, Animation};
+
+    fn two_joint_glb() -> Vec<u8> {
+        let joints = vec![
+            AnimJoint {
+                name: "Hips".into(),
+                parent: None,
+                offset_m: DVec3::new(0.0, 0.0, 1.0),
+                end_site_m: None,
+            },
+            AnimJoint {
+                name: "LeftHip".into(),
+                parent: Some(0),
+                offset_m: DVec3::new(0.0, 0.1, -0.5),
+                end_site_m: Some(DVec3::new(0.0, 0.0, -0.4)),
+            },
+        ];
+        let q = DQuat::from_rotation_y(0.3);
+        let anim = Animation {
+            joints,
+            rate_hz: 50.0,
+            local_rotations: vec![DQuat::IDENTITY, DQuat::IDENTITY, q, q],
+            local_translations_m: vec![
+                DVec3::new(0.0, 0.0, 1.0),
+                DVec3::new(0.0, 0.1, -0.5),
+                DVec3::new(0.2, 0.0, 1.0),
+                DVec3::new(0.0, 0.1, -0.5),
+            ],
+        };
+        super::super::gltf::glb_from_animation(&anim, "t").expect("writes")
+    }
+
+    #[test]
+    fn reads_our_glb_back_as_a_rig_and_take() {
+        let rig = rig_from_glb(&two_joint_glb(), "t.glb").expect("reads");
+        let names: Vec<&str> = rig.rig.nodes.iter().map(|n| n.name.as_str()).collect();
+        assert_eq!(names, ["Hips", "LeftHip", "LeftHip_end"]);
+        let take = rig.take.expect("animated");
+        assert_eq!(take.frame_count(), 2);
+        assert!((take.rate_hz - 50.0).abs() < 1e-3);
+        // Frame 1: the hips moved 0.2 m along X and turned about Y.
+        let w = take.frame(1);
+        assert!((w[0].translation - DVec3::new(0.2, 0.0, 1.0)).length() < 1e-6);
+        let turned = w[0].matrix3 * DVec3::X;
+        assert!((turned - DQuat::from_rotation_y(0.3) * DVec3::X).length() < 1e-6);
+        // The bind pose is the rest pose standing on the floor (lowest end site at z = 0).
+        let lowest = rig
+            .rig
+            .bind_world
+            .iter()
+            .map(|b| b.translation.z)
+            .fold(f64::INFINITY, f64::min);
+        assert!(lowest.abs() < 1e-6, "{lowest}");
+    }
+
+    #[test]
+    fn refuses_a_glb_without_a_skin_naming_the_file() {
+        let doc = gltf_json::Root {
+            nodes: vec![gltf_json::Node {
+                name: Some("a".into()),
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        let text = gltf_json::serialize::to_vec(&doc).expect("json");
+        let glb = gltf::binary::Glb {
+            header: gltf::binary::Header {
+                magic: *b"glTF",
+                version: 2,
+                length: 0,
+            },
+            json: Cow::Owned(text),
+            bin: None,
+        }
+        .to_vec()
+        .expect("glb");
+        let e = rig_from_glb(&glb, "char.glb")
+            .expect_err("no skin")
+            .to_string();
+        assert!(e.contains("char.glb") && e.contains("no skin"), "{e}");
+        assert!(rig_from_glb(b"not a glb", "x.glb").is_err());
+    }
+
+    #[test]
+    fn appending_an_animation_keeps_the_file_as_a_prefix() {
+        let original = two_joint_glb();
+        let before = gltf::binary::Glb::from_slice(&original).expect("glb");
+        let tracks = vec![NodeTrack {
+            node: 1,
+            rotation: true,
+            values: vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        }];
+        let out = glb_with_animation(&original, "t.glb", "added", 30.0, &tracks).expect("writes");
+        let after = gltf::binary::Glb::from_slice(&out).expect("glb");
+        let (b0, b1) = (before.bin.expect("bin"), after.bin.expect("bin"));
+        assert_eq!(&b1[..b0.len()], &b0[..]);
+        let doc = gltf::Gltf::from_slice(&out).expect("valid");
+        assert_eq!(doc.animations().count(), 2);
+        let old = gltf::Gltf::from_slice(&original).expect("valid");
+        assert_eq!(doc.meshes().count(), old.meshes().count());
+        assert_eq!(doc.accessors().count(), old.accessors().count() + 2);
+    }
+}
