@@ -215,3 +215,59 @@ def test_fbx_from_the_script_reimports_with_our_bones_and_frames(demo_out: Path,
     assert back["frames"] == wrote["frames"] == frames
     if source.endswith(".glb"):
         assert back["meshes"] == 1
+
+
+def test_solve_glb_markers_draws_the_markers_where_the_take_has_them(solver, demo_out: Path, tmp_path) -> None:
+    """`solve --glb-markers`: solved.glb also holds the markers as animated points; the
+    validator stays clean and Blender puts each marker where cleaned.c3d has it (within 1 mm),
+    hidden (scale 0) where the take has no sample."""
+    import ezc3d
+
+    py = blender_python()
+    if py is None:
+        pytest.fail(
+            f"bpy not installed: `pip install -r {HARNESS / 'requirements-blender.txt'}` "
+            "(Python 3.11) or set BLENDER_PYTHON"
+        )
+    out = tmp_path / "solved"
+    solver.run("solve", "--markers", demo_out / "cleaned.c3d", "--skeleton",
+               demo_out / "skeleton.json", "--out", out, "--glb-markers")
+    node = shutil.which("node")
+    base = Path(os.environ.get("GLTF_VALIDATOR_DIR", HARNESS))
+    env = dict(os.environ, NODE_PATH=str(base / "node_modules"))
+    done = subprocess.run(
+        [node or "node", str(HARNESS / "tools" / "gltf_validate.js"), str(out / "solved.glb")],
+        capture_output=True, text=True, check=False, env=env,
+    )
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert (report["errors"], report["warnings"]) == (0, 0), report["messages"]
+
+    c3d = ezc3d.c3d(str(demo_out / "cleaned.c3d"))
+    labels = c3d["parameters"]["POINT"]["LABELS"]["value"]
+    points = c3d["data"]["points"]  # 4 x markers x frames, mm
+    residual = c3d["data"]["meta_points"]["residuals"]  # 1 x markers x frames
+    skeleton = json.loads((demo_out / "skeleton.json").read_text())
+    names = [m["name"] for m in skeleton["markers"]]
+    glb = run_blender(py, out)["glb"]
+    errors_mm, hidden, compared = [], 0, 0
+    for f in FRAMES:
+        shown = glb["markers"][str(f)]
+        assert set(names) <= set(shown), sorted(set(names) - set(shown))
+        for name in names:
+            if name not in labels:
+                continue
+            i = labels.index(name)
+            x, y, z, scale = shown[name]
+            if residual[0, i, f] < 0:
+                assert scale == 0.0, (f, name, scale)
+                hidden += 1
+                continue
+            want = points[:3, i, f] / 1000.0
+            got = np.array([-y, x, z])
+            errors_mm.append(1e3 * float(np.linalg.norm(got - want)))
+            assert scale == 1.0, (f, name, scale)
+            compared += 1
+    print(f"solved.glb markers: {compared} samples within {max(errors_mm):.4f} mm of cleaned.c3d, "
+          f"{hidden} missing ones hidden")
+    assert compared > 0 and max(errors_mm) < 1.0

@@ -67,6 +67,13 @@ def main() -> None:
         else:
             joints = {o.name: list(o.matrix_world.translation) for o in bpy.data.objects}
         result["glb"]["joints"][str(f)] = joints
+        # Markers (solve --glb-markers): the children of the `markers` node, and whether shown.
+        group = bpy.data.objects.get("markers")
+        if group is not None:
+            result["glb"].setdefault("markers", {})[str(f)] = {
+                o.name: [*o.matrix_world.translation, float(min(o.matrix_world.to_scale()))]
+                for o in group.children
+            }
         if meshes:
             # The deformed (armature-evaluated) mesh, world frame: the preview must move.
             depsgraph = bpy.context.evaluated_depsgraph_get()

@@ -365,6 +365,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
             calibrate_frames: config.solve.calibrate_frames,
             ik,
             threads: None,
+            glb_markers: false,
         };
         let s = super::solve::solve_take(
             &cleaned,

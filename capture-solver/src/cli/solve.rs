@@ -170,6 +170,9 @@ pub struct SolveArgs {
     /// (POINT:UNITS) and TRC (its Units field) carry their own units and ignore this.
     #[arg(long, value_enum, default_value_t = Units::M)]
     pub units: Units,
+    /// Also draw the markers in solved.glb, as animated points (hidden where missing).
+    #[arg(long)]
+    pub glb_markers: bool,
     /// IK settings.
     #[command(flatten)]
     pub ik: IkArgs,
@@ -189,6 +192,8 @@ pub struct SolveOptions {
     pub ik: IkConfig,
     /// Worker threads (`None`: all cores).
     pub threads: Option<usize>,
+    /// Draw the markers in solved.glb.
+    pub glb_markers: bool,
 }
 
 /// What [`solve_take`] did.
@@ -711,7 +716,20 @@ pub fn solve_take(
     };
     let secs = t.elapsed().as_secs_f64();
 
-    written.extend(write_outputs(out, &skeleton, &solved, rate)?);
+    let names: Vec<String> = skeleton.markers.iter().map(|m| m.name.clone()).collect();
+    let markers = options
+        .glb_markers
+        .then_some(io::gltf_markers::MarkerPoints {
+            names: &names,
+            positions_m: &input.positions_m,
+        });
+    written.extend(write_outputs(
+        out,
+        &skeleton,
+        &solved,
+        rate,
+        markers.as_ref(),
+    )?);
     let (rms, max) = solved.marker_rms_max_m();
     let (rms_mm, max_mm) = (rms.map(|r| r * 1e3), max.map(|r| r * 1e3));
     let sparse = solved
@@ -751,13 +769,15 @@ pub fn solve_take(
     })
 }
 
-/// Writes `solved.bvh`, `solved.glb`, `ik_frames.csv`, `solved_joints.csv`, `solved.mot`
-/// and `joint_angles.csv` into `out`; returns their paths in that order.
+/// Writes `solved.bvh`, `solved.glb` (with `markers` as animated points when given),
+/// `ik_frames.csv`, `solved_joints.csv`, `solved.mot` and `joint_angles.csv` into `out`;
+/// returns their paths in that order.
 pub fn write_outputs(
     out: &Path,
     skeleton: &Skeleton,
     solved: &SkeletonTake,
     rate_hz: f64,
+    markers: Option<&io::gltf_markers::MarkerPoints>,
 ) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     let anim = Animation::from_solution(skeleton, solved, rate_hz);
@@ -765,7 +785,7 @@ pub fn write_outputs(
     let path = out.join("solved.bvh");
     write_text_atomic(&path, &io::bvh::write_bvh(&bvh))?;
     written.push(path);
-    let glb = io::gltf::glb_from_animation(&anim, "solved")?;
+    let glb = io::gltf::glb_from_animation_with_markers(&anim, "solved", markers)?;
     let path = out.join("solved.glb");
     write_atomic(&path, |w| std::io::Write::write_all(w, &glb))?;
     written.push(path);
@@ -840,6 +860,7 @@ fn solve_file(args: &SolveArgs) -> Result<SolveSummary> {
         calibrate_frames: args.calibrate_frames,
         ik: args.ik.config(),
         threads: args.threads,
+        glb_markers: args.glb_markers,
     };
     solve_take(
         &take,
@@ -955,7 +976,7 @@ pub fn demo_stage(
     let t = Instant::now();
     let solved = ik::solve_take(skeleton, &ik_input, &ik_config);
     let secs = t.elapsed().as_secs_f64();
-    write_outputs(out, skeleton, &solved, scene.config.rate_hz)?;
+    write_outputs(out, skeleton, &solved, scene.config.rate_hz, None)?;
     let truth: Vec<f64> = (0..solved.frame_count())
         .flat_map(|f| default::truth_coordinates(&body, &scene.motion, f))
         .collect();

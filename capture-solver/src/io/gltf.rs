@@ -11,7 +11,7 @@ use std::borrow::Cow;
 use gltf_json as json;
 use json::validation::{Checked::Valid, USize64};
 
-use super::{axes, gltf_skin, IoError};
+use super::{axes, gltf_markers, gltf_skin, IoError};
 use crate::skeleton::animation::Animation;
 
 /// Appends a linearly interpolated sampler from `input` (times) to `output` (values) and the
@@ -138,6 +138,16 @@ pub(super) struct AccessorSpec {
 /// The GLB bytes of an animation (see the module doc). An animation without frames gives
 /// the hierarchy at rest and no animation.
 pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoError> {
+    glb_from_animation_with_markers(anim, name, None)
+}
+
+/// [`glb_from_animation`], with the take's markers as animated points when given (see
+/// [`gltf_markers`]; their frames are the animation's).
+pub fn glb_from_animation_with_markers(
+    anim: &Animation,
+    name: &str,
+    markers: Option<&gltf_markers::MarkerPoints>,
+) -> Result<Vec<u8>, IoError> {
     let n = anim.joints.len();
     let frames = anim.frame_count();
     let mut root = json::Root {
@@ -216,6 +226,11 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
     if let Some(preview) = gltf_skin::add_skinned_preview(&mut root, &mut bin, &rest) {
         roots.push(preview);
     }
+    let marker_nodes = markers.and_then(|m| {
+        let (group, nodes) = gltf_markers::add_marker_nodes(&mut root, &mut bin, m)?;
+        roots.push(group);
+        Some((m, nodes))
+    });
     let scene = root.push(json::Scene {
         nodes: roots,
         name: Some(name.to_owned()),
@@ -288,6 +303,17 @@ pub fn glb_from_animation(anim: &Animation, name: &str) -> Result<Vec<u8>, IoErr
                     json::animation::Property::Translation,
                 );
             }
+        }
+        if let Some((m, nodes)) = &marker_nodes {
+            gltf_markers::add_marker_channels(
+                &mut root,
+                &mut bin,
+                (&mut samplers, &mut channels),
+                input,
+                frames,
+                m,
+                nodes,
+            );
         }
         root.push(json::Animation {
             name: Some(name.to_owned()),

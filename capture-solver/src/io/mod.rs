@@ -4,7 +4,7 @@
 //! motions ([`acclaim`]), NumPy arrays ([`npy`]) for
 //! ground truth, `report.json` ([`report`]), reconstructed points ([`points`]), exports of
 //! an animated skeleton to BVH ([`bvh_export`]) and glTF binary ([`gltf`], skinned with a
-//! preview mesh by [`gltf_skin`]), rigs for retargeting read from GLB or BVH and a character
+//! preview mesh by [`gltf_skin`], markers as animated points by [`gltf_markers`]), rigs for retargeting read from GLB or BVH and a character
 //! GLB written back with an animation added ([`gltf_retarget`]), OpenSim motion
 //! files ([`mot`]), and the take report page ([`html`]).
 //! Every writer goes through [`write_atomic`]: the file is written under a temporary name
@@ -18,6 +18,7 @@ pub mod bvh_export;
 pub mod c3d;
 pub mod centroids;
 pub mod gltf;
+pub mod gltf_markers;
 pub mod gltf_retarget;
 pub mod gltf_skin;
 pub mod html;
