@@ -92,6 +92,14 @@ def test_blender_imports_bvh_and_glb_with_our_joint_positions(demo_out: Path) ->
     assert bvh["frame_range"] == [1.0, float(frames)]
     glb = result["glb"]
     assert glb["frame_range"] == [0.0, float(frames - 1)]
+    # solved.glb carries a skin: Blender makes one armature whose bones are our segments
+    # (plus an `_end` bone per end site) and one skinned preview mesh.
+    assert glb["armatures"] == 1, glb["objects"]
+    bones = glb["bones"]
+    assert set(segments) <= set(bones), sorted(set(segments) - set(bones))
+    extra = [b for b in bones if b not in segments]
+    assert all(b.endswith("_end") and b[: -len("_end")] in segments for b in extra), extra
+    assert glb["meshes"] == 1
 
     # Blender converts Y up to its Z up as (x, y, z)_yup -> (x, -z, y); ours is (z, x, y).
     def to_ours(b: list[float]) -> np.ndarray:
@@ -104,6 +112,22 @@ def test_blender_imports_bvh_and_glb_with_our_joint_positions(demo_out: Path) ->
             got_glb = to_ours(glb["joints"][str(f)][name])
             assert np.linalg.norm(got_bvh - want) < 1e-3, (f, name, got_bvh, want)
             assert np.linalg.norm(got_glb - want) < 1e-3, (f, name, got_glb, want)
+
+    # The preview mesh deforms: beyond following the hips, its vertices move between frames
+    # (limbs swing), and it stays on the skeleton (every vertex within 0.25 m of a joint).
+    a, b = FRAMES[0], FRAMES[1]
+    va = np.array(glb["mesh_vertices"][str(a)])
+    vb = np.array(glb["mesh_vertices"][str(b)])
+    assert va.shape == vb.shape and len(va) > 100
+    hips = lambda f: np.array(glb["joints"][str(f)]["Hips"])  # noqa: E731
+    moved = np.linalg.norm((vb - hips(b)) - (va - hips(a)), axis=1)
+    print(f"preview mesh: {len(va)} vertices; relative to the hips they move up to "
+          f"{1e3 * moved.max():.0f} mm between frames {a} and {b}")
+    assert moved.max() > 0.05, moved.max()
+    for f, v in ((a, va), (b, vb)):
+        js = np.array(list(glb["joints"][str(f)].values()))
+        nearest = np.min(np.linalg.norm(v[:, None, :] - js[None, :, :], axis=2), axis=1)
+        assert nearest.max() < 0.25, (f, nearest.max())
 
 
 #: The root offset of the issue's report: a skeleton whose root joint sits 1.015 m up.
@@ -157,3 +181,93 @@ def test_blender_places_a_bvh_whose_root_has_an_offset(solver, demo_out: Path, t
     print(f"Blender BVH joint error with a root offset of 1.015 m: max {worst:.4f} mm "
           f"over {len(errors_mm)} joints")
     assert worst < 1.0, f"Blender puts joints up to {worst:.1f} mm from ours"
+
+
+def run_script(py: str, *args: object) -> dict:
+    done = subprocess.run(
+        [py, *map(str, args)], capture_output=True, text=True, check=False,
+    )
+    assert done.returncode == 0, done.stderr[-4000:]
+    line = next(ln for ln in done.stdout.splitlines() if ln.startswith("RESULT "))
+    return json.loads(line[len("RESULT "):])
+
+
+@pytest.mark.parametrize("source", ["solved.glb", "solved.bvh"])
+def test_fbx_from_the_script_reimports_with_our_bones_and_frames(demo_out: Path, tmp_path, source) -> None:
+    """tools/to_fbx.py converts solved.glb / solved.bvh to FBX; Blender imports the FBX back
+    with the same bone names and frame count (and, from the GLB, the skinned preview mesh)."""
+    py = blender_python()
+    if py is None:
+        pytest.fail(
+            f"bpy not installed: `pip install -r {HARNESS / 'requirements-blender.txt'}` "
+            "(Python 3.11) or set BLENDER_PYTHON"
+        )
+    fbx = tmp_path / (Path(source).stem + ".fbx")
+    wrote = run_script(py, HARNESS / "tools" / "to_fbx.py", demo_out / source, fbx)
+    assert fbx.is_file() and not list(tmp_path.glob("*.tmp.fbx"))
+    back = run_script(py, HARNESS / "tools" / "to_fbx.py", "--inspect", fbx)
+    frames = len(our_joints(demo_out))
+    segments = [s["name"] for s in json.loads((demo_out / "skeleton.json").read_text())["segments"]]
+    print(f"{source} -> FBX: {len(back['bones'])} bones, {back['frames']} frames, "
+          f"{back['meshes']} meshes")
+    assert back["bones"] == wrote["bones"]
+    assert set(segments) <= set(back["bones"])
+    assert back["frames"] == wrote["frames"] == frames
+    if source.endswith(".glb"):
+        assert back["meshes"] == 1
+
+
+def test_solve_glb_markers_draws_the_markers_where_the_take_has_them(solver, demo_out: Path, tmp_path) -> None:
+    """`solve --glb-markers`: solved.glb also holds the markers as animated points; the
+    validator stays clean and Blender puts each marker where cleaned.c3d has it (within 1 mm),
+    hidden (scale 0) where the take has no sample."""
+    import ezc3d
+
+    py = blender_python()
+    if py is None:
+        pytest.fail(
+            f"bpy not installed: `pip install -r {HARNESS / 'requirements-blender.txt'}` "
+            "(Python 3.11) or set BLENDER_PYTHON"
+        )
+    out = tmp_path / "solved"
+    solver.run("solve", "--markers", demo_out / "cleaned.c3d", "--skeleton",
+               demo_out / "skeleton.json", "--out", out, "--glb-markers")
+    node = shutil.which("node")
+    base = Path(os.environ.get("GLTF_VALIDATOR_DIR", HARNESS))
+    env = dict(os.environ, NODE_PATH=str(base / "node_modules"))
+    done = subprocess.run(
+        [node or "node", str(HARNESS / "tools" / "gltf_validate.js"), str(out / "solved.glb")],
+        capture_output=True, text=True, check=False, env=env,
+    )
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert (report["errors"], report["warnings"]) == (0, 0), report["messages"]
+
+    c3d = ezc3d.c3d(str(demo_out / "cleaned.c3d"))
+    labels = c3d["parameters"]["POINT"]["LABELS"]["value"]
+    points = c3d["data"]["points"]  # 4 x markers x frames, mm
+    residual = c3d["data"]["meta_points"]["residuals"]  # 1 x markers x frames
+    skeleton = json.loads((demo_out / "skeleton.json").read_text())
+    names = [m["name"] for m in skeleton["markers"]]
+    glb = run_blender(py, out)["glb"]
+    errors_mm, hidden, compared = [], 0, 0
+    for f in FRAMES:
+        shown = glb["markers"][str(f)]
+        assert set(names) <= set(shown), sorted(set(names) - set(shown))
+        for name in names:
+            if name not in labels:
+                continue
+            i = labels.index(name)
+            x, y, z, scale = shown[name]
+            if residual[0, i, f] < 0:
+                assert scale == 0.0, (f, name, scale)
+                hidden += 1
+                continue
+            want = points[:3, i, f] / 1000.0
+            got = np.array([-y, x, z])
+            errors_mm.append(1e3 * float(np.linalg.norm(got - want)))
+            assert scale == 1.0, (f, name, scale)
+            compared += 1
+    print(f"solved.glb markers: {compared} samples within {max(errors_mm):.4f} mm of cleaned.c3d, "
+          f"{hidden} missing ones hidden")
+    assert compared > 0 and max(errors_mm) < 1.0

@@ -311,6 +311,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         calibrate_frames: config.solve.calibrate_frames,
         ik,
         threads: None,
+        glb_markers: false,
     };
     let cleaned_name = cleaned_path.display().to_string();
     let solve = skeleton

@@ -170,6 +170,9 @@ pub struct SolveArgs {
     /// (POINT:UNITS) and TRC (its Units field) carry their own units and ignore this.
     #[arg(long, value_enum, default_value_t = Units::M)]
     pub units: Units,
+    /// Also draw the markers in solved.glb, as animated points (hidden where missing).
+    #[arg(long)]
+    pub glb_markers: bool,
     /// IK settings.
     #[command(flatten)]
     pub ik: IkArgs,
@@ -189,6 +192,8 @@ pub struct SolveOptions {
     pub ik: IkConfig,
     /// Worker threads (`None`: all cores).
     pub threads: Option<usize>,
+    /// Draw the markers in solved.glb.
+    pub glb_markers: bool,
 }
 
 /// What [`solve_take`] did.
@@ -615,6 +620,9 @@ pub struct SolveStream<'a> {
     prepared: bool,
     solved: SkeletonTake,
     ignored: Vec<String>,
+    /// The IK's marker samples of every frame, kept only to draw them in solved.glb
+    /// (`--glb-markers`).
+    marker_positions: Option<Vec<Option<DVec3>>>,
     warnings: Vec<String>,
     written: Vec<PathBuf>,
     secs: f64,
@@ -645,6 +653,7 @@ impl<'a> SolveStream<'a> {
                 reports: Vec::new(),
             },
             ignored: Vec::new(),
+            marker_positions: options.glb_markers.then(Vec::new),
             warnings: Vec::new(),
             written: Vec::new(),
             secs: 0.0,
@@ -707,6 +716,9 @@ impl<'a> SolveStream<'a> {
         let input = ik_input(&block, &self.skeleton, &matched.target);
         if !self.prepared {
             self.prepare(&block, &matched.target, &input)?;
+        }
+        if let Some(p) = &mut self.marker_positions {
+            p.extend_from_slice(&input.positions_m);
         }
         let config = &self.options.ik;
         let t = Instant::now();
@@ -874,7 +886,26 @@ impl<'a> SolveStream<'a> {
         let config = &self.options.ik;
         let solved = &self.solved;
         let mut written = std::mem::take(&mut self.written);
-        written.extend(write_outputs(&self.out, &self.skeleton, solved, rate)?);
+        let names: Vec<String> = self
+            .skeleton
+            .markers
+            .iter()
+            .map(|m| m.name.clone())
+            .collect();
+        let markers = self
+            .marker_positions
+            .as_ref()
+            .map(|p| io::gltf_markers::MarkerPoints {
+                names: &names,
+                positions_m: p,
+            });
+        written.extend(write_outputs(
+            &self.out,
+            &self.skeleton,
+            solved,
+            rate,
+            markers.as_ref(),
+        )?);
         let (rms, max) = solved.marker_rms_max_m();
         let (rms_mm, max_mm) = (rms.map(|r| r * 1e3), max.map(|r| r * 1e3));
         let sparse = solved
@@ -915,13 +946,15 @@ impl<'a> SolveStream<'a> {
     }
 }
 
-/// Writes `solved.bvh`, `solved.glb`, `ik_frames.csv`, `solved_joints.csv`, `solved.mot`
-/// and `joint_angles.csv` into `out`; returns their paths in that order.
+/// Writes `solved.bvh`, `solved.glb` (with `markers` as animated points when given),
+/// `ik_frames.csv`, `solved_joints.csv`, `solved.mot` and `joint_angles.csv` into `out`;
+/// returns their paths in that order.
 pub fn write_outputs(
     out: &Path,
     skeleton: &Skeleton,
     solved: &SkeletonTake,
     rate_hz: f64,
+    markers: Option<&io::gltf_markers::MarkerPoints>,
 ) -> Result<Vec<PathBuf>> {
     use std::io::Write as _;
     // Each file is written as it is made (no copy of an hour's text in memory).
@@ -932,7 +965,7 @@ pub fn write_outputs(
     write_atomic(&path, |w| write!(w, "{bvh}"))?;
     written.push(path);
     drop(bvh);
-    let glb = io::gltf::glb_from_animation(&anim, "solved")?;
+    let glb = io::gltf::glb_from_animation_with_markers(&anim, "solved", markers)?;
     let path = out.join("solved.glb");
     write_atomic(&path, |w| std::io::Write::write_all(w, &glb))?;
     written.push(path);
@@ -1018,6 +1051,7 @@ fn solve_file(args: &SolveArgs) -> Result<SolveSummary> {
         calibrate_frames: args.calibrate_frames,
         ik: args.ik.config(),
         threads: args.threads,
+        glb_markers: args.glb_markers,
     };
     solve_take(
         &take,
@@ -1133,7 +1167,7 @@ pub fn demo_stage(
     let t = Instant::now();
     let solved = ik::solve_take(skeleton, &ik_input, &ik_config);
     let secs = t.elapsed().as_secs_f64();
-    write_outputs(out, skeleton, &solved, scene.config.rate_hz)?;
+    write_outputs(out, skeleton, &solved, scene.config.rate_hz, None)?;
     let truth: Vec<f64> = (0..solved.frame_count())
         .flat_map(|f| default::truth_coordinates(&body, &scene.motion, f))
         .collect();
@@ -1384,6 +1418,7 @@ mod tests {
                 ..IkConfig::default()
             },
             threads: Some(2),
+            glb_markers: true,
         };
         let dir = temp_dir("stream");
         let (once, streamed) = (dir.join("once"), dir.join("streamed"));
@@ -1937,6 +1972,25 @@ mod tests {
             .map(|n| n.name().unwrap_or("").to_owned())
             .collect();
         assert_eq!(names[0], "Hips");
+        // One skin over every joint node (end sites included), bound to the preview mesh.
+        let skin = doc.skins().next().expect("a skin");
+        let ends = body
+            .skeleton
+            .segments
+            .iter()
+            .filter(|s| s.end_site_m.is_some())
+            .count();
+        assert_eq!(skin.joints().count(), segments + ends);
+        let ibms = skin
+            .reader(|_| Some(&bin[..]))
+            .read_inverse_bind_matrices()
+            .expect("ibm");
+        assert_eq!(ibms.count(), segments + ends);
+        let preview = doc
+            .nodes()
+            .find(|n| n.skin().is_some())
+            .expect("skinned node");
+        assert!(preview.mesh().is_some());
         // Sample the animation at the last frame and compare world joint positions (Y up).
         let last = motion.frame_count() - 1;
         let mut local = vec![glam::Mat4::IDENTITY; doc.nodes().count()];
