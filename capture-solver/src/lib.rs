@@ -18,6 +18,7 @@ pub mod io;
 pub mod pipeline;
 pub mod progress;
 pub mod reconstruct;
+pub mod rigid;
 pub mod skeleton;
 pub mod synthetic;
 pub mod take;

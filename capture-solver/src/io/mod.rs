@@ -23,6 +23,7 @@ pub mod openpose;
 pub mod osim;
 pub mod points;
 pub mod report;
+pub mod rigid;
 pub mod trc;
 pub mod truth;
 

@@ -7,6 +7,8 @@
 //! - `truth_root_m.npy`: f64 `(frames, 3)`, root joint position, metres, world.
 //! - `truth_joints.npy`: f64 `(frames, joints, 4)`, local joint rotations
 //!   (`parent_from_joint`) as unit quaternions `x, y, z, w`; rest frames are world-aligned.
+//! - `truth_prop.csv` (scenes with a prop): `world_from_prop` per frame
+//!   ([`super::rigid::write_truth_csv`]).
 
 use std::path::Path;
 
@@ -68,5 +70,12 @@ pub fn write_truth(dir: &Path, scene: &Scene) -> Result<(), IoError> {
         .collect();
     write_atomic(&dir.join("truth_joints.npy"), |w| {
         npy::write_f64(w, &[frames, scene.motion.joints.len(), 4], &joints)
-    })
+    })?;
+    if let Some(prop) = &scene.prop {
+        write_text_atomic(
+            &dir.join("truth_prop.csv"),
+            &super::rigid::write_truth_csv(&prop.world_from_prop, scene.config.rate_hz),
+        )?;
+    }
+    Ok(())
 }

@@ -8,6 +8,7 @@
 
 pub mod body;
 pub mod markers;
+pub mod prop;
 pub mod rig;
 pub mod wand;
 
@@ -129,6 +130,9 @@ pub struct SceneConfig {
     pub marker_diameter_m: f64,
     /// Sensor effects.
     pub noise: NoiseConfig,
+    /// A handheld prop (a rigid body of markers), when the scene has one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub prop: Option<prop::PropConfig>,
 }
 
 impl Default for SceneConfig {
@@ -141,6 +145,7 @@ impl Default for SceneConfig {
             motion: MotionConfig::Walk,
             marker_diameter_m: 0.014,
             noise: NoiseConfig::default(),
+            prop: None,
         }
     }
 }
@@ -278,6 +283,8 @@ pub struct Scene {
     pub frames: Vec<CentroidFrame>,
     /// True marker positions, frames × markers, metres, world.
     pub truth_markers_m: Vec<DVec3>,
+    /// The prop's truth, when the scene has one (its markers are labelled after the body's).
+    pub prop: Option<prop::PropTruth>,
 }
 
 impl Scene {
@@ -343,6 +350,20 @@ pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthE
     let markers = markers::plug_in_gait(&motion)?;
     let capsules = markers::body_capsules(&motion);
     let exclusions = markers::capsule_exclusions(&motion, &markers, &capsules);
+    let prop_truth = match &config.prop {
+        Some(pc) => Some(prop::generate(
+            pc,
+            &motion,
+            config.seed,
+            frames,
+            config.rate_hz,
+            markers.len() as u32,
+        )?),
+        None => None,
+    };
+    let prop_exclusions = config.prop.as_ref().map_or_else(Vec::new, |pc| {
+        markers::capsule_exclusions(&motion, &prop::rest_markers(pc, &motion), &capsules)
+    });
     let mut rig_rng = ChaCha8Rng::seed_from_u64(config.seed);
     rig_rng.set_stream(u64::MAX);
     let rig = rig::generate_rig(&config.rig, &mut rig_rng);
@@ -380,11 +401,30 @@ pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthE
                 world: &world,
                 lost: &lost_now,
             };
-            let per_camera = projectors
+            let mut per_camera: Vec<Vec<Centroid>> = projectors
                 .iter()
                 .zip(&centers)
                 .map(|(proj, center)| ctx.camera_centroids(proj, *center, &truth, &mut rng))
                 .collect();
+            if let Some(pt) = &prop_truth {
+                // A stream of its own per frame, so the body's draws are as without a prop.
+                let mut prop_rng = ChaCha8Rng::seed_from_u64(config.seed);
+                prop_rng.set_stream((1 << 40) + f as u64);
+                let at = pt.markers_at(f);
+                let lost: Vec<bool> = (0..at.len()).map(|k| pt.lost_at(k, f)).collect();
+                for ((proj, center), out) in projectors.iter().zip(&centers).zip(&mut per_camera) {
+                    out.extend(ctx.prop_centroids(
+                        proj,
+                        *center,
+                        &at,
+                        &lost,
+                        &prop_exclusions,
+                        pt.first_label,
+                        &mut prop_rng,
+                    ));
+                    sort_raster(out);
+                }
+            }
             (CentroidFrame::from_cameras(f as u32, per_camera), truth)
         })
         .collect();
@@ -398,7 +438,11 @@ pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthE
         schema: crate::io::centroids::SCHEMA.to_owned(),
         rate_hz: config.rate_hz,
         cameras: rig.cameras.iter().map(|c| c.name.clone()).collect(),
-        labels: markers.iter().map(|m| m.name.clone()).collect(),
+        labels: markers
+            .iter()
+            .map(|m| m.name.clone())
+            .chain(prop_truth.iter().flat_map(prop::PropTruth::take_names))
+            .collect(),
         frame_count: Some(frames as u32),
     };
     Ok(Scene {
@@ -409,6 +453,7 @@ pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthE
         info,
         frames: out_frames,
         truth_markers_m,
+        prop: prop_truth,
     })
 }
 
@@ -461,6 +506,11 @@ struct FrameContext<'a> {
 
 impl FrameContext<'_> {
     fn occluded(&self, marker: usize, p: DVec3, center: DVec3) -> bool {
+        self.occluded_except(self.exclusions.get(marker), p, center)
+    }
+
+    /// Whether a capsule (other than those `excluded` marks) hides `p` from `center`.
+    fn occluded_except(&self, excluded: Option<&Vec<bool>>, p: DVec3, center: DVec3) -> bool {
         let to_camera = center - p;
         let Some(dir) = to_camera.try_normalize() else {
             return true;
@@ -468,18 +518,65 @@ impl FrameContext<'_> {
         // Start just off the marker so the surface it sits on does not hide it.
         let start = p + dir * 0.005;
         self.capsules.iter().enumerate().any(|(k, c)| {
-            if self
-                .exclusions
-                .get(marker)
-                .and_then(|e| e.get(k))
-                .copied()
-                .unwrap_or(false)
-            {
+            if excluded.and_then(|e| e.get(k)).copied().unwrap_or(false) {
                 return false;
             }
             let (a, b) = markers::capsule_in_world(c, self.world);
             markers::segment_segment_distance(start, center, a, b) < c.radius_m
         })
+    }
+
+    /// A prop's centroids in one camera: its markers' projections with the body's noise,
+    /// dropouts, outliers and occlusion by the body; no ghosts (the body's already count).
+    #[allow(clippy::too_many_arguments)]
+    fn prop_centroids(
+        &self,
+        proj: &calibration::Projector,
+        center: DVec3,
+        at: &[DVec3],
+        lost: &[bool],
+        exclusions: &[Vec<bool>],
+        first_label: u32,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Centroid> {
+        let noise = &self.config.noise;
+        let normal = Normal::new(0.0, noise.centroid_sigma_px.max(0.0)).ok();
+        let marker_radius_m = self.config.marker_diameter_m / 2.0;
+        let mut out = Vec::new();
+        for (k, p) in at.iter().enumerate() {
+            let n = (
+                normal.map_or(0.0, |d| d.sample(rng)),
+                normal.map_or(0.0, |d| d.sample(rng)),
+            );
+            let drop = rng.gen::<f64>() < noise.dropout_rate;
+            let outlier = rng.gen::<f64>() < noise.outlier_fraction;
+            let (out_dist, out_angle) = (
+                rng.gen_range(5.0..50.0),
+                rng.gen_range(0.0..std::f64::consts::TAU),
+            );
+            let Ok(px) = proj.project_visible(*p) else {
+                continue;
+            };
+            if drop
+                || lost.get(k).copied().unwrap_or(false)
+                || (noise.occlusion && self.occluded_except(exclusions.get(k), *p, center))
+            {
+                continue;
+            }
+            let depth = proj.to_camera(*p).z;
+            let radius_px = (proj.intrinsics.fx * marker_radius_m / depth) as f32;
+            let mut at_px = px + DVec2::new(n.0, n.1);
+            if outlier {
+                at_px += DVec2::new(out_angle.cos(), out_angle.sin()) * out_dist;
+            }
+            out.push(Centroid {
+                x_px: at_px.x,
+                y_px: at_px.y,
+                radius_px: Some(radius_px),
+                label: Some(first_label + k as u32),
+            });
+        }
+        out
     }
 
     fn camera_centroids(
