@@ -9,6 +9,7 @@ mod osim;
 mod process;
 pub mod progress;
 mod report;
+mod rigid;
 pub mod solve;
 pub mod stages;
 pub mod track;
@@ -136,6 +137,11 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Rigid bodies (props): `rigid define` makes a definition from a static stretch.
+    Rigid {
+        #[command(subcommand)]
+        command: rigid::RigidCommand,
+    },
     /// Calibrates a rig from a wand wave (and an L-frame or floor take).
     Calibrate(calibrate::CalibrateArgs),
     /// Generates a synthetic wand wave, L-frame and floor takes with the true rig.
@@ -238,6 +244,7 @@ pub fn run() -> Result<()> {
             labelled,
         } => demo::run(&out, config.as_deref(), labelled),
         Command::Synth { config, out } => synth(&config, &out),
+        Command::Rigid { command } => rigid::run(&command),
         Command::Solve(args) => solve::run(&args),
         Command::Calibrate(args) => calibrate::run(&args),
         Command::SynthWand(args) => calibrate::synth_wand(&args),
@@ -371,6 +378,9 @@ fn synth(config: &Path, out: &Path) -> Result<()> {
         .with_context(|| format!("scene {}", config.display()))?;
     bar.finish_and_clear();
     write_scene(out, &scene)?;
+    for p in rigid::write_synthetic_prop(out, &scene)? {
+        println!("wrote {}", p.display());
+    }
     let centroids: usize = scene.frames.iter().map(|f| f.centroids.len()).sum();
     println!(
         "wrote {} frames, {} cameras, {} markers, {centroids} centroids to {}",
@@ -442,6 +452,26 @@ pub fn reconstruct_runs(
     take: &Path,
     settings: &stages::ReconstructArgs,
     run_frames: usize,
+    sink: impl FnMut(crate::track::take::MarkerTake) -> Result<()>,
+) -> Result<(
+    crate::take::TakeInfo,
+    crate::reconstruct::pipeline::ReconstructReport,
+    Mode,
+)> {
+    reconstruct_runs_with(rig, rig_path, take, settings, run_frames, |p| p, sink)
+}
+
+/// [`reconstruct_runs`] with `each` applied to every point frame, in frame order, before it
+/// joins a run (the prop stage takes its points out there).
+pub fn reconstruct_runs_with(
+    rig: &CameraRig,
+    rig_path: &Path,
+    take: &Path,
+    settings: &stages::ReconstructArgs,
+    run_frames: usize,
+    mut each: impl FnMut(
+        crate::reconstruct::labelled::PointFrame,
+    ) -> crate::reconstruct::labelled::PointFrame,
     mut sink: impl FnMut(crate::track::take::MarkerTake) -> Result<()>,
 ) -> Result<(
     crate::take::TakeInfo,
@@ -460,7 +490,7 @@ pub fn reconstruct_runs(
         ))
     };
     let (info, report, mode) = reconstruct_each(rig, rig_path, take, settings, |info, mode, p| {
-        held.push(p);
+        held.push(each(p));
         if held.len() >= run_frames.max(1) {
             flush(&mut held, info, mode)?;
         }

@@ -29,11 +29,11 @@ pub struct ProcessArgs {
     /// Print the default config (TOML, every field documented) and exit.
     #[arg(long)]
     pub print_config: bool,
-    /// Centroid take (.cst).
-    #[arg(long, required_unless_present = "print_config")]
+    /// Centroid take (.cst); `[input] centroids` of the config when absent.
+    #[arg(long, required_unless_present_any = ["print_config", "config"])]
     pub centroids: Option<PathBuf>,
-    /// Camera rig (rig.json).
-    #[arg(long, required_unless_present = "print_config")]
+    /// Camera rig (rig.json); `[input] rig` of the config when absent.
+    #[arg(long, required_unless_present_any = ["print_config", "config"])]
     pub rig: Option<PathBuf>,
     /// Labelling model (`label-train`'s model.json).
     #[arg(long)]
@@ -54,6 +54,8 @@ pub struct ProcessArgs {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ProcessConfig {
+    /// Input files named by the config (relative to it); the command's flags win.
+    pub input: InputSection,
     /// `reconstruct`'s settings.
     pub reconstruct: ReconstructArgs,
     /// Trajectory linking (`track`).
@@ -66,6 +68,20 @@ pub struct ProcessConfig {
     pub filter: FilterArgs,
     /// Skeleton solving (`solve`).
     pub solve: SolveSection,
+    /// Props tracked as rigid bodies.
+    pub rigid: super::rigid::RigidSection,
+}
+
+/// `[input]`: files a config names, relative to the config file.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InputSection {
+    /// Centroid take (.cst).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub centroids: Option<String>,
+    /// Camera rig (rig.json).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rig: Option<String>,
 }
 
 /// `[solve]`.
@@ -82,6 +98,11 @@ pub struct SolveSection {
 /// it (tested), so the two cannot drift apart.
 pub const DEFAULT_CONFIG_TOML: &str = r#"# capture-solver process config. Every section holds the flags of the stage's own command
 # (same names, underscores for dashes); a field left out takes the default shown here.
+
+[input]
+# Files this config names, relative to it (--centroids and --rig win when given).
+# centroids = "centroids.cst"
+# rig = "rig.json"
 
 [reconstruct]
 # labelled: triangulate by the centroids' labels; unlabelled: find correspondences among
@@ -168,6 +189,27 @@ cold_restart_mm = 5.0
 smoothness_weight = 0.0
 # Weight factor of gap-filled marker samples in IK (measured ones weigh 1).
 filled_weight = 0.2
+
+[rigid]
+# Props tracked as rigid bodies: definitions (prop.json, `capture-solver rigid define`),
+# relative to this file. Their points are taken out of each frame before the body is
+# tracked and labelled; poses go to <name>_poses.csv, markers to cleaned.c3d as prop:marker.
+definitions = []
+# True poses of each definition (truth_prop.csv, same order) for report.json's accuracy.
+truth = []
+
+[rigid.tracker]
+# Largest difference of a pairwise distance from the definition's in a pattern search,
+# and the tolerance of the symmetry check, metres.
+distance_tolerance_m = 0.004
+# Radius around each marker's predicted position searched while tracking, metres.
+gate_m = 0.02
+# χ² (3 degrees of freedom) gate of a marker's normalised residual; 21.1: 1e-4 false rejection.
+outlier_chi2 = 21.1
+# Fewest markers that make a pose.
+min_markers = 3
+# Frames a lost prop is predicted from its last pose before its pattern is searched anew.
+max_coast_frames = 3
 "#;
 
 impl ProcessConfig {
@@ -220,15 +262,29 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         print!("{}", default_config_text());
         return Ok(());
     }
-    let (Some(centroids), Some(rig_path), Some(out)) = (&args.centroids, &args.rig, &args.out)
-    else {
-        bail!("process needs --centroids, --rig and --out (or --print-config)");
-    };
     let start = Instant::now();
     let config = match &args.config {
         Some(p) => ProcessConfig::load(p)?,
         None => ProcessConfig::default(),
     };
+    let base = args
+        .config
+        .as_deref()
+        .and_then(Path::parent)
+        .unwrap_or(Path::new(""));
+    let from_config = |flag: &Option<PathBuf>, field: &Option<String>| {
+        flag.clone()
+            .or_else(|| field.as_ref().map(|p| base.join(p)))
+    };
+    let centroids = from_config(&args.centroids, &config.input.centroids);
+    let rig_path = from_config(&args.rig, &config.input.rig);
+    let (Some(centroids), Some(rig_path), Some(out)) = (&centroids, &rig_path, &args.out) else {
+        bail!(
+            "process needs --centroids and --rig (or [input] centroids and rig in the config) \
+             and --out (or --print-config)"
+        );
+    };
+    let mut props = super::rigid::Props::load(&config.rigid, base)?;
     let mut inputs: Vec<&Path> = vec![centroids, rig_path];
     inputs.extend(args.model.as_deref());
     inputs.extend(args.skeleton.as_deref());
@@ -276,12 +332,16 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let mut done = Vec::new();
     let mut samples_in = 0usize;
     let t = Instant::now();
-    let (info, rec, mode) = super::reconstruct_runs(
+    let (info, rec, mode) = super::reconstruct_runs_with(
         &rig,
         rig_path,
         centroids,
         &config.reconstruct,
         RUN_FRAMES,
+        |points| match props.as_mut() {
+            Some(p) => p.stage_mut().push(points),
+            None => points,
+        },
         |run| {
             samples_in += run.present();
             done.extend(chain.push(run)?);
@@ -303,9 +363,30 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let cleaned = crate::pipeline::join(done)?
         .with_context(|| format!("{}: no frames", centroids.display()))?;
     let clean_secs = t.elapsed().as_secs_f64();
-    track::save_take(&cleaned_path, &cleaned, None)?;
+    let mut prop_tracks = Vec::new();
+    let mut prop_entries = None;
+    let mut prop_files = Vec::new();
+    match props {
+        // The body's take is solved as it is; cleaned.c3d also holds the props' markers.
+        Some(p) => {
+            let mut with_props = cleaned.clone();
+            let (entries, files, tracks) = p.finish(&mut with_props, out)?;
+            track::save_take(&cleaned_path, &with_props, None)?;
+            for e in &entries {
+                println!(
+                    "prop {}: {} of {} frames tracked ({} from a pattern search), {} outlying markers dropped",
+                    e.name, e.frames_tracked, rec.frames, e.frames_searched, e.outliers_dropped
+                );
+            }
+            prop_entries = Some(entries);
+            prop_files = files;
+            prop_tracks = tracks;
+        }
+        None => track::save_take(&cleaned_path, &cleaned, None)?,
+    }
     let counts = cleaned.counts();
     let mut written = vec![track::written_take(&cleaned_path)];
+    written.extend(prop_files.iter().map(|p| p.display().to_string()));
 
     let mut report = Report::new();
     report.input.frames = Some(rec.frames);
@@ -379,6 +460,15 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         report.warnings.extend(s.warnings.iter().cloned());
         written.extend(s.written.iter().map(|p| p.display().to_string()));
     }
+    if !prop_tracks.is_empty() {
+        written.push(super::rigid::write_glb(
+            out,
+            &prop_tracks,
+            info.rate_hz,
+            skeleton.is_some(),
+        )?);
+    }
+    report.rigid_bodies = prop_entries;
     report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
     written.push(write_settings(out, &config)?.display().to_string());
     write_text_atomic(&report_path, &report.to_json())?;

@@ -16,6 +16,7 @@ pub mod bvh_export;
 pub mod c3d;
 pub mod centroids;
 pub mod gltf;
+pub mod gltf_props;
 pub mod html;
 pub mod mot;
 pub mod npy;

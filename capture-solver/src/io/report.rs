@@ -24,6 +24,8 @@ pub struct Report {
     pub gap_fill: GapFillSection,
     /// Inverse kinematics.
     pub ik: IkSection,
+    /// Props tracked as rigid bodies, one entry per prop (`null` when no prop was given).
+    pub rigid_bodies: Option<Vec<RigidBodyEntry>>,
     /// Timing.
     pub timing: TimingSection,
     /// What a person should look at: implausible results, ignored markers (empty when
@@ -276,6 +278,29 @@ impl GapFillSection {
             per_method: Some(per_method),
         }
     }
+}
+
+/// One prop of `rigid_bodies`. The accuracy keys are `null` without true poses.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RigidBodyEntry {
+    /// The prop's name.
+    pub name: String,
+    /// Frames with a pose.
+    pub frames_tracked: usize,
+    /// Frames whose pose came from a pattern search (the rest were tracked on).
+    pub frames_searched: usize,
+    /// Markers dropped by the χ² test over the take.
+    pub outliers_dropped: usize,
+    /// RMS position error of the pivot against the truth, millimetres.
+    pub position_rmse_mm: Option<f64>,
+    /// Its Cramér–Rao bound (from the reconstructed points' covariances), millimetres.
+    pub position_crlb_mm: Option<f64>,
+    /// RMS rotation error against the truth, degrees.
+    pub rotation_rmse_deg: Option<f64>,
+    /// Its Cramér–Rao bound, degrees.
+    pub rotation_crlb_deg: Option<f64>,
+    /// The poses file, relative to the report.
+    pub poses_file: String,
 }
 
 /// `ik`.

@@ -23,7 +23,7 @@ pub use solve::{
     crlb_pivot_blocks, pose_crlb, rotation_error_rad, FramePose, RigidConfig, RigidReport,
     RigidTracker,
 };
-pub use stage::{PropStage, PropTrack};
+pub use stage::{PropAccuracy, PropStage, PropTrack};
 
 /// Schema tag of `prop.json`.
 pub const RIGID_SCHEMA: &str = "capture-solver/rigid/v1";

@@ -153,3 +153,67 @@ fn copy_point(from: &PointFrame, i: usize, label: Option<Option<u32>>, to: &mut 
     to.residual_3d_m
         .push(from.residual_3d_m.get(i).copied().unwrap_or(f32::NAN));
 }
+
+/// A prop's accuracy against its true poses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PropAccuracy {
+    /// Frames with a pose and a true pose.
+    pub frames: usize,
+    /// RMS rotation error of the pivot frame, radians.
+    pub rotation_rmse_rad: f64,
+    /// Its Cramér–Rao bound, radians: `sqrt(mean over frames of trace(F⁻¹)_rotation)`.
+    pub rotation_crlb_rad: f64,
+    /// RMS position error of the pivot, metres.
+    pub position_rmse_m: f64,
+    /// Its Cramér–Rao bound, metres.
+    pub position_crlb_m: f64,
+}
+
+impl PropTrack {
+    /// Frames with a pose.
+    pub fn frames_tracked(&self) -> usize {
+        self.poses.iter().flatten().count()
+    }
+
+    /// Accuracy against `truth[frame] = (rotation, translation)` of `world_from_body`, over
+    /// the frames with a pose. The bound of each frame is [`super::pose_crlb`] at the true
+    /// pose with the covariances of the points the pose was solved from; `None` when no
+    /// frame has both.
+    pub fn accuracy(&self, truth: &[(glam::DQuat, glam::DVec3)]) -> Option<PropAccuracy> {
+        let (mut r2, mut rb, mut p2, mut pb, mut n) = (0.0, 0.0, 0.0, 0.0, 0usize);
+        for (i, (pose, points)) in self.poses.iter().zip(&self.points).enumerate() {
+            let Some(pose) = pose else { continue };
+            let Some(&(q, t)) = truth.get(self.first_frame as usize + i) else {
+                continue;
+            };
+            let used: Vec<(usize, [f64; 6])> = points
+                .labels
+                .iter()
+                .zip(&points.covariance_m2)
+                .filter_map(|(k, c)| k.map(|k| (k as usize, *c)))
+                .collect();
+            let Some(bound) = super::pose_crlb(&self.def, q, &used) else {
+                continue;
+            };
+            let (rot_b, pos_b) = super::crlb_pivot_blocks(&self.def, q, &bound);
+            let (q_est, x_est) = pose.world_from_pivot(&self.def);
+            let q_true = q * self.def.pivot_axes();
+            let x_true = t + q * self.def.pivot();
+            r2 += super::rotation_error_rad(q_est, q_true).powi(2);
+            p2 += x_est.distance_squared(x_true);
+            rb += rot_b.trace();
+            pb += pos_b.trace();
+            n += 1;
+        }
+        (n > 0).then(|| {
+            let k = n as f64;
+            PropAccuracy {
+                frames: n,
+                rotation_rmse_rad: (r2 / k).sqrt(),
+                rotation_crlb_rad: (rb / k).sqrt(),
+                position_rmse_m: (p2 / k).sqrt(),
+                position_crlb_m: (pb / k).sqrt(),
+            }
+        })
+    }
+}

@@ -1,0 +1,331 @@
+//! `capture-solver rigid`: rigid-body (prop) definitions, and the prop stage of `process`
+//! (`[rigid]` of its config): poses CSV, the prop's markers in the cleaned take, and
+//! report.json's `rigid_bodies`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::io::{self, report::RigidBodyEntry, write_text_atomic};
+use crate::rigid::{PropStage, PropTrack, RigidBodyDef, RigidConfig};
+use crate::track::take::MarkerTake;
+
+/// `rigid` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum RigidCommand {
+    /// Makes a rigid-body definition (prop.json) from a static stretch of a labelled take.
+    #[command(
+        after_help = "Example:\n  capture-solver rigid define labelled/labelled.c3d --markers A,B,C,D --frames 0:120 --out prop.json"
+    )]
+    Define(DefineArgs),
+}
+
+/// `rigid define` arguments.
+#[derive(Debug, clap::Args)]
+pub struct DefineArgs {
+    /// Labelled take (.c3d, .trc or points.csv) holding the prop's markers.
+    pub take: PathBuf,
+    /// The prop's markers, comma-separated, as the take names them (a `Subject:` prefix is
+    /// matched too).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub markers: Vec<String>,
+    /// Frames of the static stretch, `first:end` (end excluded), counted from the take's
+    /// first frame.
+    #[arg(long, default_value = "0:120")]
+    pub frames: String,
+    /// The prop's name (default: the output file's stem).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Distance tolerance of the symmetry check and of identification, millimetres.
+    #[arg(long, default_value_t = 4.0)]
+    pub tolerance_mm: f64,
+    /// Output file (prop.json).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Runs a `rigid` subcommand.
+pub fn run(cmd: &RigidCommand) -> Result<()> {
+    match cmd {
+        RigidCommand::Define(args) => define(args),
+    }
+}
+
+fn parse_range(text: &str) -> Result<(usize, usize)> {
+    let Some((a, b)) = text.split_once(':') else {
+        bail!("--frames {text:?}: expected first:end, e.g. 0:120");
+    };
+    let a: usize = a
+        .trim()
+        .parse()
+        .with_context(|| format!("--frames {text:?}: first frame"))?;
+    let b: usize = b
+        .trim()
+        .parse()
+        .with_context(|| format!("--frames {text:?}: end frame"))?;
+    if b <= a {
+        bail!("--frames {text:?}: the end must be after the first frame");
+    }
+    Ok((a, b))
+}
+
+fn define(args: &DefineArgs) -> Result<()> {
+    if args.out == args.take {
+        bail!("--out {} would overwrite the take", args.out.display());
+    }
+    if !(args.tolerance_mm.is_finite() && args.tolerance_mm > 0.0) {
+        bail!("--tolerance-mm must be positive, got {}", args.tolerance_mm);
+    }
+    let (first, end) = parse_range(&args.frames)?;
+    let (take, _) = super::track::load_take(&args.take)?;
+    let columns: Vec<usize> = args
+        .markers
+        .iter()
+        .map(|m| {
+            (0..take.markers())
+                .find(|&k| {
+                    let n = &take.names[k];
+                    n == m || n.rsplit_once(':').is_some_and(|(_, tail)| tail == m)
+                })
+                .with_context(|| {
+                    format!(
+                        "{}: no marker {m} (the take has {})",
+                        args.take.display(),
+                        take.names.join(", ")
+                    )
+                })
+        })
+        .collect::<Result<_>>()?;
+    if first >= take.frames {
+        bail!(
+            "{}: --frames {}: the take has {} frames",
+            args.take.display(),
+            args.frames,
+            take.frames
+        );
+    }
+    let end = end.min(take.frames);
+    let stretch: Vec<Vec<Option<glam::DVec3>>> = (first..end)
+        .map(|f| columns.iter().map(|&m| take.position(m, f)).collect())
+        .collect();
+    let name = args.name.clone().unwrap_or_else(|| {
+        args.out
+            .file_stem()
+            .map_or_else(|| "prop".into(), |s| s.to_string_lossy().into_owned())
+    });
+    let def = RigidBodyDef::from_static(
+        &name,
+        args.markers.clone(),
+        &stretch,
+        args.tolerance_mm * 1e-3,
+    )
+    .with_context(|| format!("{} frames {first}..{end}", args.take.display()))?;
+    if let Some(parent) = args.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    write_text_atomic(&args.out, &def.to_json())?;
+    let used = stretch
+        .iter()
+        .filter(|f| f.iter().all(Option::is_some))
+        .count();
+    println!(
+        "defined {name} from {used} of frames {first}..{end} ({} markers); wrote {}",
+        def.markers.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// `[rigid]` of `process`'s config.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RigidSection {
+    /// Rigid-body definitions (prop.json), relative to the config file.
+    pub definitions: Vec<String>,
+    /// True poses (truth_prop.csv) of each definition, in the same order, for the accuracy
+    /// figures of report.json; empty when there is no truth.
+    pub truth: Vec<String>,
+    /// Tracker settings (`[rigid.tracker]`).
+    pub tracker: RigidConfig,
+}
+
+/// The props of a `process` run, resolved against the config's folder.
+pub struct Props {
+    stage: PropStage,
+    truth: Vec<Option<PathBuf>>,
+}
+
+impl Props {
+    /// Loads the definitions and checks the settings; `None` when none is named.
+    pub fn load(section: &RigidSection, base: &Path) -> Result<Option<Self>> {
+        if section.definitions.is_empty() {
+            if !section.truth.is_empty() {
+                bail!("[rigid] truth is given without definitions");
+            }
+            return Ok(None);
+        }
+        if !section.truth.is_empty() && section.truth.len() != section.definitions.len() {
+            bail!(
+                "[rigid] truth names {} files for {} definitions",
+                section.truth.len(),
+                section.definitions.len()
+            );
+        }
+        section
+            .tracker
+            .validate()
+            .map_err(|e| anyhow::anyhow!("[rigid]: {e}"))?;
+        let defs = section
+            .definitions
+            .iter()
+            .map(|d| {
+                let path = base.join(d);
+                RigidBodyDef::from_json(
+                    &io::read_text(&path)?,
+                    section.tracker.distance_tolerance_m,
+                )
+                .with_context(|| format!("[rigid] definitions: {}", path.display()))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let stage = PropStage::new(defs, &section.tracker).context("[rigid]")?;
+        let truth = (0..section.definitions.len())
+            .map(|i| section.truth.get(i).map(|t| base.join(t)))
+            .collect();
+        Ok(Some(Self { stage, truth }))
+    }
+
+    /// The stage, for the reconstruction's per-frame hook.
+    pub fn stage_mut(&mut self) -> &mut PropStage {
+        &mut self.stage
+    }
+
+    /// Writes each prop's `<name>_poses.csv` into `out`, adds its markers to `take` as
+    /// measured samples named `prop:marker`, and returns report.json's entries and the
+    /// files written.
+    pub fn finish(
+        self,
+        take: &mut MarkerTake,
+        out: &Path,
+    ) -> Result<(Vec<RigidBodyEntry>, Vec<PathBuf>, Vec<PropTrack>)> {
+        let tracks = self.stage.finish();
+        let mut entries = Vec::new();
+        let mut written = Vec::new();
+        for (track, truth) in tracks.iter().zip(&self.truth) {
+            let file = format!("{}_poses.csv", track.def.name);
+            let path = out.join(&file);
+            write_text_atomic(
+                &path,
+                &io::rigid::poses_csv(&track.def, &track.poses, track.first_frame, take.rate_hz),
+            )?;
+            written.push(path);
+            append_markers(take, track);
+            let accuracy = match truth {
+                Some(p) => {
+                    let text = io::read_text(p)?;
+                    let poses = io::rigid::read_truth_csv(&text, &p.display().to_string())?;
+                    track.accuracy(&poses)
+                }
+                None => None,
+            };
+            entries.push(RigidBodyEntry {
+                name: track.def.name.clone(),
+                frames_tracked: track.frames_tracked(),
+                frames_searched: track.report.searched,
+                outliers_dropped: track.report.outliers,
+                position_rmse_mm: accuracy.map(|a| a.position_rmse_m * 1e3),
+                position_crlb_mm: accuracy.map(|a| a.position_crlb_m * 1e3),
+                rotation_rmse_deg: accuracy.map(|a| a.rotation_rmse_rad.to_degrees()),
+                rotation_crlb_deg: accuracy.map(|a| a.rotation_crlb_rad.to_degrees()),
+                poses_file: file,
+            });
+        }
+        Ok((entries, written, tracks))
+    }
+}
+
+/// For a synthetic scene with a prop: writes its definition `prop.json` (the generator's
+/// frame, so poses compare with `truth_prop.csv` as they are) and a `process.toml` that
+/// names the take, the rig, the definition and the truth. Returns the files written.
+pub fn write_synthetic_prop(out: &Path, scene: &crate::synthetic::Scene) -> Result<Vec<PathBuf>> {
+    let Some(prop) = &scene.prop else {
+        return Ok(Vec::new());
+    };
+    let tracker = RigidConfig::default();
+    let def = RigidBodyDef::new(
+        &prop.config.name,
+        prop.config.markers.iter().map(|m| m.name.clone()).collect(),
+        prop.marker_in_prop_m(),
+        tracker.distance_tolerance_m,
+    )
+    .context("the scene's prop")?;
+    let def_path = out.join("prop.json");
+    write_text_atomic(&def_path, &def.to_json())?;
+    let mut config = super::process::ProcessConfig::default();
+    config.input.centroids = Some("centroids.cst".into());
+    config.input.rig = Some("rig.json".into());
+    config.reconstruct.mode = "unlabelled".into();
+    config.rigid.definitions = vec!["prop.json".into()];
+    config.rigid.truth = vec!["truth_prop.csv".into()];
+    let text = toml::to_string(&config).context("serialising process.toml")?;
+    let config_path = out.join("process.toml");
+    write_text_atomic(
+        &config_path,
+        &format!(
+            "# `capture-solver process --config {} --out RUN` solves this synthetic take.\n{text}",
+            config_path.display()
+        ),
+    )?;
+    Ok(vec![def_path, config_path])
+}
+
+/// Adds each prop as an animated node to this run's `solved.glb` when `solved` (the
+/// skeleton was solved into `out`), else writes them alone to `props.glb`; returns the path.
+pub fn write_glb(out: &Path, tracks: &[PropTrack], rate_hz: f64, solved: bool) -> Result<String> {
+    let (path, base) = if solved {
+        let p = out.join("solved.glb");
+        let bytes = std::fs::read(&p).with_context(|| format!("reading {}", p.display()))?;
+        (p, Some(bytes))
+    } else {
+        (out.join("props.glb"), None)
+    };
+    let glb = io::gltf_props::add_props(base.as_deref(), tracks, rate_hz)
+        .with_context(|| format!("{}", path.display()))?;
+    io::write_atomic(&path, |w| std::io::Write::write_all(w, &glb))?;
+    Ok(path.display().to_string())
+}
+
+/// Adds a prop's taken points to `take` as measured samples of `prop:marker` columns.
+fn append_markers(take: &mut MarkerTake, track: &PropTrack) {
+    let names = track.take_names();
+    let part = crate::track::cloud::take_from_point_frames(&track.points, names, take.rate_hz);
+    for m in 0..track.def.markers.len() {
+        let column = take.push_marker(part.names[m].clone());
+        for f in 0..part.frames {
+            let frame = part.first_frame as usize + f;
+            let Some(at) = frame.checked_sub(take.first_frame as usize) else {
+                continue;
+            };
+            if at >= take.frames {
+                continue;
+            }
+            if let Some(p) = part.position(m, f) {
+                take.set(column, at, p, part.provenance(m, f));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_ranges_are_checked() {
+        assert_eq!(parse_range("0:120").expect("ok"), (0, 120));
+        assert!(parse_range("120:0").is_err());
+        assert!(parse_range("12").is_err());
+        assert!(parse_range("a:3").is_err());
+    }
+}
