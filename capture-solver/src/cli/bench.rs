@@ -110,13 +110,15 @@ fn time_reconstruct(
 }
 
 /// The stages measured.
-pub const STAGES: [&str; 6] = [
+pub const STAGES: [&str; 8] = [
     "reconstruct_labelled",
     "reconstruct_unlabelled",
     "track_label",
     "track_label_skeleton",
     "ik",
     "calibrate",
+    "rigid_pose",
+    "rigid_search",
 ];
 
 /// Runs the benchmark and prints JSON (or a table).
@@ -203,6 +205,23 @@ pub fn run(
             frames,
             (t1, t2),
             observations,
+        ));
+    }
+    // One prop of 5 markers among a walker's 39 (12 cameras): the pose solve per frame while
+    // tracking, and the pattern search from scratch. A prop is solved frame after frame on
+    // one thread (props and takes are the parallel units), so both columns are one thread.
+    for (stage, search) in [("rigid_pose", false), ("rigid_search", true)] {
+        if only.is_some_and(|o| o != stage) || cameras_only.is_some_and(|c| c != 12) {
+            continue;
+        }
+        let (t, frames, points) = super::rigid::bench_rigid(FRAMES, repeats, search)?;
+        figures.push(StageFigure::from_times(
+            stage,
+            12,
+            5,
+            frames,
+            (t, t),
+            points,
         ));
     }
     if figures.is_empty() {

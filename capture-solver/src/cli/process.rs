@@ -461,12 +461,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         written.extend(s.written.iter().map(|p| p.display().to_string()));
     }
     if !prop_tracks.is_empty() {
-        written.push(super::rigid::write_glb(
-            out,
-            &prop_tracks,
-            info.rate_hz,
-            skeleton.is_some(),
-        )?);
+        let glb = super::rigid::write_glb(out, &prop_tracks, info.rate_hz, skeleton.is_some())?;
+        if !written.contains(&glb) {
+            written.push(glb);
+        }
     }
     report.rigid_bodies = prop_entries;
     report.timing.total_seconds = Some(start.elapsed().as_secs_f64());

@@ -8,6 +8,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::io::{self, report::RigidBodyEntry, write_text_atomic};
+use crate::reconstruct::labelled::PointFrame;
 use crate::rigid::{PropStage, PropTrack, RigidBodyDef, RigidConfig};
 use crate::track::take::MarkerTake;
 
@@ -328,4 +329,70 @@ mod tests {
         assert!(parse_range("12").is_err());
         assert!(parse_range("a:3").is_err());
     }
+}
+
+/// Best time of solving the default prop (5 markers) in every frame of a seeded synthetic
+/// walk (12 cameras, σ 0.25 px, unlabelled reconstruction made before the clock starts),
+/// seconds, with the frames and the points per frame offered. `search`: every frame from a
+/// pattern search (a new tracker per frame) instead of tracking on.
+pub fn bench_rigid(frames: usize, repeats: usize, search: bool) -> Result<(f64, usize, usize)> {
+    use crate::reconstruct::pipeline::{reconstruct_stream, Mode, ReconstructConfig};
+    let mut cfg = crate::synthetic::SceneConfig {
+        duration_secs: frames as f64 / 120.0,
+        prop: Some(crate::synthetic::prop::PropConfig::default()),
+        ..crate::synthetic::SceneConfig::default()
+    };
+    cfg.noise.centroid_sigma_px = 0.25;
+    let scene = crate::synthetic::generate(&cfg, None).context("generating the prop scene")?;
+    let config = ReconstructConfig {
+        mode: Mode::Unlabelled,
+        ..ReconstructConfig::default()
+    }
+    .with_sigma(0.25);
+    let mut points = Vec::new();
+    let mut input = scene.frames.iter();
+    reconstruct_stream(
+        &scene.rig,
+        &scene.info,
+        || Ok::<_, std::convert::Infallible>(input.next().cloned()),
+        &config,
+        |_, p| {
+            points.push(p);
+            Ok(())
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let prop = scene.prop.as_ref().context("the scene's prop")?;
+    let def = RigidBodyDef::new(
+        &prop.config.name,
+        prop.config.markers.iter().map(|m| m.name.clone()).collect(),
+        prop.marker_in_prop_m(),
+        RigidConfig::default().distance_tolerance_m,
+    )?;
+    let mut best = f64::INFINITY;
+    let mut found = 0usize;
+    for _ in 0..repeats.max(1) {
+        let mut tracker = crate::rigid::RigidTracker::new(def.clone(), RigidConfig::default())?;
+        let t = std::time::Instant::now();
+        found = 0;
+        for p in &points {
+            if search {
+                tracker = crate::rigid::RigidTracker::new(def.clone(), RigidConfig::default())?;
+            }
+            found += usize::from(
+                tracker
+                    .push(p.frame, &p.positions_m, &p.covariance_m2, &[])
+                    .is_some(),
+            );
+        }
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    if found * 100 < points.len() * 99 {
+        bail!(
+            "the benchmark prop was found in {found} of {} frames",
+            points.len()
+        );
+    }
+    let offered: usize = points.iter().map(PointFrame::len).sum();
+    Ok((best, points.len(), offered))
 }

@@ -568,7 +568,8 @@ fn gauss_newton(
         };
         rotation = (turn * rotation).normalize();
         translation += tau;
-        if theta.length() < 1e-12 && tau.length() < 1e-12 || iteration == 11 {
+        // 1e-9 rad and 1e-9 m: a thousandth of the noise of any real pose.
+        if theta.length() < 1e-9 && tau.length() < 1e-9 || iteration == 11 {
             break;
         }
     }
