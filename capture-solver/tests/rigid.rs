@@ -30,7 +30,7 @@ fn prop_def(scene: &Scene) -> RigidBodyDef {
     RigidBodyDef::new(
         &p.config.name,
         p.config.markers.iter().map(|m| m.name.clone()).collect(),
-        p.marker_in_prop_m(),
+        &p.marker_in_prop_m(),
         RigidConfig::default().distance_tolerance_m,
     )
     .expect("valid")
@@ -162,12 +162,9 @@ fn prop_pose_meets_its_bound_tracks_through_an_occlusion_and_never_takes_a_body_
     let body_score = |scene: &Scene, frames: &[PointFrame]| {
         let mut cloud = PointCloudTake::from_point_frames(frames, scene.config.rate_hz);
         let truth = truth_by_distance(&cloud, |f| scene.truth_at(f), 0.01);
-        for i in 0..cloud.len() {
-            cloud.labels[i] = if i < cloud.frame(0).end {
-                truth[i]
-            } else {
-                None
-            };
+        let seeds = cloud.frame(0).end;
+        for (i, (label, t)) in cloud.labels.iter_mut().zip(&truth).enumerate() {
+            *label = if i < seeds { *t } else { None };
         }
         let (labelling, _) = common::link_and_label(&cloud, &model);
         common::score_from(&cloud, &truth, &labelling.point_labels, 1)

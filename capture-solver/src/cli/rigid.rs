@@ -257,7 +257,7 @@ pub fn write_synthetic_prop(out: &Path, scene: &crate::synthetic::Scene) -> Resu
     let def = RigidBodyDef::new(
         &prop.config.name,
         prop.config.markers.iter().map(|m| m.name.clone()).collect(),
-        prop.marker_in_prop_m(),
+        &prop.marker_in_prop_m(),
         tracker.distance_tolerance_m,
     )
     .context("the scene's prop")?;
@@ -318,19 +318,6 @@ fn append_markers(take: &mut MarkerTake, track: &PropTrack) {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn frame_ranges_are_checked() {
-        assert_eq!(parse_range("0:120").expect("ok"), (0, 120));
-        assert!(parse_range("120:0").is_err());
-        assert!(parse_range("12").is_err());
-        assert!(parse_range("a:3").is_err());
-    }
-}
-
 /// Best time of solving the default prop (5 markers) in every frame of a seeded synthetic
 /// walk (12 cameras, σ 0.25 px, unlabelled reconstruction made before the clock starts),
 /// seconds, with the frames and the points per frame offered. `search`: every frame from a
@@ -366,7 +353,7 @@ pub fn bench_rigid(frames: usize, repeats: usize, search: bool) -> Result<(f64, 
     let def = RigidBodyDef::new(
         &prop.config.name,
         prop.config.markers.iter().map(|m| m.name.clone()).collect(),
-        prop.marker_in_prop_m(),
+        &prop.marker_in_prop_m(),
         RigidConfig::default().distance_tolerance_m,
     )?;
     let mut best = f64::INFINITY;
@@ -395,4 +382,17 @@ pub fn bench_rigid(frames: usize, repeats: usize, search: bool) -> Result<(f64, 
     }
     let offered: usize = points.iter().map(PointFrame::len).sum();
     Ok((best, points.len(), offered))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_ranges_are_checked() {
+        assert_eq!(parse_range("0:120").expect("ok"), (0, 120));
+        assert!(parse_range("120:0").is_err());
+        assert!(parse_range("12").is_err());
+        assert!(parse_range("a:3").is_err());
+    }
 }

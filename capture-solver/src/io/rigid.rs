@@ -8,6 +8,8 @@
 //! distance of the markers from their fitted positions), `position_sigma_mm` and
 //! `rotation_sigma_deg` (`sqrt(trace)` of the pose covariance's position and rotation blocks).
 
+use std::fmt::Write;
+
 use glam::{DAffine3, DQuat, DVec3, EulerRot};
 
 use super::IoError;
@@ -33,13 +35,17 @@ pub fn poses_csv(
         let frame = first_frame + i as u32;
         let time = f64::from(frame) / rate_hz;
         match pose {
-            None => out.push_str(&format!("{frame},{time:.6},0,,,,,,,,,,,,,\n")),
+            None => {
+                let _ = writeln!(out, "{frame},{time:.6},0,,,,,,,,,,,,,");
+            }
             Some(p) => {
                 let (q, x) = p.world_from_pivot(def);
                 let (rx, ry, rz) = q.to_euler(EulerRot::XYZ);
                 let (rot, pos) = p.pivot_covariance(def);
-                out.push_str(&format!(
-                    "{frame},{time:.6},{},{:.6},{:.6},{:.6},{:.8},{:.8},{:.8},{:.8},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5}\n",
+                // Writing to a String cannot fail.
+                let _ = writeln!(
+                    out,
+                    "{frame},{time:.6},{},{:.6},{:.6},{:.6},{:.8},{:.8},{:.8},{:.8},{:.4},{:.4},{:.4},{:.4},{:.4},{:.5}",
                     p.markers_used(),
                     x.x,
                     x.y,
@@ -54,7 +60,7 @@ pub fn poses_csv(
                     p.residual_rms_m * 1e3,
                     pos.trace().max(0.0).sqrt() * 1e3,
                     rot.trace().max(0.0).sqrt().to_degrees(),
-                ));
+                );
             }
         }
     }
@@ -67,8 +73,9 @@ pub fn write_truth_csv(world_from_prop: &[DAffine3], rate_hz: f64) -> String {
     out.push('\n');
     for (f, w) in world_from_prop.iter().enumerate() {
         let (_, q, t) = w.to_scale_rotation_translation();
-        out.push_str(&format!(
-            "{f},{:.6},{:.9},{:.9},{:.9},{:.12},{:.12},{:.12},{:.12}\n",
+        let _ = writeln!(
+            out,
+            "{f},{:.6},{:.9},{:.9},{:.9},{:.12},{:.12},{:.12},{:.12}",
             f as f64 / rate_hz,
             t.x,
             t.y,
@@ -77,7 +84,7 @@ pub fn write_truth_csv(world_from_prop: &[DAffine3], rate_hz: f64) -> String {
             q.y,
             q.z,
             q.w
-        ));
+        );
     }
     out
 }

@@ -100,14 +100,14 @@ impl RigidBodyDef {
     pub fn new(
         name: &str,
         markers: Vec<String>,
-        marker_in_body_m: Vec<DVec3>,
+        marker_in_body_m: &[DVec3],
         tolerance_m: f64,
     ) -> Result<Self, RigidError> {
         let def = Self {
             schema: RIGID_SCHEMA.to_owned(),
             name: name.to_owned(),
             markers,
-            marker_in_body_m: marker_in_body_m.iter().map(|p| p.to_array()).collect(),
+            marker_in_body_m: marker_in_body_m.iter().map(DVec3::to_array).collect(),
             pivot_in_body_m: None,
             pivot_axes_xyzw: None,
         };
@@ -300,7 +300,7 @@ impl RigidBodyDef {
         let mean: Vec<DVec3> = sum.iter().map(|s| *s / complete.len() as f64).collect();
         let c = centre(&mean);
         let body: Vec<DVec3> = mean.iter().map(|p| *p - c).collect();
-        Self::new(name, markers, body, tolerance_m)
+        Self::new(name, markers, &body, tolerance_m)
     }
 }
 
@@ -415,7 +415,7 @@ mod tests {
             DVec3::new(-0.1, 0.0, 0.0),
             DVec3::new(0.0, -0.1, 0.0),
         ];
-        let e = RigidBodyDef::new("plate", names(4), square, 0.002).expect_err("symmetric");
+        let e = RigidBodyDef::new("plate", names(4), &square, 0.002).expect_err("symmetric");
         let msg = e.to_string();
         assert!(msg.contains("symmetric") && msg.contains("M1↔M3"), "{msg}");
     }
@@ -428,7 +428,7 @@ mod tests {
             DVec3::new(0.1, 0.15, 0.0),
         ];
         assert!(matches!(
-            RigidBodyDef::new("t", names(3), iso, 0.002),
+            RigidBodyDef::new("t", names(3), &iso, 0.002),
             Err(RigidError::Symmetric { .. })
         ));
         let scalene = vec![
@@ -436,7 +436,7 @@ mod tests {
             DVec3::new(0.2, 0.0, 0.0),
             DVec3::new(0.03, 0.13, 0.0),
         ];
-        RigidBodyDef::new("t", names(3), scalene, 0.002).expect("scalene is fine");
+        RigidBodyDef::new("t", names(3), &scalene, 0.002).expect("scalene is fine");
     }
 
     #[test]
@@ -459,21 +459,21 @@ mod tests {
     #[test]
     fn refuses_collinear_nan_and_duplicate_names() {
         let line = vec![DVec3::ZERO, DVec3::X * 0.1, DVec3::X * 0.25];
-        let e = RigidBodyDef::new("l", names(3), line, 0.002).expect_err("line");
+        let e = RigidBodyDef::new("l", names(3), &line, 0.002).expect_err("line");
         assert!(e.to_string().contains("line"), "{e}");
         let nan = vec![DVec3::ZERO, DVec3::X * 0.1, DVec3::new(f64::NAN, 0.0, 0.0)];
-        let e = RigidBodyDef::new("n", names(3), nan, 0.002).expect_err("nan");
+        let e = RigidBodyDef::new("n", names(3), &nan, 0.002).expect_err("nan");
         assert!(e.to_string().contains("not finite"), "{e}");
         let mut dup = names(3);
         dup[2] = "M0".into();
         let p = vec![DVec3::ZERO, DVec3::X * 0.1, DVec3::new(0.02, 0.17, 0.0)];
-        let e = RigidBodyDef::new("d", dup, p, 0.002).expect_err("dup");
+        let e = RigidBodyDef::new("d", dup, &p, 0.002).expect_err("dup");
         assert!(e.to_string().contains("twice"), "{e}");
     }
 
     #[test]
     fn static_stretch_gives_the_pattern_back() {
-        let truth = vec![
+        let truth = [
             DVec3::new(0.0, 0.0, 0.0),
             DVec3::new(0.3, 0.0, 0.02),
             DVec3::new(0.05, 0.12, 0.0),

@@ -669,7 +669,7 @@ mod tests {
         RigidBodyDef::new(
             "wand",
             ["A", "B", "C", "D", "E"].map(String::from).to_vec(),
-            vec![
+            &[
                 DVec3::new(0.0, 0.0, 0.0),
                 DVec3::new(0.31, 0.0, 0.01),
                 DVec3::new(0.06, 0.11, 0.0),

@@ -109,7 +109,7 @@ impl PropStage {
         for (i, o) in owner.iter().enumerate() {
             match o {
                 None => copy_point(&frame, i, None, &mut rest),
-                Some((p, k)) => copy_point(&frame, i, Some(Some(*k)), &mut taken[*p]),
+                Some((p, k)) => copy_point(&frame, i, Some(*k), &mut taken[*p]),
             }
         }
         for (track, t) in self.tracks.iter_mut().zip(taken) {
@@ -131,14 +131,14 @@ impl PropStage {
     }
 }
 
-/// Appends point `i` of `from` to `to`, with its label replaced when `label` is given.
-fn copy_point(from: &PointFrame, i: usize, label: Option<Option<u32>>, to: &mut PointFrame) {
+/// Appends point `i` of `from` to `to`, labelled `relabel` when given (else as it was).
+fn copy_point(from: &PointFrame, i: usize, relabel: Option<u32>, to: &mut PointFrame) {
     let (Some(&a), Some(&b)) = (from.obs_start.get(i), from.obs_start.get(i + 1)) else {
         return;
     };
     let r = a as usize..b as usize;
     to.labels
-        .push(label.unwrap_or_else(|| from.labels.get(i).copied().flatten()));
+        .push(relabel.or_else(|| from.labels.get(i).copied().flatten()));
     to.positions_m
         .push(from.positions_m.get(i).copied().unwrap_or_default());
     to.obs_camera
