@@ -5,4 +5,5 @@ mod datasets;
 mod demo;
 mod osim;
 mod pipeline;
+mod props;
 mod tour;
