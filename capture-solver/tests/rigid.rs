@@ -169,11 +169,17 @@ fn prop_pose_meets_its_bound_tracks_through_an_occlusion_and_never_takes_a_body_
         let (labelling, _) = common::link_and_label(&cloud, &model);
         common::score_from(&cloud, &truth, &labelling.point_labels, 1)
     };
+    let bare_frames = common::reconstruct(&bare_scene, Mode::Unlabelled);
     let with_prop = body_score(&scene, &rest);
-    let without = body_score(
-        &bare_scene,
-        &common::reconstruct(&bare_scene, Mode::Unlabelled),
-    );
+    let without = body_score(&bare_scene, &bare_frames);
+    // Where there is no prop, none is found among the body's points.
+    let mut absent = PropStage::new(vec![def.clone()], &RigidConfig::default()).expect("stage");
+    for f in bare_frames {
+        absent.push(f);
+    }
+    let phantom = absent.finish().pop().expect("one prop").frames_tracked();
+    println!("prop searched for in the scene without it: found in {phantom} frames");
+    assert_eq!(phantom, 0);
     println!(
         "body labelling: with the prop taken out accuracy {:?}, F1 {:?}; scene without a prop \
          accuracy {:?}, F1 {:?}",

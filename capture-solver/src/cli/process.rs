@@ -206,8 +206,10 @@ distance_tolerance_m = 0.004
 gate_m = 0.02
 # χ² (3 degrees of freedom) gate of a marker's normalised residual; 21.1: 1e-4 false rejection.
 outlier_chi2 = 21.1
-# Fewest markers that make a pose.
+# Fewest markers that make a pose while tracking, and when a prop is found anew by its
+# pattern (more: three body markers can match three of a prop's distances by chance).
 min_markers = 3
+min_markers_search = 4
 # Frames a lost prop is predicted from its last pose before its pattern is searched anew.
 max_coast_frames = 3
 "#;

@@ -5,9 +5,10 @@
 //! `xᵢ` its reconstructed point and `Σᵢ` that point's covariance from the triangulation.
 //! Gauss–Newton on `R ← exp([θ]×)·R, t ← t + τ` from a weighted Kabsch start (or the
 //! predicted pose while tracking); the pose covariance is the inverse of the normal matrix
-//! `H = Σᵢ Jᵢᵀ Σᵢ⁻¹ Jᵢ`, `Jᵢ = [−[R·pᵢ]×, I]`, at the solution. A marker whose normalised
-//! residual `rᵢᵀ Σᵢ⁻¹ rᵢ` fails a 3-degree-of-freedom χ² test is dropped and the pose solved
-//! again, while at least `min_markers` remain. A frame where no hypothesis passes returns
+//! `H = Σᵢ Jᵢᵀ Σᵢ⁻¹ Jᵢ`, `Jᵢ = [−[R·pᵢ]×, I]`, at the solution. While a marker's normalised
+//! residual `rᵢᵀ Σᵢ⁻¹ rᵢ` fails a 3-degree-of-freedom χ² test, the marker whose leaving out
+//! fits the others best is dropped and the pose solved again, while at least `min_markers`
+//! remain. A pattern search needs `min_markers_search` markers (4) to accept a pose. A frame where no hypothesis passes returns
 //! `None` and is counted in the [`RigidReport`].
 
 use std::ops::AddAssign;
@@ -30,8 +31,12 @@ pub struct RigidConfig {
     /// χ² gate (3 degrees of freedom) of a marker's normalised residual; 21.1 rejects a
     /// good marker with probability 1e-4.
     pub outlier_chi2: f64,
-    /// Fewest markers that make a pose.
+    /// Fewest markers that make a pose while tracking.
     pub min_markers: usize,
+    /// Fewest markers that make a pose found by a pattern search (a prop new or lost): more
+    /// than `min_markers`, because three of a body's markers can match three of a prop's
+    /// distances by chance. Capped at the prop's marker count.
+    pub min_markers_search: usize,
     /// Frames a track may be lost before the pattern is searched from scratch (the last
     /// pose is used as the prediction until then).
     pub max_coast_frames: u32,
@@ -44,6 +49,7 @@ impl Default for RigidConfig {
             gate_m: 0.02,
             outlier_chi2: 21.1,
             min_markers: 3,
+            min_markers_search: 4,
             max_coast_frames: 3,
         }
     }
@@ -60,6 +66,12 @@ impl RigidConfig {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("rigid.{field} must be positive, got {v}"));
             }
+        }
+        if self.min_markers_search < self.min_markers {
+            return Err(format!(
+                "rigid.min_markers_search ({}) must be at least rigid.min_markers ({})",
+                self.min_markers_search, self.min_markers
+            ));
         }
         if self.min_markers < 3 {
             return Err(format!(
@@ -397,11 +409,15 @@ impl RigidTracker {
         if state.nodes > MAX_NODES {
             return;
         }
+        let needed = self.search_min_markers();
         if depth == n {
-            if assigned < self.config.min_markers {
+            if assigned < needed {
                 return;
             }
-            if let Some(fit) = self.fit_robust(&state.assign, positions, covariance, None) {
+            if let Some(fit) = self
+                .fit_robust(&state.assign, positions, covariance, None)
+                .filter(|f| f.obs.len() >= needed)
+            {
                 let used = fit.obs.len();
                 let chi2: f64 = fit.chi2.iter().sum();
                 let better = match &state.best {
@@ -432,7 +448,7 @@ impl RigidTracker {
                 state.assign[k] = None;
             }
         }
-        if skipped < n - self.config.min_markers {
+        if skipped + needed < n {
             self.extend(
                 depth + 1,
                 skipped + 1,
@@ -444,8 +460,17 @@ impl RigidTracker {
         }
     }
 
-    /// Fits the assignment, dropping the worst marker while one fails the χ² test and more
-    /// than `min_markers` remain; `None` when the fit still fails.
+    /// Markers a pattern search needs: `min_markers_search`, at most the prop's count.
+    fn search_min_markers(&self) -> usize {
+        self.config
+            .min_markers_search
+            .min(self.body.len())
+            .max(self.config.min_markers)
+    }
+
+    /// Fits the assignment; while a marker fails the χ² test and more than `min_markers`
+    /// remain, drops the marker whose leaving out fits the rest best; `None` when the fit
+    /// still fails.
     fn fit_robust(
         &self,
         assign: &[Option<usize>],
@@ -494,9 +519,26 @@ impl RigidTracker {
             if obs.len() <= self.config.min_markers {
                 return None;
             }
-            obs.remove(worst);
+            // The marker with the worst residual is not always the outlier (a displaced
+            // marker pulls the pose, and its error shows on the others): leave each marker out
+            // in turn and keep the set that fits best.
+            let mut best: Option<(usize, f64)> = None;
+            for leave in 0..obs.len() {
+                let rest: Vec<Obs> = obs
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| *i != leave)
+                    .map(|(_, o)| *o)
+                    .collect();
+                if let Some((_, _, _, c)) = gauss_newton(&rest, None) {
+                    let total: f64 = c.iter().sum();
+                    if best.is_none_or(|(_, b)| total < b) {
+                        best = Some((leave, total));
+                    }
+                }
+            }
+            obs.remove(best.map_or(worst, |(i, _)| i));
             outliers += 1;
-            // The outlier pulled the pose; start again from the markers that are left.
             start = None;
         }
     }
@@ -811,7 +853,8 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let r = DQuat::from_rotation_x(0.4);
         let t = DVec3::new(0.0, 0.5, 1.0);
-        let (mut pos, cov) = frame(&def, r, t, 30, &mut rng);
+        let (clean, cov) = frame(&def, r, t, 30, &mut rng);
+        let mut pos = clean.clone();
         let n = pos.len();
         // Markers are the last five after the rotation: find marker 1 and 3 by position.
         let world: Vec<DVec3> = def.points().iter().map(|p| r * *p + t).collect();
@@ -827,15 +870,22 @@ mod tests {
         let (i1, i3) = (idx(1), idx(3));
         pos[i1] = DVec3::splat(50.0); // missing (far away)
         pos[i3] += DVec3::new(0.003, 0.0, 0.0); // 3 mm off: within the distance tolerance
+                                                // Found from scratch it needs 4 markers: not with one missing and one off.
+        let mut fresh = RigidTracker::new(def.clone(), RigidConfig::default()).expect("ok");
+        assert!(fresh.push(0, &pos, &cov, &[]).is_none());
+        // Tracked on, 3 are enough.
         let mut tracker = RigidTracker::new(def.clone(), RigidConfig::default()).expect("ok");
-        let pose = tracker.push(0, &pos, &cov, &[]).expect("found");
+        let first = tracker.push(0, &clean, &cov, &[]).expect("found");
+        assert!(first.searched && first.markers_used() == 5);
+        let pose = tracker.push(1, &pos, &cov, &[]).expect("tracked");
+        assert!(!pose.searched);
         assert_eq!(pose.point_of_marker[1], None);
         assert_eq!(pose.point_of_marker[3], None, "the outlier is dropped");
         assert_eq!(pose.markers_used(), 3);
         assert!(rotation_error_rad(pose.rotation, r) < 0.01);
-        // Tracking the next frame keeps the identity with the prediction.
-        let pose2 = tracker.push(1, &pos, &cov, &[]).expect("tracked");
-        assert!(!pose2.searched);
+        // With the outlier back in place it is taken again.
+        let pose2 = tracker.push(2, &clean, &cov, &[]).expect("tracked");
+        assert!(!pose2.searched && pose2.markers_used() == 5);
     }
 
     #[test]
