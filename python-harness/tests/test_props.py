@@ -76,20 +76,33 @@ def test_report_has_the_prop_within_its_bound(run_out: Path) -> None:
     assert prop["position_rmse_mm"] <= 1.1 * prop["position_crlb_mm"]
 
 
-def test_khronos_validator_accepts_the_solved_glb_with_the_prop(run_out: Path) -> None:
+def validate(glb: Path) -> None:
     node = shutil.which("node")
     base = Path(os.environ.get("GLTF_VALIDATOR_DIR", HARNESS))
     if node is None or not (base / "node_modules" / "gltf-validator").is_dir():
         pytest.fail(f"gltf-validator not installed: run `npm ci --prefix {HARNESS}` (needs node)")
     env = dict(os.environ, NODE_PATH=str(base / "node_modules"))
     done = subprocess.run(
-        [node, str(HARNESS / "tools" / "gltf_validate.js"), str(run_out / "solved.glb")],
+        [node, str(HARNESS / "tools" / "gltf_validate.js"), str(glb)],
         capture_output=True, text=True, check=False, env=env,
     )
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
     assert report["errors"] == 0, report["messages"]
     assert report["warnings"] == 0, report["messages"]
+
+
+def test_khronos_validator_accepts_the_solved_glb_with_the_prop(run_out: Path) -> None:
+    validate(run_out / "solved.glb")
+
+
+def test_khronos_validator_accepts_props_glb_without_a_skeleton(solver, run_out: Path) -> None:
+    # The fixture's synthetic take, processed as synth configured it (no skeleton).
+    synth = run_out.parent / "synth"
+    out = run_out.parent / "bare"
+    solver.run("process", "--config", synth / "process.toml", "--out", out)
+    assert not (out / "solved.glb").exists()
+    validate(out / "props.glb")
 
 
 def test_blender_animates_the_prop_as_the_poses_csv_says(run_out: Path) -> None:
