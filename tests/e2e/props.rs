@@ -84,6 +84,19 @@ fn synthetic_prop_take_is_processed_from_its_config_and_defined_back() {
         ratio("position_rmse_mm", "position_crlb_mm") <= 1.1,
         "{prop}"
     );
+    // The settings it wrote run again from elsewhere (their paths are absolute).
+    let again = dir.join("again");
+    ok(&[
+        "process",
+        "--config",
+        s(&runs.join("settings.toml")),
+        "--out",
+        s(&again),
+    ]);
+    assert_eq!(
+        std::fs::read_to_string(again.join("prop_poses.csv")).unwrap(),
+        std::fs::read_to_string(runs.join("prop_poses.csv")).unwrap()
+    );
     let csv = std::fs::read_to_string(runs.join("prop_poses.csv")).unwrap();
     assert!(csv.starts_with("frame,time_s,markers,x_m,y_m,z_m,qx,qy,qz,qw,rx_deg"));
     assert_eq!(csv.lines().count(), 1201);

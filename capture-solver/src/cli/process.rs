@@ -470,7 +470,16 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     }
     report.rigid_bodies = prop_entries;
     report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
-    written.push(write_settings(out, &config)?.display().to_string());
+    // Paths the config named are relative to it; the settings file lives elsewhere.
+    let mut used = config.clone();
+    let absolute = |p: &String| {
+        std::path::absolute(base.join(p)).map_or_else(|_| p.clone(), |a| a.display().to_string())
+    };
+    used.input.centroids = used.input.centroids.as_ref().map(absolute);
+    used.input.rig = used.input.rig.as_ref().map(absolute);
+    used.rigid.definitions = used.rigid.definitions.iter().map(absolute).collect();
+    used.rigid.truth = used.rigid.truth.iter().map(absolute).collect();
+    written.push(write_settings(out, &used)?.display().to_string());
     write_text_atomic(&report_path, &report.to_json())?;
     written.push(report_path.display().to_string());
     println!("wrote {}", written.join(", "));
