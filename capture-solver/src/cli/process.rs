@@ -23,7 +23,7 @@ use crate::track::label::LabelModel;
 /// `process` arguments.
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Example:\n  capture-solver process --centroids demo-out/centroids.cst --rig demo-out/rig_calibrated.json \\\n    --model demo-out/model.json --skeleton demo-out/skeleton.json --out session\n  capture-solver process --print-config > process.toml"
+    after_help = "Example:\n  capture-solver process --centroids demo-out/centroids.cst --rig demo-out/rig_calibrated.json \\\n    --model demo-out/model.json --skeleton demo-out/skeleton.json --out session\n  capture-solver process --print-config > process.toml\n  capture-solver synth --config datasets-synthetic/prop-and-face/scene.json --out prop-take\n  capture-solver process --config prop-take/process.toml --out prop-run"
 )]
 pub struct ProcessArgs {
     /// Print the default config (TOML, every field documented) and exit.
