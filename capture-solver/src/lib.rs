@@ -20,6 +20,7 @@ pub mod pipeline;
 pub mod progress;
 pub mod reconstruct;
 pub mod retarget;
+pub mod rigid;
 pub mod skeleton;
 pub mod synthetic;
 pub mod take;

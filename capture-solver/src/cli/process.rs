@@ -23,17 +23,17 @@ use crate::track::label::LabelModel;
 /// `process` arguments.
 #[derive(Debug, clap::Args)]
 #[command(
-    after_help = "Example:\n  capture-solver process --centroids demo-out/centroids.cst --rig demo-out/rig_calibrated.json \\\n    --model demo-out/model.json --skeleton demo-out/skeleton.json --out session\n  capture-solver process --print-config > process.toml"
+    after_help = "Example:\n  capture-solver process --centroids demo-out/centroids.cst --rig demo-out/rig_calibrated.json \\\n    --model demo-out/model.json --skeleton demo-out/skeleton.json --out session\n  capture-solver process --print-config > process.toml\n  capture-solver synth --config datasets-synthetic/prop-and-face/scene.json --out prop-take\n  capture-solver process --config prop-take/process.toml --out prop-run"
 )]
 pub struct ProcessArgs {
     /// Print the default config (TOML, every field documented) and exit.
     #[arg(long)]
     pub print_config: bool,
-    /// Centroid take (.cst).
-    #[arg(long, required_unless_present = "print_config")]
+    /// Centroid take (.cst); `[input] centroids` of the config when absent.
+    #[arg(long, required_unless_present_any = ["print_config", "config"])]
     pub centroids: Option<PathBuf>,
-    /// Camera rig (rig.json).
-    #[arg(long, required_unless_present = "print_config")]
+    /// Camera rig (rig.json); `[input] rig` of the config when absent.
+    #[arg(long, required_unless_present_any = ["print_config", "config"])]
     pub rig: Option<PathBuf>,
     /// Labelling model (`label-train`'s model.json).
     #[arg(long)]
@@ -54,6 +54,8 @@ pub struct ProcessArgs {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ProcessConfig {
+    /// Input files named by the config (relative to it); the command's flags win.
+    pub input: InputSection,
     /// `reconstruct`'s settings.
     pub reconstruct: ReconstructArgs,
     /// Trajectory linking (`track`).
@@ -68,6 +70,20 @@ pub struct ProcessConfig {
     pub solve: SolveSection,
     /// How the stages after reconstruction stream the take.
     pub stream: StreamSection,
+    /// Props tracked as rigid bodies.
+    pub rigid: super::rigid::RigidSection,
+}
+
+/// `[input]`: files a config names, relative to the config file.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InputSection {
+    /// Centroid take (.cst).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub centroids: Option<String>,
+    /// Camera rig (rig.json).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rig: Option<String>,
 }
 
 /// `[stream]`.
@@ -105,6 +121,11 @@ pub struct SolveSection {
 /// it (tested), so the two cannot drift apart.
 pub const DEFAULT_CONFIG_TOML: &str = r#"# capture-solver process config. Every section holds the flags of the stage's own command
 # (same names, underscores for dashes); a field left out takes the default shown here.
+
+[input]
+# Files this config names, relative to it (--centroids and --rig win when given).
+# centroids = "centroids.cst"
+# rig = "rig.json"
 
 [reconstruct]
 # labelled: triangulate by the centroids' labels; unlabelled: find correspondences among
@@ -197,6 +218,29 @@ filled_weight = 0.2
 # seconds of context either side (labels of the last 2 s seed the next window), so a take
 # of any length holds only a window in memory; 0 works on the whole take at once.
 window_secs = 20.0
+
+[rigid]
+# Props tracked as rigid bodies: definitions (prop.json, `capture-solver rigid define`),
+# relative to this file. Their points are taken out of each frame before the body is
+# tracked and labelled; poses go to <name>_poses.csv, markers to cleaned.c3d as prop:marker.
+definitions = []
+# True poses of each definition (truth_prop.csv, same order) for report.json's accuracy.
+truth = []
+
+[rigid.tracker]
+# Largest difference of a pairwise distance from the definition's in a pattern search,
+# and the tolerance of the symmetry check, metres.
+distance_tolerance_m = 0.004
+# Radius around each marker's predicted position searched while tracking, metres.
+gate_m = 0.02
+# χ² (3 degrees of freedom) gate of a marker's normalised residual; 21.1: 1e-4 false rejection.
+outlier_chi2 = 21.1
+# Fewest markers that make a pose while tracking, and when a prop is found anew by its
+# pattern (more: three body markers can match three of a prop's distances by chance).
+min_markers = 3
+min_markers_search = 4
+# Frames a lost prop is predicted from its last pose before its pattern is searched anew.
+max_coast_frames = 3
 "#;
 
 impl ProcessConfig {
@@ -249,15 +293,29 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         print!("{}", default_config_text());
         return Ok(());
     }
-    let (Some(centroids), Some(rig_path), Some(out)) = (&args.centroids, &args.rig, &args.out)
-    else {
-        bail!("process needs --centroids, --rig and --out (or --print-config)");
-    };
     let start = Instant::now();
     let config = match &args.config {
         Some(p) => ProcessConfig::load(p)?,
         None => ProcessConfig::default(),
     };
+    let base = args
+        .config
+        .as_deref()
+        .and_then(Path::parent)
+        .unwrap_or(Path::new(""));
+    let from_config = |flag: &Option<PathBuf>, field: &Option<String>| {
+        flag.clone()
+            .or_else(|| field.as_ref().map(|p| base.join(p)))
+    };
+    let centroids = from_config(&args.centroids, &config.input.centroids);
+    let rig_path = from_config(&args.rig, &config.input.rig);
+    let (Some(centroids), Some(rig_path), Some(out)) = (&centroids, &rig_path, &args.out) else {
+        bail!(
+            "process needs --centroids and --rig (or [input] centroids and rig in the config) \
+             and --out (or --print-config)"
+        );
+    };
+    let mut props = super::rigid::Props::load(&config.rigid, base)?;
     let mut inputs: Vec<&Path> = vec![centroids, rig_path];
     inputs.extend(args.model.as_deref());
     inputs.extend(args.skeleton.as_deref());
@@ -318,15 +376,20 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         .clone()
         .map(|sk| super::solve::SolveStream::new(sk, &solve_options, out, &cleaned_name))
         .transpose()?;
-    let mut sink = Cleaned::new(&cleaned_path, solve)?;
+    // With props, the take is kept whole: their markers join it at the end.
+    let mut sink = Cleaned::new(&cleaned_path, solve, props.is_none())?;
     let mut samples_in = 0usize;
     let t = Instant::now();
-    let (info, rec, mode) = super::reconstruct_runs(
+    let (info, rec, mode) = super::reconstruct_runs_with(
         &rig,
         rig_path,
         centroids,
         &config.reconstruct,
         RUN_FRAMES,
+        |points| match props.as_mut() {
+            Some(p) => p.stage_mut().push(points),
+            None => points,
+        },
         |run| {
             samples_in += run.present();
             sink.take(chain.push(run)?)
@@ -348,10 +411,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         track::print_fill(r);
     }
     let clean_secs = t.elapsed().as_secs_f64();
-    if sink.writer.frames() == 0 {
+    if sink.frames == 0 {
         bail!("{}: no frames", centroids.display());
     }
-    let names: Vec<String> = sink.writer.labels().to_vec();
+    let names: Vec<String> = sink.names.clone();
     let (counts, unnamed_samples, fill_rows) = (
         sink.counts,
         sink.unnamed_samples,
@@ -359,9 +422,32 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     );
     let solve = sink.solve.take();
     let preview = std::mem::take(&mut sink.preview);
-    sink.writer.finish()?;
-    track::write_fill_table_rows(&cleaned_path, &fill_rows)?;
+    let kept = std::mem::take(&mut sink.kept);
+    if let Some(w) = sink.writer.take() {
+        w.finish()?;
+        track::write_fill_table_rows(&cleaned_path, &fill_rows)?;
+    }
+    let mut prop_tracks = Vec::new();
+    let mut prop_entries = None;
+    let mut prop_files = Vec::new();
+    if let Some(p) = props {
+        // The body's take is solved as it is; cleaned.c3d also holds the props' markers.
+        let mut with_props = crate::pipeline::join(kept)?
+            .with_context(|| format!("{}: no frames", centroids.display()))?;
+        let (entries, files, tracks) = p.finish(&mut with_props, out)?;
+        track::save_take(&cleaned_path, &with_props, None)?;
+        for e in &entries {
+            println!(
+                "prop {}: {} of {} frames tracked ({} from a pattern search), {} outlying markers dropped",
+                e.name, e.frames_tracked, rec.frames, e.frames_searched, e.outliers_dropped
+            );
+        }
+        prop_entries = Some(entries);
+        prop_files = files;
+        prop_tracks = tracks;
+    }
     let mut written = vec![track::written_take(&cleaned_path)];
+    written.extend(prop_files.iter().map(|p| p.display().to_string()));
 
     let mut report = Report::new();
     report.input.frames = Some(rec.frames);
@@ -412,8 +498,24 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         report.warnings.extend(s.warnings.iter().cloned());
         written.extend(s.written.iter().map(|p| p.display().to_string()));
     }
+    if !prop_tracks.is_empty() {
+        let glb = super::rigid::write_glb(out, &prop_tracks, info.rate_hz, skeleton.is_some())?;
+        if !written.contains(&glb) {
+            written.push(glb);
+        }
+    }
+    report.rigid_bodies = prop_entries;
     report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
-    written.push(write_settings(out, &config)?.display().to_string());
+    // Paths the config named are relative to it; the settings file lives elsewhere.
+    let mut used = config.clone();
+    let absolute = |p: &String| {
+        std::path::absolute(base.join(p)).map_or_else(|_| p.clone(), |a| a.display().to_string())
+    };
+    used.input.centroids = used.input.centroids.as_ref().map(absolute);
+    used.input.rig = used.input.rig.as_ref().map(absolute);
+    used.rigid.definitions = used.rigid.definitions.iter().map(absolute).collect();
+    used.rigid.truth = used.rigid.truth.iter().map(absolute).collect();
+    written.push(write_settings(out, &used)?.display().to_string());
     write_text_atomic(&report_path, &report.to_json())?;
     written.push(report_path.display().to_string());
     println!("wrote {}", written.join(", "));
@@ -424,7 +526,13 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
 /// Where the chain's output goes: cleaned.c3d (streamed), its fill table, the counts the
 /// report gives, and, with a skeleton, IK as the frames come.
 struct Cleaned<'a> {
-    writer: crate::io::c3d::C3dStreamWriter,
+    /// cleaned.c3d as it comes; `None`: the runs are kept in `kept` instead.
+    writer: Option<crate::io::c3d::C3dStreamWriter>,
+    kept: Vec<crate::track::take::MarkerTake>,
+    /// Marker names so far (the union of the runs', in order of first appearance).
+    names: Vec<String>,
+    /// Frames so far.
+    frames: usize,
     fill_rows: String,
     counts: Counts,
     unnamed_samples: usize,
@@ -479,9 +587,18 @@ struct Counts {
 }
 
 impl<'a> Cleaned<'a> {
-    fn new(path: &Path, solve: Option<super::solve::SolveStream<'a>>) -> Result<Self> {
+    fn new(
+        path: &Path,
+        solve: Option<super::solve::SolveStream<'a>>,
+        stream: bool,
+    ) -> Result<Self> {
         Ok(Self {
-            writer: crate::io::c3d::C3dStreamWriter::create(path, crate::io::c3d::UpAxis::Z)?,
+            writer: stream
+                .then(|| crate::io::c3d::C3dStreamWriter::create(path, crate::io::c3d::UpAxis::Z))
+                .transpose()?,
+            kept: Vec::new(),
+            names: Vec::new(),
+            frames: 0,
             fill_rows: String::new(),
             counts: Counts::default(),
             unnamed_samples: 0,
@@ -500,10 +617,19 @@ impl<'a> Cleaned<'a> {
                 .filter(|&m| crate::track::unnamed::is_unnamed(&run.names[m]))
                 .map(|m| run.trajectory(m).iter().flatten().count())
                 .sum::<usize>();
+            for n in &run.names {
+                if !self.names.contains(n) {
+                    self.names.push(n.clone());
+                }
+            }
             self.fill_rows
-                .push_str(&track::fill_table_rows(&run, self.writer.frames()));
-            self.writer.push(&track::c3d_from_take(&run))?;
+                .push_str(&track::fill_table_rows(&run, self.frames));
+            self.frames += run.frames;
             self.preview.add(&run);
+            match &mut self.writer {
+                Some(w) => w.push(&track::c3d_from_take(&run))?,
+                None => self.kept.push(run.clone()),
+            }
             if let Some(k) = &mut self.solve {
                 k.push(run)?;
             }

@@ -19,6 +19,7 @@ pub mod c3d;
 pub mod centroids;
 pub mod gltf;
 pub mod gltf_markers;
+pub mod gltf_props;
 pub mod gltf_retarget;
 pub mod gltf_skin;
 pub mod html;
@@ -28,6 +29,7 @@ pub mod openpose;
 pub mod osim;
 pub mod points;
 pub mod report;
+pub mod rigid;
 pub mod trc;
 pub mod truth;
 
