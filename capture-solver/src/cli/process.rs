@@ -287,6 +287,9 @@ pub fn default_config_text() -> String {
 /// Frames per run handed from reconstruction to the stages after it.
 const RUN_FRAMES: usize = 256;
 
+/// Runs reconstruction may be ahead of the stages after it.
+const RUN_QUEUE: usize = 4;
+
 /// Runs `process`.
 pub fn run(args: &ProcessArgs) -> Result<()> {
     if args.print_config {
@@ -379,23 +382,46 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     // With props, the take is kept whole: their markers join it at the end.
     let mut sink = Cleaned::new(&cleaned_path, solve, props.is_none())?;
     let mut samples_in = 0usize;
-    let t = Instant::now();
-    let (info, rec, mode) = super::reconstruct_runs_with(
-        &rig,
-        rig_path,
-        centroids,
-        &config.reconstruct,
-        RUN_FRAMES,
-        |points| match props.as_mut() {
-            Some(p) => p.stage_mut().push(points),
-            None => points,
-        },
-        |run| {
-            samples_in += run.present();
-            sink.take(chain.push(run)?)
-        },
-    )?;
-    let rec_secs = t.elapsed().as_secs_f64();
+    // Reading and reconstruction run on a thread of their own, handing runs of frames to
+    // the stages on this one through a short queue: the two overlap, and the runs keep
+    // their order, so the output is the same as one after the other.
+    let (tx, rx) = std::sync::mpsc::sync_channel::<crate::track::take::MarkerTake>(RUN_QUEUE);
+    let (reconstructed, staged) = std::thread::scope(|scope| {
+        let reader = scope.spawn(|| {
+            let t = Instant::now();
+            let r = super::reconstruct_runs_with(
+                &rig,
+                rig_path,
+                centroids,
+                &config.reconstruct,
+                RUN_FRAMES,
+                |points| match props.as_mut() {
+                    Some(p) => p.stage_mut().push(points),
+                    None => points,
+                },
+                |run| {
+                    tx.send(run)
+                        .map_err(|_| anyhow::anyhow!("the stages after reconstruction stopped"))
+                },
+            );
+            drop(tx);
+            r.map(|r| (r, t.elapsed().as_secs_f64()))
+        });
+        let staged = (|| -> Result<()> {
+            let rx = rx;
+            for run in rx {
+                samples_in += run.present();
+                sink.take(chain.push(run)?)?;
+            }
+            Ok(())
+        })();
+        let reconstructed = reader
+            .join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("reconstruction stopped unexpectedly")));
+        (reconstructed, staged)
+    });
+    staged?;
+    let ((info, rec, mode), rec_secs) = reconstructed?;
     println!(
         "reconstructed {} frames ({mode:?}): {} points, mean residual {} px, {}",
         rec.frames,
