@@ -6,7 +6,7 @@ mod c3d;
 pub mod calibrate;
 mod demo;
 mod osim;
-mod process;
+pub mod process;
 pub mod progress;
 mod report;
 pub mod solve;

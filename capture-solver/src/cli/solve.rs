@@ -590,6 +590,18 @@ pub fn solve_take(
     out: &Path,
     source: &str,
 ) -> Result<SolveSummary> {
+    solve_take_with_solution(take, skeleton, options, out, source).map(|(s, _, _)| s)
+}
+
+/// [`solve_take`], also returning the solution and the skeleton it was solved with (the
+/// calibrated one with `calibrate_frames`): what the Python package hands back as arrays.
+pub fn solve_take_with_solution(
+    take: &TrackTake,
+    skeleton: Skeleton,
+    options: &SolveOptions,
+    out: &Path,
+    source: &str,
+) -> Result<(SolveSummary, SkeletonTake, Skeleton)> {
     let config = &options.ik;
     check_ik_config(config)?;
     let rate = take.rate_hz;
@@ -739,7 +751,7 @@ pub fn solve_take(
             ),
         );
     }
-    Ok(SolveSummary {
+    let summary = SolveSummary {
         frames: solved.frame_count(),
         dof: skeleton.dof_count(),
         marker_rms_mm: rms_mm,
@@ -748,7 +760,8 @@ pub fn solve_take(
         warnings,
         written,
         secs,
-    })
+    };
+    Ok((summary, solved, skeleton))
 }
 
 /// Writes `solved.bvh`, `solved.glb`, `ik_frames.csv`, `solved_joints.csv`, `solved.mot`

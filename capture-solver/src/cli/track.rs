@@ -603,14 +603,15 @@ fn leading(t: &MarkerTake, secs: f64) -> MarkerTake {
     out
 }
 
-fn load_skeleton(path: &Path) -> Result<Skeleton> {
+/// Reads a skeleton.json, naming the file in errors.
+pub fn load_skeleton(path: &Path) -> Result<Skeleton> {
     Skeleton::from_json(&cio::read_text(path)?).with_context(|| format!("{}", path.display()))
 }
 
 /// Fills a take's gaps; with a skeleton, solved on the take first, the skeleton fill is
 /// tried where a rigid body cannot fill. Anonymous trajectories (`*N`) are neither filled
 /// nor used as donors: they are what labelling could not name (ghosts among them).
-fn fill_take(
+pub fn fill_take(
     t: &mut MarkerTake,
     config: &FillConfig,
     skeleton: Option<&Skeleton>,
@@ -644,7 +645,8 @@ fn fill_take(
     Ok(r)
 }
 
-fn load_model(path: &Path) -> Result<LabelModel> {
+/// Reads a labelling model (model.json), naming the file in errors.
+pub fn load_model(path: &Path) -> Result<LabelModel> {
     let text = cio::read_text(path)?;
     LabelModel::from_json(&text).with_context(|| format!("{}", path.display()))
 }
@@ -961,6 +963,7 @@ fn anonymous_take(cloud: &PointCloudTake, tracks: &Trajectories, like: &MarkerTa
 }
 
 /// A C3D source kept to write its parameters back.
+#[derive(Clone)]
 pub struct C3dSource {
     file: C3dFile,
     up: UpAxis,
