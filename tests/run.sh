@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Builds everything and runs every test: formatting, lints, Rust unit and end-to-end tests,
-# and the Python harness (in a git-ignored .venv with pinned requirements).
+# the Python harness and the Python package capture_solver (in a git-ignored .venv with
+# pinned requirements).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -40,3 +41,16 @@ fi
 npm ci --prefix python-harness --no-audit --no-fund --loglevel=error
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e python-harness
 .venv/bin/python -m pytest python-harness/tests -q
+
+echo "== python package (capture-solver-py: PyO3 + maturin, its own cargo workspace)"
+# It shares the release build's target folder and profile, so only the extension module
+# itself compiles here.
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
+cargo fmt --manifest-path capture-solver-py/Cargo.toml --check
+PYO3_PYTHON="$PWD/.venv/bin/python" \
+  cargo clippy --manifest-path capture-solver-py/Cargo.toml --all-targets --release --locked -- -D warnings
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -r capture-solver-py/requirements.txt
+# maturin (pinned above) is the PEP 517 backend; it is found on PATH in the venv.
+PATH="$PWD/.venv/bin:$PATH" .venv/bin/python -m pip install --quiet --disable-pip-version-check \
+  --no-deps --no-build-isolation --force-reinstall ./capture-solver-py
+.venv/bin/python -m pytest capture-solver-py/tests -q -p no:cacheprovider

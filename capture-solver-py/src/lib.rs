@@ -25,7 +25,8 @@ use capture_solver::take::Centroid;
 use capture_solver::track::take::{MarkerTake, Provenance};
 use glam::{DVec2, DVec3};
 use numpy::{
-    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods,
+    IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3,
+    PyUntypedArrayMethods,
 };
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
@@ -50,7 +51,10 @@ fn fail(msg: impl Into<String>) -> PyErr {
 
 /// Settings of one stage from their JSON (the Python layer turns a dict into it): the same
 /// fields as the stage's flags and `process.toml` section; an unknown field is an error.
-fn settings<T: serde::de::DeserializeOwned + Default>(json: Option<&str>, what: &str) -> PyResult<T> {
+fn settings<T: serde::de::DeserializeOwned + Default>(
+    json: Option<&str>,
+    what: &str,
+) -> PyResult<T> {
     match json {
         None => Ok(T::default()),
         Some(text) => serde_json::from_str(text).map_err(|e| fail(format!("{what} settings: {e}"))),
@@ -69,8 +73,7 @@ pub struct PyRig {
 
 impl PyRig {
     fn checked(rig: CameraRig, source: String) -> PyResult<Self> {
-        rig.validate()
-            .map_err(|e| fail(format!("{source}: {e}")))?;
+        rig.validate().map_err(|e| fail(format!("{source}: {e}")))?;
         Ok(Self { rig, source })
     }
 
@@ -108,7 +111,8 @@ impl PyRig {
 
     /// Writes rig.json (to a temporary name, then renamed).
     fn save(&self, path: PathBuf) -> PyResult<()> {
-        capture_solver::io::write_text_atomic(&path, &self.rig.to_json()).map_err(|e| py_err(&e.into()))
+        capture_solver::io::write_text_atomic(&path, &self.rig.to_json())
+            .map_err(|e| py_err(&e.into()))
     }
 
     /// Parses a Pose2Sim calibration TOML (as `capture-solver rig import --pose2sim`).
@@ -160,13 +164,19 @@ impl PyRig {
             image_size.as_array(),
         );
         let shape_err = |what: &str, want: String, got: &[usize]| {
-            fail(format!("from_opencv: {what} has shape {got:?}, expected {want}"))
+            fail(format!(
+                "from_opencv: {what} has shape {got:?}, expected {want}"
+            ))
         };
         if k.shape() != [n, 3, 3] {
             return Err(shape_err("K", format!("({n}, 3, 3)"), k.shape()));
         }
         if dist.nrows() != n || !(4..=5).contains(&dist.ncols()) {
-            return Err(shape_err("dist", format!("({n}, 4) or ({n}, 5)"), dist.shape()));
+            return Err(shape_err(
+                "dist",
+                format!("({n}, 4) or ({n}, 5)"),
+                dist.shape(),
+            ));
         }
         for (what, a) in [("rvec", &rvec), ("tvec", &tvec)] {
             if a.shape() != [n, 3] {
@@ -248,10 +258,17 @@ impl PyRig {
     ) -> PyResult<Bound<'py, PyArray3<f64>>> {
         let pts = points.as_array();
         if pts.ncols() != 3 {
-            return Err(fail(format!("project: points has shape {:?}, expected (n, 3)", pts.shape())));
+            return Err(fail(format!(
+                "project: points has shape {:?}, expected (n, 3)",
+                pts.shape()
+            )));
         }
         let n = pts.nrows();
-        let pts: Vec<DVec3> = pts.rows().into_iter().map(|r| DVec3::new(r[0], r[1], r[2])).collect();
+        let pts: Vec<DVec3> = pts
+            .rows()
+            .into_iter()
+            .map(|r| DVec3::new(r[0], r[1], r[2]))
+            .collect();
         let projectors = self.projectors();
         let c = projectors.len();
         let out = py.detach(|| {
@@ -272,7 +289,11 @@ impl PyRig {
     }
 
     fn __repr__(&self) -> String {
-        format!("Rig({} cameras from {})", self.rig.cameras.len(), self.source)
+        format!(
+            "Rig({} cameras from {})",
+            self.rig.cameras.len(),
+            self.source
+        )
     }
 }
 
@@ -363,6 +384,9 @@ type Triangulation<'py> = (
     Bound<'py, PyArray2<f64>>,
 );
 
+/// Points per parallel work item of `triangulate`.
+const CHUNK: usize = 1024;
+
 /// Triangulates `n` points, each from up to `v` views: `pixels` (n, v, 2) centroids in
 /// pixels, `cameras` (n, v) rig camera indices (−1: no view). Each point is robustly
 /// triangulated as the CLI's labelled reconstruction does (DLT, Gauss–Newton on the
@@ -388,7 +412,9 @@ fn triangulate<'py>(
     let shape = pixels.shape();
     let (n, v) = (shape[0], shape[1]);
     if shape[2] != 2 {
-        return Err(fail(format!("triangulate: pixels has shape {shape:?}, expected (n, views, 2)")));
+        return Err(fail(format!(
+            "triangulate: pixels has shape {shape:?}, expected (n, views, 2)"
+        )));
     }
     if cameras.shape() != [n, v] {
         return Err(fail(format!(
@@ -398,7 +424,10 @@ fn triangulate<'py>(
     }
     if let Some(s) = &start {
         if s.shape() != [n, 3] {
-            return Err(fail(format!("triangulate: start has shape {:?}, expected ({n}, 3)", s.shape())));
+            return Err(fail(format!(
+                "triangulate: start has shape {:?}, expected ({n}, 3)",
+                s.shape()
+            )));
         }
     }
     let config = triangulation_config(sigma_px, min_cameras, gate_px, gate_false_rejection)?;
@@ -412,7 +441,6 @@ fn triangulate<'py>(
             let mut points = vec![f64::NAN; n * 3];
             let mut cov = vec![f64::NAN; n * 9];
             let mut res = vec![f64::NAN; n * v];
-            const CHUNK: usize = 1024;
             points
                 .par_chunks_mut(CHUNK * 3)
                 .zip(cov.par_chunks_mut(CHUNK * 9))
@@ -429,11 +457,14 @@ fn triangulate<'py>(
                         let s = starts
                             .map(|s| DVec3::new(s[i * 3], s[i * 3 + 1], s[i * 3 + 2]))
                             .filter(|s| s.is_finite());
-                        if triangulate_robust_with(&projectors, &obs, s, &config, &mut ws, &mut t).is_err() {
+                        if triangulate_robust_with(&projectors, &obs, s, &config, &mut ws, &mut t)
+                            .is_err()
+                        {
                             continue;
                         }
                         points[k * 3..k * 3 + 3].copy_from_slice(&t.point.to_array());
-                        cov[k * 9..k * 9 + 9].copy_from_slice(t.covariance_m2.transpose().as_slice());
+                        cov[k * 9..k * 9 + 9]
+                            .copy_from_slice(t.covariance_m2.transpose().as_slice());
                         // Observation `o` of the fit is the `o`-th present view of the row.
                         view_of.clear();
                         view_of.extend((0..v).filter(|&j| {
@@ -444,7 +475,7 @@ fn triangulate<'py>(
                                     x_px: px[(i * v + j) * 2],
                                     y_px: px[(i * v + j) * 2 + 1],
                                     radius_px: None,
-            label: None,
+                                    label: None,
                                 };
                                 check_centroid(p, &centroid).is_ok()
                             }
@@ -490,7 +521,9 @@ fn crlb<'py>(
         )));
     }
     if !(sigma_px.is_finite() && sigma_px > 0.0) {
-        return Err(fail(format!("crlb: sigma_px must be positive, got {sigma_px}")));
+        return Err(fail(format!(
+            "crlb: sigma_px must be positive, got {sigma_px}"
+        )));
     }
     let v = cameras.shape()[1];
     let projectors = rig.projectors();
@@ -541,7 +574,10 @@ impl PyTake {
     /// Reads a C3D file (see `load`).
     #[staticmethod]
     fn from_c3d(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
-        if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("c3d")) {
+        if !path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("c3d"))
+        {
             return Err(fail(format!("{}: not a .c3d file", path.display())));
         }
         Self::load(py, path, 120.0)
@@ -565,7 +601,9 @@ impl PyTake {
             )));
         }
         if !(rate_hz.is_finite() && rate_hz > 0.0) {
-            return Err(fail(format!("from_arrays: rate_hz must be positive, got {rate_hz}")));
+            return Err(fail(format!(
+                "from_arrays: rate_hz must be positive, got {rate_hz}"
+            )));
         }
         let frames = shape[0];
         let p = contiguous(&positions);
@@ -593,7 +631,10 @@ impl PyTake {
 
     /// Writes the take as C3D (see `save`).
     fn to_c3d(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
-        if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("c3d")) {
+        if !path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("c3d"))
+        {
             return Err(fail(format!("{}: not a .c3d file", path.display())));
         }
         self.save(py, path)
@@ -723,7 +764,9 @@ fn reconstruct(
                     capture_solver::reconstruct::pipeline::Mode::Unlabelled => Vec::new(),
                 };
                 let take = capture_solver::track::cloud::take_from_point_frames(
-                    &points, names, info.rate_hz,
+                    &points,
+                    names,
+                    info.rate_hz,
                 );
                 Ok((take, report.sigma_px))
             })
@@ -791,7 +834,10 @@ fn fill(
     let (t, filled) = py
         .detach(|| -> anyhow::Result<(MarkerTake, usize)> {
             let config = args.config()?;
-            let sk = skeleton.as_deref().map(cli_track::load_skeleton).transpose()?;
+            let sk = skeleton
+                .as_deref()
+                .map(cli_track::load_skeleton)
+                .transpose()?;
             let mut t = take.take.clone();
             let r = cli_track::fill_take(&mut t, &config, sk.as_ref())?;
             Ok((t, r.samples_filled.iter().sum()))
@@ -853,17 +899,27 @@ fn solve(
                 ik: ik.config(),
                 threads,
             };
-            capture_solver::cli::solve::solve_take_with_solution(&take.take, sk, &options, &out, "take")
+            capture_solver::cli::solve::solve_take_with_solution(
+                &take.take, sk, &options, &out, "take",
+            )
         })
         .map_err(|e| py_err(&e))?;
     let frames = solved.frame_count();
     let nan = |v: Option<f64>| v.unwrap_or(f64::NAN);
     let rms: Vec<f64> = solved.reports.iter().map(|r| nan(r.rms_m)).collect();
     let max: Vec<f64> = solved.reports.iter().map(|r| nan(r.max_m)).collect();
-    let used: Vec<u64> = solved.reports.iter().map(|r| r.markers_used as u64).collect();
+    let used: Vec<u64> = solved
+        .reports
+        .iter()
+        .map(|r| r.markers_used as u64)
+        .collect();
     let dof = solved.dof_count;
     Ok(PySolution {
-        coordinates: solved.coordinates.into_pyarray(py).reshape([frames, dof])?.unbind(),
+        coordinates: solved
+            .coordinates
+            .into_pyarray(py)
+            .reshape([frames, dof])?
+            .unbind(),
         coordinate_names: sk.dof_names(),
         marker_rms_m: rms.into_pyarray(py).unbind(),
         marker_max_m: max.into_pyarray(py).unbind(),
@@ -871,7 +927,11 @@ fn solve(
         rms_mm: summary.marker_rms_mm,
         max_mm: summary.marker_max_mm,
         warnings: summary.warnings,
-        written: summary.written.iter().map(|p| p.display().to_string()).collect(),
+        written: summary
+            .written
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect(),
     })
 }
 
@@ -913,7 +973,10 @@ fn default_config() -> String {
 /// The extension module.
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add("CaptureSolverError", m.py().get_type::<CaptureSolverError>())?;
+    m.add(
+        "CaptureSolverError",
+        m.py().get_type::<CaptureSolverError>(),
+    )?;
     m.add_class::<PyRig>()?;
     m.add_class::<PyTake>()?;
     m.add_class::<PySolution>()?;

@@ -4,7 +4,10 @@ retried."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
+import os
 import subprocess
 from pathlib import Path
 
@@ -62,13 +65,25 @@ def session(cli: Cli, demo: Path, tmp_path_factory: pytest.TempPathFactory) -> P
 
 @pytest.fixture(scope="module")
 def serial(cli: Cli, session: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The same manifest through the printed shell commands: a serial `capture-solver
-    process` loop."""
+    """The same manifest as a serial loop of `capture-solver process` runs: the printed
+    commands, each run by the documented Slurm array script as array task i would."""
     out = tmp_path_factory.mktemp("serial")
-    jobs = batch.session_takes(session)
-    script = "\n".join(batch.shell_command(j, out, str(cli.path)) for j in jobs)
-    done = subprocess.run(["bash", "-c", script.replace("\n", " ; ")], capture_output=True, text=True, check=False)
-    assert done.returncode != 0 and "corrupt" in done.stderr  # the corrupt take's command fails
+    commands = out.parent / "takes.sh"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert batch.main([str(session), "--out", str(out), "--print-commands", "--binary", str(cli.path)]) == 0
+    commands.write_text(printed.getvalue())
+    lines = printed.getvalue().splitlines()
+    script = Path(__file__).resolve().parents[1] / "examples" / "slurm_session.sh"
+    codes = []
+    for i in range(1, len(lines) + 1):
+        done = subprocess.run(["bash", str(script), str(commands)], env={**os.environ, "SLURM_ARRAY_TASK_ID": str(i)},
+                              capture_output=True, text=True, check=False)
+        codes.append(done.returncode)
+        if i == len(lines):
+            assert "corrupt/centroids.cst" in done.stderr
+    assert codes == [0] * TAKES + [1]  # the corrupt take's run fails, the others do not
+    assert not list(out.glob(".*partial*"))
     return out
 
 

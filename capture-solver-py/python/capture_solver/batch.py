@@ -254,7 +254,8 @@ def _write_json_atomic(path: Path, value: Any) -> None:
 
 def shell_command(job: TakeJob, out: Path, binary: str = "capture-solver") -> str:
     """One take as a POSIX shell command: ``capture-solver process`` into a temporary
-    folder, renamed when complete; skipped when the take's folder exists."""
+    folder, renamed when complete (removed when the run fails); skipped when the take's
+    folder exists."""
     final = out.resolve() / job.name
     tmp = out.resolve() / f".{job.name}.partial-$$"
     args = [binary, "process", "--centroids", job.centroids, "--rig", job.rig]
@@ -263,8 +264,10 @@ def shell_command(job: TakeJob, out: Path, binary: str = "capture-solver") -> st
             args += [flag, value]
     q = shlex.quote
     cmd = " ".join(q(a) for a in args)
+    # A failed run leaves nothing behind: its temporary folder is removed, the status is 1.
     return (
-        f'[ -d {q(str(final))} ] || {{ {cmd} --out "{tmp}" && mv "{tmp}" {q(str(final))}; }}'
+        f'[ -d {q(str(final))} ] || {{ {cmd} --out "{tmp}" && mv "{tmp}" {q(str(final))}'
+        f' || {{ rm -rf "{tmp}"; false; }}; }}'
     )
 
 
