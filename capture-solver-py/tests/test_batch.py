@@ -106,6 +106,8 @@ def test_batch_gives_the_serial_cli_loop_s_outputs_and_reports_the_corrupt_take(
         _assert_same_outputs(out / name, serial / name)
         assert name in printed
     assert "1 failed of 5 takes" in printed
+    assert "wrote" in (out / "logs" / "take0.log").read_text()  # the CLI's lines, not the terminal's
+    assert "cleaned.c3d" not in printed
 
     # A re-run skips every finished take and tries the failed one again.
     assert batch.main([str(session), "--out", str(out), "--workers", "1"]) == 1

@@ -15,7 +15,8 @@ Rust library that releases the GIL, so nothing here needs Ray's actors or object
 A session is a folder holding ``session.toml`` (a manifest; see :func:`read_manifest`) or
 takes matched by ``--glob`` (default ``*/centroids.cst``: one folder per take). Each take's
 outputs go into ``OUT/<take>/``, written under a temporary name and renamed when complete,
-so a folder that exists is a finished take: a re-run skips it (resumable). A take that fails
+so a folder that exists is a finished take: a re-run skips it (resumable); what each run
+prints goes to ``OUT/logs/<take>.log``. A take that fails
 is reported with its error while the others finish. At the end a table (per take: frames,
 labelling, IK RMS, time) is printed and ``OUT/report.json`` (schema
 ``capture-solver/session-report/v1``) is written; the exit code is 1 when a take failed.
@@ -28,6 +29,7 @@ Slurm job array (``capture-solver-py/examples/slurm_session.sh``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import glob as globlib
 import json
 import os
@@ -40,7 +42,7 @@ import tomllib
 import uuid
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 SESSION_SCHEMA = "capture-solver/session-report/v1"
 MANIFEST = "session.toml"
@@ -183,6 +185,29 @@ def take_summary(name: str, out: Path) -> dict[str, Any]:
     }
 
 
+@contextlib.contextmanager
+def _output_to(log: Path) -> Iterator[None]:
+    """What the take's run prints (the CLI's lines, on file descriptors 1 and 2) goes to
+    ``log`` (appended: a retried take keeps its first attempt's lines), not to the worker's
+    terminal. A worker runs one task at a time (one thread), so nothing else is caught."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    with log.open("ab") as f:
+        os.dup2(f.fileno(), 1)
+        os.dup2(f.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+
+
 def run_take(job: dict[str, Any], out_dir: str, threads: int | None, fault_kill_once: str | None = None) -> dict[str, Any]:
     """The task: ``process`` one take into ``out_dir/<name>`` (skipped when that folder
     exists). Returns its summary row with ``status`` ``done``, ``skipped`` or ``failed``
@@ -205,15 +230,16 @@ def run_take(job: dict[str, Any], out_dir: str, threads: int | None, fault_kill_
     tmp = out / f".{name}.partial-{uuid.uuid4().hex}"
     start = time.perf_counter()
     try:
-        capture_solver.process(
-            job["centroids"],
-            job["rig"],
-            tmp,
-            model=job.get("model"),
-            skeleton=job.get("skeleton"),
-            config=job.get("config"),
-            threads=threads,
-        )
+        with _output_to(out / "logs" / f"{name}.log"):
+            capture_solver.process(
+                job["centroids"],
+                job["rig"],
+                tmp,
+                model=job.get("model"),
+                skeleton=job.get("skeleton"),
+                config=job.get("config"),
+                threads=threads,
+            )
     except capture_solver.CaptureSolverError as e:
         shutil.rmtree(tmp, ignore_errors=True)
         return {"name": name, "status": "failed", "error": str(e), "seconds": time.perf_counter() - start}
