@@ -43,8 +43,7 @@ npm ci --prefix python-harness --no-audit --no-fund --loglevel=error
 .venv/bin/python -m pytest python-harness/tests -q
 
 echo "== python package (capture-solver-py: PyO3 + maturin, its own cargo workspace)"
-# It shares the release build's target folder and profile, so only the extension module
-# itself compiles here.
+# The same target folder as the workspace's build (its own artifacts: pyo3's features differ).
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
 cargo fmt --manifest-path capture-solver-py/Cargo.toml --check
 PYO3_PYTHON="$PWD/.venv/bin/python" \
