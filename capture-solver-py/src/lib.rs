@@ -297,9 +297,9 @@ impl PyRig {
     }
 }
 
-/// The observations of point `i` from `pixels` (n, v, 2) and `cameras` (n, v): views with a
-/// negative camera are absent; a centroid that is not finite or lies outside its camera's
-/// image is left out, as the CLI's reconstruction does.
+/// The observations of point `i` from `pixels` (n, v, 2) and `cameras` (n, v), and in
+/// `view_of` the column of each: views with a negative camera are absent; a centroid that is
+/// not finite or lies outside its camera's image is left out, as the CLI's reconstruction does.
 fn observations(
     projectors: &[Projector],
     pixels: &[f64],
@@ -307,8 +307,10 @@ fn observations(
     v: usize,
     i: usize,
     obs: &mut Vec<Observation>,
+    view_of: &mut Vec<usize>,
 ) -> Result<(), String> {
     obs.clear();
+    view_of.clear();
     for j in 0..v {
         let c = cameras[i * v + j];
         if c < 0 {
@@ -331,6 +333,7 @@ fn observations(
                 camera: c as usize,
                 px,
             });
+            view_of.push(j);
         }
     }
     Ok(())
@@ -453,7 +456,7 @@ fn triangulate<'py>(
                     let mut view_of = Vec::with_capacity(v);
                     for k in 0..points.len() / 3 {
                         let i = chunk * CHUNK + k;
-                        observations(&projectors, px, cams, v, i, &mut obs)?;
+                        observations(&projectors, px, cams, v, i, &mut obs, &mut view_of)?;
                         let s = starts
                             .map(|s| DVec3::new(s[i * 3], s[i * 3 + 1], s[i * 3 + 2]))
                             .filter(|s| s.is_finite());
@@ -465,21 +468,7 @@ fn triangulate<'py>(
                         points[k * 3..k * 3 + 3].copy_from_slice(&t.point.to_array());
                         cov[k * 9..k * 9 + 9]
                             .copy_from_slice(t.covariance_m2.transpose().as_slice());
-                        // Observation `o` of the fit is the `o`-th present view of the row.
-                        view_of.clear();
-                        view_of.extend((0..v).filter(|&j| {
-                            let c = cams[i * v + j];
-                            c >= 0 && {
-                                let p = &projectors[c as usize];
-                                let centroid = Centroid {
-                                    x_px: px[(i * v + j) * 2],
-                                    y_px: px[(i * v + j) * 2 + 1],
-                                    radius_px: None,
-                                    label: None,
-                                };
-                                check_centroid(p, &centroid).is_ok()
-                            }
-                        }));
+                        // Observation `o` of the fit is column `view_of[o]` of the row.
                         for (&o, &r) in t.inliers.iter().zip(&t.residuals_px) {
                             if let Some(&j) = view_of.get(o) {
                                 res[k * v + j] = r;

@@ -109,9 +109,14 @@ def test_batch_gives_the_serial_cli_loop_s_outputs_and_reports_the_corrupt_take(
     assert "wrote" in (out / "logs" / "take0.log").read_text()  # the CLI's lines, not the terminal's
     assert "cleaned.c3d" not in printed
 
-    # A re-run skips every finished take and tries the failed one again.
-    assert batch.main([str(session), "--out", str(out), "--workers", "1"]) == 1
+    # A re-run, here on an existing cluster (--address), skips every finished take and tries
+    # the failed one again.
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as existing:
+        assert batch.main([str(session), "--out", str(out), "--address", existing.scheduler_address]) == 1
     again = json.loads((out / "report.json").read_text())
+    assert again["address"] == existing.scheduler_address and again["workers"] == 1
     assert [r["status"] for r in again["takes"]] == ["skipped"] * TAKES + ["failed"]
     assert [r["frames"] for r in again["takes"][:TAKES]] == [120] * TAKES
 

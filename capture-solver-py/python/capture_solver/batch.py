@@ -310,8 +310,14 @@ def run_batch(
 ) -> dict[str, Any]:
     """Runs every take on Dask (a local cluster of ``workers`` processes, or the scheduler at
     ``address``) and returns the session report (also written to ``OUT/report.json``)."""
-    import dask
-    from dask.distributed import Client, LocalCluster, as_completed
+    try:
+        import dask
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError as e:
+        raise SessionError(
+            f"the batch runs on Dask distributed, which is not installed ({e}): "
+            "pip install -r capture-solver-py/requirements.txt (or dask distributed)"
+        ) from e
 
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
@@ -403,15 +409,19 @@ def main(argv: list[str] | None = None) -> int:
         for j in jobs:
             print(shell_command(j, a.out, a.binary))
         return 0
-    report = run_batch(
-        jobs,
-        a.out,
-        address=a.address,
-        workers=a.workers,
-        threads_per_take=a.threads_per_take or None,
-        retries=a.retries,
-        fault_kill_once=a.fault_kill_once,
-    )
+    try:
+        report = run_batch(
+            jobs,
+            a.out,
+            address=a.address,
+            workers=a.workers,
+            threads_per_take=a.threads_per_take or None,
+            retries=a.retries,
+            fault_kill_once=a.fault_kill_once,
+        )
+    except SessionError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print()
     print(summary_table(report["takes"]))
     t = report["totals"]
