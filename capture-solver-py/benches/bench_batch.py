@@ -4,13 +4,16 @@ per take); prints JSON with both wall times, the speed-up and whether the output
     python capture-solver-py/benches/bench_batch.py [--takes 40] [--binary target/release/capture-solver]
 
 Takes are short seeded synthetic captures (8 cameras, 2 s at 120 Hz), processed with the
-subject's skeleton from `capture-solver demo` (labelling by skeleton, gap fill, IK).
+subject's skeleton from `capture-solver demo` (labelling by skeleton, gap fill, IK). The CPU
+seconds of the takes and the machine's load average are printed too: on a machine shared
+with other work, two workers get less than two cores.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -62,6 +65,8 @@ def main() -> int:
             result[f"wall_s_{workers}_worker"] = time.perf_counter() - t
             result[f"failed_{workers}_worker"] = report["totals"]["failed"]
             result[f"sum_take_s_{workers}_worker"] = sum(r["seconds"] for r in report["takes"])
+            result[f"sum_take_cpu_s_{workers}_worker"] = sum(r["cpu_seconds"] for r in report["takes"])
+            result[f"load_average_after_{workers}_worker"] = os.getloadavg()[0]
         result["speedup_2_vs_1_worker"] = result["wall_s_1_worker"] / result["wall_s_2_worker"]
         result["outputs_identical"] = same_outputs(root / "out1", root / "out2")
         print(json.dumps(result, indent=2))

@@ -228,7 +228,7 @@ def run_take(job: dict[str, Any], out_dir: str, threads: int | None, fault_kill_
             marker.write_text(str(os.getpid()))
             os.kill(os.getpid(), signal.SIGKILL)
     tmp = out / f".{name}.partial-{uuid.uuid4().hex}"
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     try:
         with _output_to(out / "logs" / f"{name}.log"):
             capture_solver.process(
@@ -248,6 +248,7 @@ def run_take(job: dict[str, Any], out_dir: str, threads: int | None, fault_kill_
         **take_summary(name, final),
         "status": "done",
         "seconds": time.perf_counter() - start,
+        "cpu_seconds": time.process_time() - cpu_start,
         "worker_pid": os.getpid(),
     }
 
