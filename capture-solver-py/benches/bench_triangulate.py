@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -24,6 +25,7 @@ import numpy as np
 import capture_solver as cs
 
 POINTS = 100_000
+SLICE = 10_000
 
 
 def labelled_rows(rig: cs.Rig, centroids: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -65,21 +67,31 @@ def main() -> int:
     reps = -(-POINTS // len(pixels))
     pixels = np.ascontiguousarray(np.tile(pixels, (reps, 1, 1))[:POINTS])
     cameras = np.ascontiguousarray(np.tile(cameras, (reps, 1))[:POINTS])
-    py_best, rust = float("inf"), []
+    # The Rust bench keeps the best of short runs (480 frames, about 10 ms); the Python figure
+    # is likewise the best over slices of SLICE points (about as long), and the whole
+    # 100 000-point call is reported beside it.
+    py_best, py_whole, rust = float("inf"), float("inf"), []
     for _ in range(a.repeats):
         t = time.perf_counter()
         points, _ = cs.triangulate(rig, pixels, cameras, sigma_px=0.2, threads=1)
-        py_best = min(py_best, time.perf_counter() - t)
+        py_whole = min(py_whole, time.perf_counter() - t)
+        for k in range(0, POINTS, SLICE):
+            p, c = pixels[k : k + SLICE], cameras[k : k + SLICE]
+            t = time.perf_counter()
+            cs.triangulate(rig, p, c, sigma_px=0.2, threads=1)
+            py_best = min(py_best, (time.perf_counter() - t) / len(p))
         rust.append(rust_us_per_point(a.binary))
-    py_us = py_best / POINTS * 1e6
+    py_us = py_best * 1e6
     rust_us = min(rust)
     print(json.dumps({
         "points": POINTS,
         "views_per_point": float((cameras >= 0).sum(axis=1).mean()),
         "triangulated": int(np.isfinite(points[:, 0]).sum()),
         "python_us_per_point_1_thread": py_us,
+        "python_us_per_point_1_thread_whole_call": py_whole / POINTS * 1e6,
         "rust_bench_us_per_point_1_thread": rust_us,
         "ratio_python_to_rust": py_us / rust_us,
+        "load_average": os.getloadavg()[0],
     }, indent=2))
     return 0
 
