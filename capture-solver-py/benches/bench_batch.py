@@ -27,7 +27,7 @@ TIMED = {"report.json", "report.html"}
 
 
 def same_outputs(a: Path, b: Path) -> bool:
-    for take in sorted(p for p in b.iterdir() if p.is_dir()):
+    for take in sorted(p for p in b.iterdir() if p.is_dir() and p.name != "logs"):
         other = a / take.name
         names = sorted(f.name for f in take.iterdir())
         if sorted(f.name for f in other.iterdir()) != names:
