@@ -595,9 +595,21 @@ pub fn solve_take(
     out: &Path,
     source: &str,
 ) -> Result<SolveSummary> {
+    solve_take_with_solution(take, skeleton, options, out, source).map(|(s, _, _)| s)
+}
+
+/// [`solve_take`], also returning the solution and the skeleton it was solved with (the
+/// calibrated one with `calibrate_frames`): what the Python package hands back as arrays.
+pub fn solve_take_with_solution(
+    take: &TrackTake,
+    skeleton: Skeleton,
+    options: &SolveOptions,
+    out: &Path,
+    source: &str,
+) -> Result<(SolveSummary, SkeletonTake, Skeleton)> {
     let mut stream = SolveStream::new(skeleton, options, out, source)?;
     stream.push(take.clone())?;
-    stream.finish()
+    stream.finish_with_solution()
 }
 
 /// Frames IK solves at a time in a [`SolveStream`], in [`IkConfig::chunk_frames`]: the
@@ -834,7 +846,12 @@ impl<'a> SolveStream<'a> {
     }
 
     /// Solves what is still held, writes every output, and sums up.
-    pub fn finish(mut self) -> Result<SolveSummary> {
+    pub fn finish(self) -> Result<SolveSummary> {
+        self.finish_with_solution().map(|(s, _, _)| s)
+    }
+
+    /// [`Self::finish`], also returning the solution and the skeleton solved with.
+    pub fn finish_with_solution(mut self) -> Result<(SolveSummary, SkeletonTake, Skeleton)> {
         let source = self.source.clone();
         let rate = self.rate_hz;
         if self.held_frames + self.solved.reports.len() == 0 {
@@ -933,7 +950,7 @@ impl<'a> SolveStream<'a> {
                 ),
             );
         }
-        Ok(SolveSummary {
+        let summary = SolveSummary {
             frames: solved.frame_count(),
             dof: self.skeleton.dof_count(),
             marker_rms_mm: rms_mm,
@@ -942,7 +959,16 @@ impl<'a> SolveStream<'a> {
             warnings,
             written,
             secs: self.secs,
-        })
+        };
+        let solved = std::mem::replace(
+            &mut self.solved,
+            SkeletonTake {
+                dof_count: 0,
+                coordinates: Vec::new(),
+                reports: Vec::new(),
+            },
+        );
+        Ok((summary, solved, self.skeleton))
     }
 }
 
