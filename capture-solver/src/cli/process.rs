@@ -507,14 +507,14 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     if let Some(fr) = stages.fill_report.take() {
         report.gap_fill = crate::io::report::GapFillSection::from_fill(&fr);
     }
-    report.gap_fill.filled_samples = Some(counts.filled - counts.imported);
+    report.gap_fill.filled_samples = Some(counts.filled() - counts.imported);
     println!(
         "cleaned: {} named markers and {} unnamed trajectories (*N); {} samples in, {} measured + {} filled out",
         report.input.markers.unwrap_or(0),
         names.len() - named,
         samples_in,
         counts.measured,
-        counts.filled
+        counts.filled()
     );
     if let Some(stream) = solve {
         let s = stream.finish()?;
@@ -560,7 +560,7 @@ struct Cleaned<'a> {
     /// Frames so far.
     frames: usize,
     fill_rows: String,
-    counts: Counts,
+    counts: crate::track::take::SampleCounts,
     unnamed_samples: usize,
     solve: Option<super::solve::SolveStream<'a>>,
     preview: Preview,
@@ -604,14 +604,6 @@ impl Preview {
     }
 }
 
-/// Sample counts of the cleaned take.
-#[derive(Default, Clone, Copy)]
-struct Counts {
-    measured: usize,
-    filled: usize,
-    imported: usize,
-}
-
 impl<'a> Cleaned<'a> {
     fn new(
         path: &Path,
@@ -626,7 +618,7 @@ impl<'a> Cleaned<'a> {
             names: Vec::new(),
             frames: 0,
             fill_rows: String::new(),
-            counts: Counts::default(),
+            counts: crate::track::take::SampleCounts::default(),
             unnamed_samples: 0,
             solve,
             preview: Preview::default(),
@@ -635,10 +627,7 @@ impl<'a> Cleaned<'a> {
 
     fn take(&mut self, runs: Vec<crate::track::take::MarkerTake>) -> Result<()> {
         for run in runs {
-            let c = run.counts();
-            self.counts.measured += c.measured;
-            self.counts.filled += c.filled();
-            self.counts.imported += c.imported;
+            self.counts += run.counts();
             self.unnamed_samples += (0..run.markers())
                 .filter(|&m| crate::track::unnamed::is_unnamed(&run.names[m]))
                 .map(|m| run.trajectory(m).iter().flatten().count())

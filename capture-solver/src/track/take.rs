@@ -457,6 +457,20 @@ pub struct SampleCounts {
     pub missing: usize,
 }
 
+impl std::ops::AddAssign for SampleCounts {
+    /// Counts of two runs of frames together.
+    fn add_assign(&mut self, o: Self) {
+        self.measured += o.measured;
+        self.spline += o.spline;
+        self.pattern += o.pattern;
+        self.rigid_body += o.rigid_body;
+        self.skeleton += o.skeleton;
+        self.pca += o.pca;
+        self.imported += o.imported;
+        self.missing += o.missing;
+    }
+}
+
 impl SampleCounts {
     /// Filled samples of every method.
     pub fn filled(&self) -> usize {
