@@ -48,7 +48,8 @@ section "python harness"
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r python-harness/requirements-opensim.txt
 npm ci --prefix python-harness --no-audit --no-fund --loglevel=error
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e python-harness
-.venv/bin/python -m pytest python-harness/tests -q
+# Two processes, each taking whole files (module fixtures such as the demo run stay once).
+.venv/bin/python -m pytest python-harness/tests -q -n 2 --dist loadfile
 
 section "python package (capture-solver-py: PyO3 + maturin; linted and built with the workspace above)"
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r capture-solver-py/requirements.txt
