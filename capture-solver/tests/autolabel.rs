@@ -10,6 +10,7 @@ use capture_solver::track::autolabel::{apply_seeds, find_seeds, AutoSeed, AutoSe
 use capture_solver::track::cloud::PointCloudTake;
 use capture_solver::track::label::{LabelConfig, LabelModel};
 use capture_solver::track::metrics::score;
+use rayon::prelude::*;
 
 /// Seeds for `cloud` from `model` with the default options, and how many of their labels
 /// are wrong by `truth`.
@@ -65,40 +66,49 @@ fn labels_the_default_scene_from_scratch() {
 fn labels_real_takes_from_scratch() {
     // Per file: the model is trained on the first second (as in the seeded test in
     // tests/track.rs), but no point keeps a label: seeds are found from the model.
-    let mut rows = Vec::new();
-    let (mut seeds_right, mut seeds_all) = (0usize, 0usize);
-    let mut pooled = (0usize, 0usize);
-    for path in common::c3d_files() {
-        let Some(take) = common::real_take(&path) else {
-            continue;
-        };
-        let second = take.rate_hz.round() as usize;
-        let model = LabelModel::train(&[&common::leading(&take, second)]).expect("trains");
-        let mut cloud = PointCloudTake::from_marker_take(&take, 0);
-        let truth = PointCloudTake::from_marker_take(&take, take.frames).labels;
-        let config = AutoSeedConfig {
-            search_frames: second,
-            ..AutoSeedConfig::default()
-        };
-        let name = common::shared_name(&path);
-        let seed = find_seeds(&cloud, &model, &LabelConfig::default(), &config).expect("valid");
-        let Some(seed) = seed else {
-            rows.push((name, take.markers(), 0, 0, None));
-            continue;
-        };
-        let right = seed.labels.len() - wrong_seed_labels(&seed, &truth);
-        seeds_right += right;
-        seeds_all += seed.labels.len();
-        apply_seeds(&mut cloud, &seed);
-        let (out, _) = common::link_and_label(&cloud, &model);
-        let s = common::score_from(&cloud, &truth, &out.point_labels, second);
-        pooled.0 += s.correct;
-        pooled.1 += s.samples;
-        rows.push((name, take.markers(), seed.labels.len(), right, s.accuracy));
-    }
+    // Files are independent: labelled in parallel, rows kept in file order. A row: name,
+    // markers, seeds, seeds right, accuracy after 1 s, (correct, samples).
+    type FileRow = (String, usize, usize, usize, Option<f64>, (usize, usize));
+    let files = common::c3d_files();
+    let rows: Vec<FileRow> = files
+        .par_iter()
+        .filter_map(|path| {
+            let take = common::real_take(path)?;
+            let second = take.rate_hz.round() as usize;
+            let model = LabelModel::train(&[&common::leading(&take, second)]).expect("trains");
+            let mut cloud = PointCloudTake::from_marker_take(&take, 0);
+            let truth = PointCloudTake::from_marker_take(&take, take.frames).labels;
+            let config = AutoSeedConfig {
+                search_frames: second,
+                ..AutoSeedConfig::default()
+            };
+            let name = common::shared_name(path);
+            let seed = find_seeds(&cloud, &model, &LabelConfig::default(), &config).expect("valid");
+            let Some(seed) = seed else {
+                return Some((name, take.markers(), 0, 0, None, (0, 0)));
+            };
+            let right = seed.labels.len() - wrong_seed_labels(&seed, &truth);
+            apply_seeds(&mut cloud, &seed);
+            let (out, _) = common::link_and_label(&cloud, &model);
+            let s = common::score_from(&cloud, &truth, &out.point_labels, second);
+            Some((
+                name,
+                take.markers(),
+                seed.labels.len(),
+                right,
+                s.accuracy,
+                (s.correct, s.samples),
+            ))
+        })
+        .collect();
+    let seeds_right: usize = rows.iter().map(|r| r.3).sum();
+    let seeds_all: usize = rows.iter().map(|r| r.2).sum();
+    let pooled = rows
+        .iter()
+        .fold((0usize, 0usize), |(c, n), r| (c + r.5 .0, n + r.5 .1));
     println!("| file | markers | seeds | seeds right | accuracy after 1 s |");
     println!("|---|---|---|---|---|");
-    for (name, markers, seeds, right, acc) in &rows {
+    for (name, markers, seeds, right, acc, _) in &rows {
         println!(
             "| {name} | {markers} | {seeds} | {right} | {} |",
             acc.map_or("-".to_owned(), |a| format!("{a:.4}"))

@@ -14,6 +14,7 @@
 
 mod common;
 
+use rayon::prelude::*;
 use std::cell::RefCell;
 use std::collections::HashMap;
 
@@ -190,71 +191,74 @@ fn labels_stripped_real_takes() {
         }
     }
     let only = std::env::var("LABEL_REAL_ONLY").ok();
-    let mut rows = Vec::new();
-    for (i, (name, take)) in takes.iter().enumerate() {
-        if only.as_ref().is_some_and(|o| !name.contains(o.as_str())) {
-            continue;
-        }
-        let mut set = take.names.clone();
-        set.sort();
-        let other = takes.iter().enumerate().find(|(j, (_, t))| {
-            let mut s = t.names.clone();
-            s.sort();
-            *j != i && s == set
-        });
-        // `LABEL_REAL_MODEL=<substring>`: the model of that take instead (a wrong subject,
-        // to see what the labeller does with it).
-        let forced = std::env::var("LABEL_REAL_MODEL").ok().and_then(|m| {
-            takes
-                .iter()
-                .enumerate()
-                .find(|(_, (n, _))| n.contains(m.as_str()))
-        });
-        let other = forced.or(other);
-        let (model, model_from) = if let Some((_, (other_name, t))) = other {
-            (LabelModel::train(&[t]), other_name.clone())
-        } else {
-            let second = take.rate_hz.round() as usize;
-            (
-                LabelModel::train(&[&common::leading(take, second)]),
-                "own first second".to_owned(),
-            )
-        };
-        let (input, _) = stripped(take, i as u64);
-        let mut row = Row {
-            name: name.clone(),
-            model_from,
-            markers: take.markers(),
-            frames: take.frames,
-            samples: take.present(),
-            right: 0,
-            wrong: 0,
-            unnamed: take.present(),
-            error: None,
-        };
-        let args = LabelArgs {
-            seed_secs: 0.0,
-            from_scratch: true,
-            drop_unlabelled: false,
-            one_partner_off_min_clean: one_partner_off(),
-            ..LabelArgs::default()
-        };
-        let result = model.map_err(anyhow::Error::from).and_then(|m| {
-            relabel_with_fits(&input, &m, &args, &link_config(), &RefCell::new(Vec::new()))
-        });
-        match result {
-            Ok((out, _)) => {
-                let (r, w, u) = score(take, &out);
-                if only.is_some() {
-                    per_marker(take, &out);
+    // Takes are labelled independently (each with its own seed), in parallel; the rows keep
+    // the takes' order.
+    let rows: Vec<Row> = takes
+        .par_iter()
+        .enumerate()
+        .filter(|(_, (name, _))| only.as_ref().is_none_or(|o| name.contains(o.as_str())))
+        .map(|(i, (name, take))| {
+            let mut set = take.names.clone();
+            set.sort();
+            let other = takes.iter().enumerate().find(|(j, (_, t))| {
+                let mut s = t.names.clone();
+                s.sort();
+                *j != i && s == set
+            });
+            // `LABEL_REAL_MODEL=<substring>`: the model of that take instead (a wrong subject,
+            // to see what the labeller does with it).
+            let forced = std::env::var("LABEL_REAL_MODEL").ok().and_then(|m| {
+                takes
+                    .iter()
+                    .enumerate()
+                    .find(|(_, (n, _))| n.contains(m.as_str()))
+            });
+            let other = forced.or(other);
+            let (model, model_from) = if let Some((_, (other_name, t))) = other {
+                (LabelModel::train(&[t]), other_name.clone())
+            } else {
+                let second = take.rate_hz.round() as usize;
+                (
+                    LabelModel::train(&[&common::leading(take, second)]),
+                    "own first second".to_owned(),
+                )
+            };
+            let (input, _) = stripped(take, i as u64);
+            let mut row = Row {
+                name: name.clone(),
+                model_from,
+                markers: take.markers(),
+                frames: take.frames,
+                samples: take.present(),
+                right: 0,
+                wrong: 0,
+                unnamed: take.present(),
+                error: None,
+            };
+            let args = LabelArgs {
+                seed_secs: 0.0,
+                from_scratch: true,
+                drop_unlabelled: false,
+                one_partner_off_min_clean: one_partner_off(),
+                ..LabelArgs::default()
+            };
+            let result = model.map_err(anyhow::Error::from).and_then(|m| {
+                relabel_with_fits(&input, &m, &args, &link_config(), &RefCell::new(Vec::new()))
+            });
+            match result {
+                Ok((out, _)) => {
+                    let (r, w, u) = score(take, &out);
+                    if only.is_some() {
+                        per_marker(take, &out);
+                    }
+                    (row.right, row.wrong, row.unnamed) = (r, w, u);
+                    assert_eq!(out.present(), take.present(), "{name}: samples lost");
                 }
-                (row.right, row.wrong, row.unnamed) = (r, w, u);
-                assert_eq!(out.present(), take.present(), "{name}: samples lost");
+                Err(e) => row.error = Some(format!("{e:#}")),
             }
-            Err(e) => row.error = Some(format!("{e:#}")),
-        }
-        rows.push(row);
-    }
+            row
+        })
+        .collect();
     println!("| take | model from | markers | frames | right | wrong | unnamed |");
     println!("|---|---|---|---|---|---|---|");
     let pct = |n: usize, d: usize| 100.0 * n as f64 / d.max(1) as f64;
