@@ -5,6 +5,7 @@ mod bench;
 mod c3d;
 pub mod calibrate;
 mod demo;
+pub mod live;
 mod osim;
 pub mod process;
 pub mod progress;
@@ -182,6 +183,14 @@ enum Command {
     /// → reconstructed, tracked, labelled, filled, filtered `cleaned.c3d`, the solved
     /// skeleton (BVH, GLB, joint angles) and `report.json`, from one TOML config.
     Process(process::ProcessArgs),
+    /// The stages of `process` fed from a socket: centroid frames in (TCP or UDP), labelled
+    /// points and joint angles out to subscribers (TCP, JSON lines), frame by frame, with
+    /// latency percentiles at the end.
+    Live(live::LiveArgs),
+    /// Replays a centroid take (.cst) to `live` at its rate (tests, benchmarks).
+    LiveSend(live::LiveSendArgs),
+    /// Reads and counts what `live` publishes (tests, benchmarks).
+    LiveSubscribe(live::LiveSubscribeArgs),
     /// Writes `report.html` into an output folder of `demo` or `process`: one offline page
     /// with the summary, calibration, reconstruction, labelling timeline, solve and a 3D view.
     #[command(after_help = "Example:\n  capture-solver report demo-out")]
@@ -268,6 +277,9 @@ pub fn run() -> Result<()> {
             settings,
         } => reconstruct(&rig, &centroids, &out, points_csv, &settings),
         Command::Process(args) => process::run(&args),
+        Command::Live(args) => live::run(&args),
+        Command::LiveSend(args) => live::send(&args),
+        Command::LiveSubscribe(args) => live::subscribe(&args),
         Command::Report { dir } => report::run(&dir),
         Command::Project { rig, points, out } => project(&rig, &points, &out),
         Command::Unproject { rig, pixels, out } => unproject(&rig, &pixels, &out),

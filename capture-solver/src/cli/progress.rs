@@ -135,11 +135,27 @@ impl std::fmt::Debug for CliProgress {
     }
 }
 
+/// Whether progress and the stages' summaries are silenced (see [`set_quiet`]).
+static QUIET: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Silences progress and the stages' per-run summaries for the rest of the process: a live
+/// feed runs the stages on every frame.
+pub fn set_quiet(quiet: bool) {
+    QUIET.store(quiet, Ordering::Relaxed);
+}
+
+/// Whether [`set_quiet`] silenced the output.
+pub fn quiet() -> bool {
+    QUIET.load(Ordering::Relaxed)
+}
+
 impl CliProgress {
     /// Bars when stderr is a terminal, else plain lines on stderr every
-    /// [`interval_from_env`].
+    /// [`interval_from_env`]; nothing when [`quiet`].
     pub fn new() -> Self {
-        if std::io::stderr().is_terminal() {
+        if quiet() {
+            Self::lines(Box::new(std::io::sink()), Duration::MAX)
+        } else if std::io::stderr().is_terminal() {
             Self::with_output(Output::Bars)
         } else {
             Self::lines(Box::new(std::io::stderr()), interval_from_env())

@@ -43,7 +43,16 @@ use std::cell::RefCell;
 use super::progress::CliProgress;
 use super::stages::{FillArgs, FilterArgs, LabelArgs, TrackArgs};
 use crate::io::report::{label_fits_csv, LabelFit, SwapFixed};
-use crate::pipeline::{self, Chain, Processor, Window, Windowed};
+use crate::pipeline::{self, Chain, Processor, Window, WindowFrames, Windowed};
+
+/// `println!` unless the run is quiet (a live feed labels every frame).
+macro_rules! say {
+    ($($t:tt)*) => {
+        if !super::progress::quiet() {
+            println!($($t)*);
+        }
+    };
+}
 
 /// The input take of a command.
 #[derive(Debug, Clone, clap::Args)]
@@ -593,6 +602,53 @@ pub fn clean_chain<'a>(s: &'a CleanStages<'a>) -> Result<Chain<'a, anyhow::Error
     Ok(chain)
 }
 
+/// The stages a live feed runs: labelling with the model or the skeleton (or, without
+/// either, linking the anonymous points into trajectories), one frame at a time with
+/// `behind_secs` of look-behind and no look-ahead: each frame is handed on as soon as it is
+/// pushed, named from the labels the look-behind was given. Without a model or skeleton the
+/// points are handed on as reconstructed (per-frame anonymous `*k`). No gap filling (a
+/// gap's frames have been handed on before the marker comes back) and no filter (a zero-lag
+/// filter needs frames after the one it hands on).
+pub fn live_chain<'a>(
+    s: &'a CleanStages<'a>,
+    rate_hz: f64,
+    behind_secs: f64,
+) -> Result<Chain<'a, anyhow::Error>> {
+    let link_config = s.track.config()?;
+    if !(behind_secs.is_finite() && behind_secs >= 0.0) {
+        bail!("live look-behind must be ≥ 0 seconds, got {behind_secs}");
+    }
+    let frames = WindowFrames {
+        core: Some(1),
+        behind: (behind_secs * rate_hz).round() as usize,
+        ahead: 0,
+    };
+    let mut labels = WindowLabels::default();
+    let chain = Chain::new();
+    Ok(match (s.model, s.skeleton) {
+        (Some(m), _) => chain.then(Windowed::with_frames("label", frames, move |w: Window| {
+            labels.step(
+                w,
+                |t, args| {
+                    let (take, fits) = relabel_with_fits(t, m, args, &link_config, &s.swaps)?;
+                    Ok((take, Some(fits)))
+                },
+                &link_config,
+                s,
+            )
+        })),
+        (None, Some(sk)) => chain.then(Windowed::with_frames("label", frames, move |w: Window| {
+            labels.step(
+                w,
+                |t, args| Ok((relabel_with_skeleton(t, sk, args, &link_config)?, None)),
+                &link_config,
+                s,
+            )
+        })),
+        (None, None) => chain,
+    })
+}
+
 /// Look-behind and look-ahead of the labelling's windows, seconds: the labels of the last
 /// this many seconds it handed on seed the next window.
 pub const LABEL_CONTEXT_SECS: f64 = 2.0;
@@ -905,7 +961,7 @@ pub fn relabel_with_fits(
                 config.min_labels
             );
         };
-        println!(
+        say!(
             "seeds from the model: frame {} names {} points (best different hypothesis: {})",
             seed.frame,
             seed.labels.len(),
@@ -930,7 +986,7 @@ pub fn relabel_with_fits(
             .take(10)
             .map(|s| s.frame.to_string())
             .collect();
-        println!(
+        say!(
             "seeds found again where the labelling lost the subject: {} frame(s) ({}{})",
             reseeds.len(),
             frames.join(", "),
@@ -942,7 +998,7 @@ pub fn relabel_with_fits(
         );
     }
     let r = out.report;
-    println!(
+    say!(
         "{} trajectories: {} seeded, {} labelled by the model, {} by continuity across a gap, {} unlabelled, {} swaps fixed",
         lr.trajectories, r.seeded, r.by_model, r.bridged, r.unlabelled, r.swaps_fixed
     );
@@ -953,7 +1009,7 @@ pub fn relabel_with_fits(
             .take(10)
             .map(|x| format!("{} at frame {}", x.marker, x.frame))
             .collect();
-        println!(
+        say!(
             "swaps fixed: {}{}",
             shown.join(", "),
             if fixed.len() > shown.len() {
@@ -990,11 +1046,11 @@ fn check_fit(
 ) -> Result<Vec<LabelFit>> {
     let (median, named, low) = crate::track::label::fit_summary(fits);
     match median {
-        Some(z) => println!(
+        Some(z) => say!(
             "fit to the model: median normalised residual {z:.2} over {named} named samples; {low} samples ({:.2} %) in trajectories of confidence < 0.5",
             100.0 * low as f64 / named.max(1) as f64
         ),
-        None => println!("fit to the model: no named trajectory could be checked"),
+        None => say!("fit to the model: no named trajectory could be checked"),
     }
     if let Some(z) = median {
         if args.max_fit_z > 0.0 && z > args.max_fit_z {
@@ -1058,14 +1114,14 @@ fn finish_labelling(
     let pct = 100.0 * r.samples as f64 / cloud.len().max(1) as f64;
     if args.drop_unlabelled {
         crate::track::unnamed::drop_unnamed(&mut take);
-        println!(
+        say!(
             "{named} of {} samples named; {} unnamed samples ({pct:.2} %) in {} trajectories dropped (--drop-unlabelled)",
             cloud.len(),
             r.samples,
             r.trajectories
         );
     } else {
-        println!(
+        say!(
             "{named} of {} samples named; {} unnamed samples ({pct:.2} %) kept as {} trajectories *N",
             cloud.len(),
             r.samples,
@@ -1122,7 +1178,7 @@ pub fn relabel_with_skeleton(
         &progress,
     )?;
     let r = out.report;
-    println!(
+    say!(
         "{} trajectories: {} seeded, {} pieces labelled by the skeleton, {} unlabelled, {} cut at a label change",
         lr.trajectories, r.seeded, r.by_model, r.unlabelled, r.swaps_fixed
     );

@@ -82,24 +82,10 @@ impl<W: Write> CentroidWriter<W> {
                 self.next_frame.saturating_sub(1)
             )));
         }
-        let mut rec = [0_u8; RECORD_BYTES];
         for camera in 0..frame.camera_count().min(self.cameras) {
             for c in frame.camera(camera) {
-                let mut flags = 0;
-                if c.radius_px.is_some() {
-                    flags |= HAS_RADIUS;
-                }
-                if c.label.is_some() {
-                    flags |= HAS_LABEL;
-                }
-                rec[0..4].copy_from_slice(&frame.frame.to_le_bytes());
-                rec[4..6].copy_from_slice(&(camera as u16).to_le_bytes());
-                rec[6..8].copy_from_slice(&flags.to_le_bytes());
-                rec[8..16].copy_from_slice(&c.x_px.to_le_bytes());
-                rec[16..24].copy_from_slice(&c.y_px.to_le_bytes());
-                rec[24..28].copy_from_slice(&c.radius_px.unwrap_or(0.0).to_le_bytes());
-                rec[28..32].copy_from_slice(&c.label.unwrap_or(0).to_le_bytes());
-                self.out.write_all(&rec)?;
+                self.out
+                    .write_all(&encode_record(frame.frame, camera as u16, c))?;
             }
         }
         self.next_frame = frame.frame + 1;
@@ -111,6 +97,90 @@ impl<W: Write> CentroidWriter<W> {
         self.out.flush()?;
         Ok(self.out)
     }
+}
+
+/// One centroid as a record of the layout above.
+pub fn encode_record(frame: u32, camera: u16, c: &Centroid) -> [u8; RECORD_BYTES] {
+    let mut rec = [0_u8; RECORD_BYTES];
+    let mut flags = 0;
+    if c.radius_px.is_some() {
+        flags |= HAS_RADIUS;
+    }
+    if c.label.is_some() {
+        flags |= HAS_LABEL;
+    }
+    rec[0..4].copy_from_slice(&frame.to_le_bytes());
+    rec[4..6].copy_from_slice(&camera.to_le_bytes());
+    rec[6..8].copy_from_slice(&flags.to_le_bytes());
+    rec[8..16].copy_from_slice(&c.x_px.to_le_bytes());
+    rec[16..24].copy_from_slice(&c.y_px.to_le_bytes());
+    rec[24..28].copy_from_slice(&c.radius_px.unwrap_or(0.0).to_le_bytes());
+    rec[28..32].copy_from_slice(&c.label.unwrap_or(0).to_le_bytes());
+    rec
+}
+
+/// Reads one record: its frame, camera id and centroid, checked against the take's header
+/// (camera and label ids in range, finite coordinates, known flags, valid radius); the
+/// message says what is wrong.
+pub fn decode_record(
+    rec: &[u8; RECORD_BYTES],
+    info: &TakeInfo,
+) -> Result<(u32, u16, Centroid), String> {
+    let u32_at = |i: usize| u32::from_le_bytes([rec[i], rec[i + 1], rec[i + 2], rec[i + 3]]);
+    let f64_at = |i: usize| {
+        let mut b = [0_u8; 8];
+        b.copy_from_slice(&rec[i..i + 8]);
+        f64::from_le_bytes(b)
+    };
+    let frame = u32_at(0);
+    let camera = u16::from_le_bytes([rec[4], rec[5]]);
+    let flags = u16::from_le_bytes([rec[6], rec[7]]);
+    let (x_px, y_px) = (f64_at(8), f64_at(16));
+    let radius = f32::from_le_bytes([rec[24], rec[25], rec[26], rec[27]]);
+    let label = u32_at(28);
+    if usize::from(camera) >= info.cameras.len() {
+        return Err(format!(
+            "frame {frame}: camera id {camera} but the header lists {} cameras",
+            info.cameras.len()
+        ));
+    }
+    if !(x_px.is_finite() && y_px.is_finite()) {
+        return Err(format!(
+            "frame {frame}, camera {}: centroid ({x_px}, {y_px}) is not finite",
+            info.cameras[usize::from(camera)]
+        ));
+    }
+    if flags & !(HAS_RADIUS | HAS_LABEL) != 0 {
+        return Err(format!("frame {frame}: unknown flags {flags:#x}"));
+    }
+    let radius_px = (flags & HAS_RADIUS != 0).then_some(radius);
+    if radius_px.is_some_and(|r| !(r.is_finite() && r >= 0.0)) {
+        return Err(format!("frame {frame}: blob radius {radius} is invalid"));
+    }
+    let label = (flags & HAS_LABEL != 0).then_some(label);
+    if let Some(l) = label {
+        if !info.labels.is_empty() && l as usize >= info.labels.len() {
+            return Err(format!(
+                "frame {frame}: label id {l} but the header lists {} labels",
+                info.labels.len()
+            ));
+        }
+        if info.labels.is_empty() && l > MAX_UNNAMED_LABEL {
+            return Err(format!(
+                "frame {frame}: label id {l}, more than {MAX_UNNAMED_LABEL} (the header names no labels)"
+            ));
+        }
+    }
+    Ok((
+        frame,
+        camera,
+        Centroid {
+            x_px,
+            y_px,
+            radius_px,
+            label,
+        },
+    ))
 }
 
 /// Streams frames out of a centroid file, validating as it goes.
@@ -227,51 +297,8 @@ impl<R: Read> CentroidReader<R> {
         if got < RECORD_BYTES {
             return Err(self.err(format!("truncated record ({got} of {RECORD_BYTES} bytes)")));
         }
-        let u32_at = |i: usize| u32::from_le_bytes([rec[i], rec[i + 1], rec[i + 2], rec[i + 3]]);
-        let f64_at = |i: usize| {
-            let mut b = [0_u8; 8];
-            b.copy_from_slice(&rec[i..i + 8]);
-            f64::from_le_bytes(b)
-        };
-        let frame = u32_at(0);
-        let camera = u16::from_le_bytes([rec[4], rec[5]]);
-        let flags = u16::from_le_bytes([rec[6], rec[7]]);
-        let (x_px, y_px) = (f64_at(8), f64_at(16));
-        let radius = f32::from_le_bytes([rec[24], rec[25], rec[26], rec[27]]);
-        let label = u32_at(28);
-        if usize::from(camera) >= self.info.cameras.len() {
-            return Err(self.err(format!(
-                "frame {frame}: camera id {camera} but the header lists {} cameras",
-                self.info.cameras.len()
-            )));
-        }
-        if !(x_px.is_finite() && y_px.is_finite()) {
-            return Err(self.err(format!(
-                "frame {frame}, camera {}: centroid ({x_px}, {y_px}) is not finite",
-                self.info.cameras[usize::from(camera)]
-            )));
-        }
-        if flags & !(HAS_RADIUS | HAS_LABEL) != 0 {
-            return Err(self.err(format!("frame {frame}: unknown flags {flags:#x}")));
-        }
-        let radius_px = (flags & HAS_RADIUS != 0).then_some(radius);
-        if radius_px.is_some_and(|r| !(r.is_finite() && r >= 0.0)) {
-            return Err(self.err(format!("frame {frame}: blob radius {radius} is invalid")));
-        }
-        let label = (flags & HAS_LABEL != 0).then_some(label);
-        if let Some(l) = label {
-            if !self.info.labels.is_empty() && l as usize >= self.info.labels.len() {
-                return Err(self.err(format!(
-                    "frame {frame}: label id {l} but the header lists {} labels",
-                    self.info.labels.len()
-                )));
-            }
-            if self.info.labels.is_empty() && l > MAX_UNNAMED_LABEL {
-                return Err(self.err(format!(
-                    "frame {frame}: label id {l}, more than {MAX_UNNAMED_LABEL} (the header names no labels)"
-                )));
-            }
-        }
+        let (frame, camera, centroid) =
+            decode_record(&rec, &self.info).map_err(|msg| self.err(msg))?;
         let from = self.last_record.map_or(0, |l| u64::from(l) + 1);
         let empty = u64::from(frame).saturating_sub(from);
         if empty > frames_in(MAX_EMPTY_SECS, self.info.rate_hz) {
@@ -290,16 +317,7 @@ impl<R: Read> CentroidReader<R> {
         }
         self.offset += RECORD_BYTES;
         self.last_record = Some(frame);
-        Ok(Some((
-            frame,
-            camera,
-            Centroid {
-                x_px,
-                y_px,
-                radius_px,
-                label,
-            },
-        )))
+        Ok(Some((frame, camera, centroid)))
     }
 
     fn err(&self, msg: String) -> IoError {

@@ -23,6 +23,7 @@ pub mod gltf_props;
 pub mod gltf_retarget;
 pub mod gltf_skin;
 pub mod html;
+pub mod live;
 pub mod mot;
 pub mod npy;
 pub mod openpose;

@@ -379,3 +379,183 @@ fn emit<E>(
     }
     Ok(())
 }
+
+/// State a frame-by-frame run carries from one frame to the next: the chunk's tracks
+/// (unlabelled) or buffers and predictions (labelled).
+enum FrameState {
+    Labelled(Box<labelled::FrameBuffers>),
+    Unlabelled(Option<Vec<unlabelled::Track>>),
+}
+
+/// Reconstructs frames one at a time as they arrive (a live feed), with the same chunking
+/// as [`reconstruct_stream`]: the state is dropped every chunk of frames, counted from the
+/// first frame pushed, so a take pushed frame by frame gives the points
+/// [`reconstruct_stream`] gives with the same σ (tested). σ must be given
+/// (`centroid_sigma_px`): there is no look-ahead to estimate it from. Memory: one frame.
+pub struct FrameReconstructor {
+    ctx: Context,
+    config: ReconstructConfig,
+    state: FrameState,
+    pushed: usize,
+    lab: LabelledReport,
+    unl: UnlabelledReport,
+}
+
+impl FrameReconstructor {
+    /// A reconstructor for frames of a take described by `info` seen by `rig`. Errors when
+    /// the config is invalid, σ is not given, or the take names a camera the rig lacks.
+    pub fn new(
+        rig: &CameraRig,
+        info: &TakeInfo,
+        config: &ReconstructConfig,
+    ) -> Result<Self, ReconstructError> {
+        config.validate()?;
+        let Some(sigma_px) = config.centroid_sigma_px else {
+            return Err(ReconstructError::Config {
+                field: "centroid_sigma_px",
+                what: "must be given when frames are reconstructed as they arrive".into(),
+            });
+        };
+        let config = config.at_sigma(sigma_px);
+        let camera_of = camera_map(rig, info)?;
+        let projectors: Vec<Projector> = rig
+            .cameras
+            .iter()
+            .map(calibration::Camera::projector)
+            .collect();
+        let geo = RigGeometry::new(projectors.clone());
+        let chunk = match config.mode {
+            Mode::Labelled => config.labelled_chunk_frames.max(1),
+            Mode::Unlabelled => config.unlabelled.chunk_frames.max(1),
+        };
+        let state = match config.mode {
+            Mode::Labelled => FrameState::Labelled(Box::default()),
+            Mode::Unlabelled => FrameState::Unlabelled(None),
+        };
+        Ok(Self {
+            ctx: Context {
+                projectors,
+                geo,
+                camera_of,
+                chunk,
+            },
+            config,
+            state,
+            pushed: 0,
+            lab: LabelledReport::default(),
+            unl: UnlabelledReport::default(),
+        })
+    }
+
+    /// Reconstructs the next frame.
+    pub fn push(&mut self, frame: &CentroidFrame) -> PointFrame {
+        let fresh = self.pushed % self.ctx.chunk == 0;
+        self.pushed += 1;
+        match &mut self.state {
+            FrameState::Labelled(buffers) => {
+                if fresh {
+                    **buffers = labelled::FrameBuffers::default();
+                }
+                let (p, r) = labelled::reconstruct_frame_with(
+                    &self.ctx.projectors,
+                    &self.ctx.camera_of,
+                    frame,
+                    &self.config.triangulation,
+                    buffers,
+                );
+                self.lab = std::mem::take(&mut self.lab).merge(r);
+                p
+            }
+            FrameState::Unlabelled(tracks) => {
+                if fresh {
+                    *tracks = None;
+                }
+                let (p, next, r) = unlabelled::reconstruct_frame(
+                    &self.ctx.geo,
+                    &self.ctx.camera_of,
+                    frame,
+                    tracks.as_deref(),
+                    &self.config.unlabelled,
+                );
+                self.unl = std::mem::take(&mut self.unl).merge(&r);
+                *tracks = Some(next);
+                p
+            }
+        }
+    }
+
+    /// The counts so far.
+    pub fn report(&self) -> ReconstructReport {
+        let mut report = ReconstructReport {
+            frames: self.pushed,
+            sigma_px: self.config.triangulation.centroid_sigma_px,
+            ..ReconstructReport::default()
+        };
+        match self.config.mode {
+            Mode::Labelled => report.labelled = Some(self.lab.clone()),
+            Mode::Unlabelled => report.unlabelled = Some(self.unl.clone()),
+        }
+        report
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_pushed_one_by_one_give_the_streamed_points_in_both_modes() {
+        let cfg = crate::synthetic::SceneConfig {
+            duration_secs: 1.2,
+            ..crate::synthetic::SceneConfig::default()
+        };
+        let s = crate::synthetic::generate(&cfg, None).expect("scene");
+        for mode in [Mode::Labelled, Mode::Unlabelled] {
+            let config = ReconstructConfig {
+                mode,
+                ..ReconstructConfig::default()
+            }
+            .with_sigma(0.2);
+            let mut streamed = Vec::new();
+            let mut frames = s.frames.iter();
+            let r = reconstruct_stream(
+                &s.rig,
+                &s.info,
+                || Ok::<_, std::convert::Infallible>(frames.next().cloned()),
+                &config,
+                |_, p| {
+                    streamed.push(p);
+                    Ok(())
+                },
+            )
+            .expect("streams");
+            let mut live = FrameReconstructor::new(&s.rig, &s.info, &config).expect("config");
+            let pushed: Vec<PointFrame> = s.frames.iter().map(|f| live.push(f)).collect();
+            assert!(streamed.iter().map(|p| p.positions_m.len()).sum::<usize>() > 0);
+            assert!(pushed == streamed, "{mode:?}: points differ");
+            // Counts agree; the residual sum only to rounding (it is added up in another order).
+            let ours = live.report();
+            assert_eq!(
+                (ours.frames, ours.points()),
+                (r.frames, r.points()),
+                "{mode:?}"
+            );
+            let (a, b) = (ours.mean_residual_px(), r.mean_residual_px());
+            assert!(
+                a.zip(b).is_some_and(|(a, b)| (a - b).abs() < 1e-12),
+                "{mode:?}: {a:?} {b:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_frame_reconstructor_needs_sigma() {
+        let cfg = crate::synthetic::SceneConfig {
+            duration_secs: 0.1,
+            ..crate::synthetic::SceneConfig::default()
+        };
+        let s = crate::synthetic::generate(&cfg, None).expect("scene");
+        let e = FrameReconstructor::new(&s.rig, &s.info, &ReconstructConfig::default());
+        assert!(e.is_err());
+    }
+}
