@@ -5,6 +5,7 @@
 # percentiles (receive → written to the subscriber, µs), frames dropped, and the counts.
 #
 #   tests/bench/live.sh [SECONDS]        (default: 60)
+#   LIVE_BEHIND_SECS=0.05 tests/bench/live.sh 30   (the labelling look-behind; default 0.25)
 #
 # Needs a release build (cargo build --release). The work folder is removed at the end.
 set -euo pipefail
@@ -31,7 +32,8 @@ sed -e "s/\"duration_secs\": [0-9.]*/\"duration_secs\": $secs.0/" \
 
 "$BIN" live --listen 127.0.0.1:0 --publish 127.0.0.1:0 --rig "$work/take/rig.json" \
   --model "$work/demo/model.json" --skeleton "$work/demo/skeleton.json" \
-  --config "$work/demo/settings.toml" --sigma-px 0.2 --stats "$work/live.json" \
+  --config "$work/demo/settings.toml" --sigma-px 0.2 --behind-secs "${LIVE_BEHIND_SECS:-0.25}" \
+  --stats "$work/live.json" \
   > "$work/live.log" 2>&1 &
 live_pid=$!
 for _ in $(seq 100); do
@@ -52,6 +54,7 @@ import json, sys
 live, sub, send = (json.load(open(p)) for p in sys.argv[1:4])
 print(json.dumps({
     "bench": "live", "take_secs": float(sys.argv[4]), "rate_hz": live["rate_hz"],
+    "behind_secs": live["behind_secs"],
     "cameras": live["cameras"], "frames_sent": send["frames_sent"],
     "frames_received": live["frames_received"], "frames_published": live["frames_published"],
     "frames_dropped": live["frames_dropped"], "subscriber_frames": sub["frames"],
