@@ -94,7 +94,7 @@ pub struct LiveArgs {
 }
 
 /// Default of [`LiveArgs::behind_secs`].
-pub const DEFAULT_BEHIND_SECS: f64 = 0.25;
+pub const DEFAULT_BEHIND_SECS: f64 = 0.05;
 /// σ used when neither `--sigma-px` nor the config gives one, pixels.
 pub const DEFAULT_SIGMA_PX: f64 = 0.2;
 
