@@ -885,6 +885,7 @@ fn solve(
                 marker_map: None,
                 keep_prefixes: false,
                 calibrate_frames,
+                calibration: capture_solver::skeleton::calibrate::CalibrationConfig::default(),
                 ik: ik.config(),
                 threads,
                 glb_markers: false,

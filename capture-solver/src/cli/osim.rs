@@ -6,6 +6,11 @@
 //! `<name>_ik_summary.json` (frames, timing per frame — the best wall time of `--repeats`
 //! solves and, with one thread, the thread's mean on-CPU time — iterations, frames at the
 //! iteration cap, cold restarts). `osim import --model M.osim --out DIR` writes `skeleton.json`.
+//! `osim scale --setup Setup_Scale.xml [--model M.osim] [--markers static.trc] --out DIR` runs
+//! OpenSim's scale setup ([`crate::io::osim::scale`]): writes the scale factors as OpenSim's
+//! `ScaleSet` (`output_scale_file`), the placed markers as a `MarkerSet`
+//! (`output_marker_file`), the scaled model as `<name>_skeleton.json` and
+//! `<name>_scale_summary.json`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,6 +21,10 @@ use serde::Serialize;
 
 use super::out_file;
 use crate::io::osim::read_osim;
+use crate::io::osim::scale::{
+    read_marker_set, read_scale_setup, scale_model, with_marker_set, write_marker_set,
+    write_scale_set,
+};
 use crate::io::osim::setup::{
     coordinate_targets, read_ik_setup, tracked_skeleton, write_ik_mot, write_marker_errors_sto,
     MarkerErrors,
@@ -53,6 +62,27 @@ pub enum OsimCommand {
         #[arg(long, default_value_t = 1)]
         repeats: usize,
     },
+    /// Runs an OpenSim scale setup (Setup_Scale.xml): measurement and manual scale factors,
+    /// then marker placement on the static trial; writes the scale set, the marker set, the
+    /// scaled model as skeleton.json and a summary. Paths inside the setup are relative to
+    /// it; `--model` and `--markers` override the generic model and the static trial.
+    #[command(
+        after_help = "Example:\n  capture-solver osim scale --setup ../shared/data/opensim-gait2354/subject01_Setup_Scale.xml \\\n    --model ../shared/data/opensim-gait2354/gait2354_simbody_generic.osim --out scale-out"
+    )]
+    Scale {
+        /// The scale setup (a `<ScaleTool>` XML file).
+        #[arg(long)]
+        setup: PathBuf,
+        /// The generic model instead of the setup's `model_file`.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// The static trial (.trc or .c3d) instead of the setup's `marker_file`.
+        #[arg(long)]
+        markers: Option<PathBuf>,
+        /// Output folder (created with its parents).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Imports an OpenSim model; writes `skeleton.json` and lists what was not used.
     #[command(
         after_help = "Example:\n  capture-solver osim import --model ../shared/data/opensim-gait2354/OutputReference/subject01_simbody.osim --out gait2354"
@@ -84,6 +114,12 @@ pub fn run(command: OsimCommand) -> Result<()> {
                 .context("building the thread pool")?;
             pool.install(|| ik(&setup, model.as_deref(), markers.as_deref(), &out, repeats))
         }
+        OsimCommand::Scale {
+            setup,
+            model,
+            markers,
+            out,
+        } => scale(&setup, model.as_deref(), markers.as_deref(), &out),
         OsimCommand::Import { model, out } => {
             let path = out_file(&out, "skeleton.json", &[&model])?;
             let m = read_osim(&model)?;
@@ -361,5 +397,178 @@ fn ik(
     println!("wrote {}", mot_path.display());
     println!("wrote {}", sto_path.display());
     println!("wrote {}", summary_path.display());
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct ScaleSummary {
+    schema: &'static str,
+    subject: String,
+    model: String,
+    scale_factors: Vec<BodyScale>,
+    markers_placed: usize,
+    placement_rms_mm: Option<f64>,
+    /// The marker placer's pose: coordinate name → value (radians or metres).
+    static_pose: Vec<(String, f64)>,
+    warnings: Vec<String>,
+}
+
+#[derive(Serialize)]
+struct BodyScale {
+    body: String,
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+fn scale(
+    setup_path: &Path,
+    model: Option<&Path>,
+    markers: Option<&Path>,
+    out: &Path,
+) -> Result<()> {
+    let setup = read_scale_setup(setup_path)?;
+    let model_path = model
+        .map(Path::to_path_buf)
+        .or_else(|| setup.model_file.clone())
+        .with_context(|| format!("{}: no <model_file>; pass --model", setup_path.display()))?;
+    let marker_path = markers
+        .map(Path::to_path_buf)
+        .or_else(|| setup.scaler_marker_file.clone())
+        .or_else(|| setup.placer.as_ref().and_then(|p| p.ik.marker_file.clone()))
+        .with_context(|| format!("{}: no <marker_file>; pass --markers", setup_path.display()))?;
+    let inputs: Vec<&Path> = [
+        Some(setup_path),
+        Some(model_path.as_path()),
+        Some(marker_path.as_path()),
+    ]
+    .into_iter()
+    .chain([setup.marker_set_file.as_deref()])
+    .flatten()
+    .collect();
+    let file_name = |given: Option<&String>, default: String| {
+        given
+            .and_then(|f| Path::new(f).file_name())
+            .map_or(default, |n| n.to_string_lossy().into_owned())
+    };
+    let scale_path = out_file(
+        out,
+        &file_name(
+            setup.output_scale_file.as_ref(),
+            format!("{}_scaleSet_applied.xml", setup.name),
+        ),
+        &inputs,
+    )?;
+    let marker_set_path = out_file(
+        out,
+        &file_name(
+            setup
+                .placer
+                .as_ref()
+                .and_then(|p| p.output_marker_file.as_ref()),
+            format!("{}_markers.xml", setup.name),
+        ),
+        &inputs,
+    )?;
+    let skeleton_path = out_file(out, &format!("{}_skeleton.json", setup.name), &inputs)?;
+    let summary_path = out_file(out, &format!("{}_scale_summary.json", setup.name), &inputs)?;
+    let generic = read_osim(&model_path)?;
+    let mut warnings: Vec<String> = generic
+        .warnings
+        .iter()
+        .map(|w| format!("{}: {w}", model_path.display()))
+        .chain(
+            setup
+                .warnings
+                .iter()
+                .map(|w| format!("{}: {w}", setup_path.display())),
+        )
+        .collect();
+    let (model, fixed) = if let Some(p) = &setup.marker_set_file {
+        let set = read_marker_set(p)?;
+        let m =
+            with_marker_set(&generic, &set).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+        let fixed = m
+            .skeleton
+            .markers
+            .iter()
+            .map(|mk| set.iter().any(|s| s.name == mk.name && s.fixed))
+            .collect();
+        (m, fixed)
+    } else {
+        let n = generic.skeleton.markers.len();
+        (generic, vec![false; n])
+    };
+    let samples = read_markers(&marker_path)?;
+    let result = scale_model(
+        &setup,
+        &model,
+        &fixed,
+        &samples.names,
+        &samples.time_s,
+        &samples.positions_m,
+    )
+    .map_err(|e| anyhow::anyhow!("{}: {e}", setup_path.display()))?;
+    warnings.extend(result.warnings.iter().cloned());
+    write_text_atomic(
+        &scale_path,
+        &write_scale_set(&result.skeleton, &result.scales),
+    )?;
+    write_text_atomic(
+        &marker_set_path,
+        &write_marker_set(&result.skeleton, &fixed),
+    )?;
+    write_text_atomic(&skeleton_path, &result.skeleton.to_json())?;
+    let summary = ScaleSummary {
+        schema: "capture-solver/osim-scale-summary/v1",
+        subject: setup.name.clone(),
+        model: model.name.clone(),
+        scale_factors: result
+            .skeleton
+            .segments
+            .iter()
+            .zip(&result.scales)
+            .map(|(s, f)| BodyScale {
+                body: s.name.clone(),
+                x: f.x,
+                y: f.y,
+                z: f.z,
+            })
+            .collect(),
+        markers_placed: result.markers_placed,
+        placement_rms_mm: result.placement_rms_m.map(|r| r * 1e3),
+        static_pose: model
+            .coordinates
+            .iter()
+            .map(|c| {
+                (
+                    c.name.clone(),
+                    result.placement_pose.get(c.dof).copied().unwrap_or(0.0),
+                )
+            })
+            .collect(),
+        warnings: warnings.clone(),
+    };
+    let json = serde_json::to_string_pretty(&summary).context("summary JSON")? + "\n";
+    write_text_atomic(&summary_path, &json)?;
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
+    println!(
+        "{}: {} bodies scaled, {} markers placed (static pose RMS {} mm before placing)",
+        setup.name,
+        result
+            .scales
+            .iter()
+            .filter(|f| **f != glam::DVec3::ONE)
+            .count(),
+        result.markers_placed,
+        result
+            .placement_rms_m
+            .map_or_else(|| "-".to_owned(), |r| format!("{:.2}", r * 1e3))
+    );
+    for p in [&scale_path, &marker_set_path, &skeleton_path, &summary_path] {
+        println!("wrote {}", p.display());
+    }
     Ok(())
 }

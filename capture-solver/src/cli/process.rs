@@ -113,6 +113,8 @@ impl Default for StreamSection {
 pub struct SolveSection {
     /// Calibrate the skeleton to the subject on the first this many frames first.
     pub calibrate_frames: Option<usize>,
+    /// Calibration settings.
+    pub calibration: super::solve::CalibrationArgs,
     /// IK settings.
     pub ik: super::solve::IkArgs,
 }
@@ -199,6 +201,29 @@ cutoff_hz = 6.0
 # Calibrate the skeleton to the subject (bone lengths, marker offsets) on the first N
 # frames before solving (off when absent).
 # calibrate_frames = 60
+
+[solve.calibration]
+# Segment scales, marker offsets and poses fitted together as one least-squares problem
+# over this many frames spread over the calibration frames (see the README, "Subject
+# calibration").
+frames = 40
+# One scale per axis of each segment instead of one per segment.
+per_axis = false
+# Spread of a measured marker about the model's (noise and skin motion), millimetres: how
+# much the data weigh against the priors below.
+measurement_sigma_mm = 2.0
+# Prior: spread of each segment's scale about the subject's overall scale (fraction).
+scale_sigma = 0.1
+# Prior: spread of the difference between left and right scales (fraction).
+symmetry_sigma = 0.03
+# Prior: spread of each marker about its nominal place on its segment, millimetres.
+marker_sigma_mm = 20.0
+# The subject's overall scale, fixed (e.g. height / model height); estimated when absent.
+# overall_scale = 1.0
+# Warn when a segment's scale departs from the overall scale by more than this fraction,
+# or a marker lands farther than warn_marker_mm from its nominal place.
+warn_ratio = 0.15
+warn_marker_mm = 50.0
 
 [solve.ik]
 # Most Levenberg-Marquardt iterations per frame.
@@ -370,6 +395,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         marker_map: None,
         keep_prefixes: false,
         calibrate_frames: config.solve.calibrate_frames,
+        calibration: config.solve.calibration.config(),
         ik,
         threads: None,
         glb_markers: false,

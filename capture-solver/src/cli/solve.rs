@@ -81,6 +81,68 @@ impl Units {
     }
 }
 
+/// The calibration settings a user tunes, as the TOML/JSON table `[solve.calibration]`
+/// (field names below, millimetres where a length; every field optional, unknown fields
+/// rejected). Defaults are [`CalibrationConfig::default`]'s; see
+/// [`crate::skeleton::calibrate`] for what each one weighs.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CalibrationArgs {
+    /// Frames used, spread over the calibration frames.
+    pub frames: usize,
+    /// One scale per axis of each segment (else one per segment).
+    pub per_axis: bool,
+    /// σ_y: spread of a measured marker about the model's (noise, skin motion), mm.
+    pub measurement_sigma_mm: f64,
+    /// σ_S: spread of a segment's scale about the subject's overall scale (fraction).
+    pub scale_sigma: f64,
+    /// σ_sym: spread of the difference of left and right scales (fraction).
+    pub symmetry_sigma: f64,
+    /// σ_x: spread of a marker's offset about its nominal place, mm.
+    pub marker_sigma_mm: f64,
+    /// The subject's overall scale, fixed (estimated when absent).
+    pub overall_scale: Option<f64>,
+    /// Warn when a segment's scale departs from the overall scale by more than this fraction.
+    pub warn_ratio: f64,
+    /// Warn when a marker is placed farther than this from its nominal place, mm.
+    pub warn_marker_mm: f64,
+}
+
+impl Default for CalibrationArgs {
+    fn default() -> Self {
+        let c = CalibrationConfig::default();
+        Self {
+            frames: c.frames,
+            per_axis: c.per_axis,
+            measurement_sigma_mm: c.measurement_sigma_m * 1e3,
+            scale_sigma: c.scale_sigma,
+            symmetry_sigma: c.symmetry_sigma,
+            marker_sigma_mm: c.marker_sigma_m * 1e3,
+            overall_scale: c.overall_scale,
+            warn_ratio: c.warn_ratio,
+            warn_marker_mm: c.warn_marker_m * 1e3,
+        }
+    }
+}
+
+impl CalibrationArgs {
+    /// The library settings.
+    pub fn config(&self) -> CalibrationConfig {
+        CalibrationConfig {
+            frames: self.frames,
+            per_axis: self.per_axis,
+            measurement_sigma_m: self.measurement_sigma_mm * 1e-3,
+            scale_sigma: self.scale_sigma,
+            symmetry_sigma: self.symmetry_sigma,
+            marker_sigma_m: self.marker_sigma_mm * 1e-3,
+            overall_scale: self.overall_scale,
+            warn_ratio: self.warn_ratio,
+            warn_marker_m: self.warn_marker_mm * 1e-3,
+            ..CalibrationConfig::default()
+        }
+    }
+}
+
 /// The IK settings a user tunes, as command-line flags (`--ik-…`) and as a TOML/JSON table
 /// (field names below; every field optional, unknown fields rejected). Defaults are
 /// [`IkConfig::default`]'s.
@@ -188,6 +250,8 @@ pub struct SolveOptions {
     pub keep_prefixes: bool,
     /// Calibrate the skeleton on the first N frames first.
     pub calibrate_frames: Option<usize>,
+    /// Calibration settings (used with `calibrate_frames`).
+    pub calibration: CalibrationConfig,
     /// IK settings.
     pub ik: IkConfig,
     /// Worker threads (`None`: all cores).
@@ -827,18 +891,26 @@ impl<'a> SolveStream<'a> {
                 positions_m: input.positions_m.get(..k).unwrap_or(&[]).to_vec(),
                 filled: input.filled.get(..k).unwrap_or(&[]).to_vec(),
             };
-            let (calibrated, report) =
-                calibrate::calibrate(skeleton, &first, &CalibrationConfig::default());
+            options
+                .calibration
+                .validate()
+                .map_err(|e| anyhow::anyhow!("{source}: {e}"))?;
+            let (calibrated, report) = calibrate::calibrate(skeleton, &first, &options.calibration);
             let path = self.out.join("skeleton_calibrated.json");
             write_text_atomic(&path, &calibrated.to_json())?;
             self.written.push(path);
             println!(
-                "calibrated on {n} frames: {} markers placed, residual {} mm",
+                "calibrated on {} of the first {n} frames: overall scale {:.3}, {} markers placed, residual {} mm",
+                report.frames,
+                report.overall_scale,
                 report.markers_placed,
                 report
                     .rms_m
                     .map_or_else(|| "-".to_owned(), |r| format!("{:.3}", r * 1e3))
             );
+            for w in report.warnings {
+                warn(&mut self.warnings, format!("{source}: {w}"));
+            }
             self.skeleton = calibrated;
         }
         self.prepared = true;
@@ -1075,6 +1147,7 @@ fn solve_file(args: &SolveArgs) -> Result<SolveSummary> {
         marker_map,
         keep_prefixes: args.keep_prefixes,
         calibrate_frames: args.calibrate_frames,
+        calibration: CalibrationConfig::default(),
         ik: args.ik.config(),
         threads: args.threads,
         glb_markers: args.glb_markers,
@@ -1439,6 +1512,7 @@ mod tests {
             marker_map: None,
             keep_prefixes: false,
             calibrate_frames: Some(30),
+            calibration: CalibrationConfig::default(),
             ik: IkConfig {
                 chunk_frames: 2,
                 ..IkConfig::default()

@@ -1,6 +1,7 @@
 //! OpenSim 4.x: models (`.osim`, [`read_osim`]), inverse-kinematics setups
 //! (`Setup_IK.xml`, [`setup`]) and the files OpenSim's IK tool writes (`_ik.mot`,
-//! `_ik_marker_errors.sto`, [`setup::write_ik_mot`], [`setup::write_marker_errors_sto`]).
+//! `_ik_marker_errors.sto`, [`setup::write_ik_mot`], [`setup::write_marker_errors_sto`]), and
+//! scale setups (`Setup_Scale.xml`, [`scale`]).
 //!
 //! A model becomes a [`Skeleton`] whose root is a segment `ground` fixed to our world
 //! (OpenSim's Y-up ground turned Z-up in [`crate::io::axes`]) and whose other segments are
@@ -22,6 +23,7 @@
 //! joint type, a transform axis of two coordinates, an unknown function, a `reverse` joint —
 //! is an error naming the element and its line.
 
+pub mod scale;
 pub mod setup;
 
 use std::collections::BTreeMap;

@@ -160,64 +160,10 @@ pub fn parse_ik_setup(text: &str, what: &str, dir: &Path) -> Result<IkSetup, IoE
         None => None,
     };
     let mut warnings = Vec::new();
-    let mut marker_tasks = Vec::new();
-    let mut coordinate_tasks = Vec::new();
-    if let Some(set) = child(tool, "IKTaskSet") {
-        for t in set_objects(set) {
-            let name = t.attribute("name").unwrap_or("").to_owned();
-            let apply = child_bool(what, t, "apply")?.unwrap_or(true);
-            let weight = child_number(what, t, "weight")?.unwrap_or(1.0);
-            if !(weight.is_finite() && weight >= 0.0) {
-                return Err(node_error(
-                    what,
-                    t,
-                    format!("task {name:?}: weight must be ≥ 0, got {weight}"),
-                ));
-            }
-            match t.tag_name().name() {
-                "IKMarkerTask" => marker_tasks.push(MarkerTask {
-                    name,
-                    apply,
-                    weight,
-                }),
-                "IKCoordinateTask" => {
-                    let kind = child_text(t, "value_type").unwrap_or("default_value");
-                    let value = match kind {
-                        "default_value" => CoordinateValue::Default,
-                        "manual_value" => {
-                            CoordinateValue::Manual(child_number(what, t, "value")?.unwrap_or(0.0))
-                        }
-                        other => {
-                            if apply {
-                                return Err(node_error(
-                                    what,
-                                    t,
-                                    format!(
-                                        "coordinate task {name:?}: value_type {other:?} is not \
-                                         supported (default_value or manual_value)"
-                                    ),
-                                ));
-                            }
-                            CoordinateValue::Default
-                        }
-                    };
-                    coordinate_tasks.push(CoordinateTask {
-                        name,
-                        apply,
-                        weight,
-                        value,
-                    });
-                }
-                other => {
-                    return Err(node_error(
-                        what,
-                        t,
-                        format!("unknown task <{other}> in <IKTaskSet>"),
-                    ))
-                }
-            }
-        }
-    }
+    let (marker_tasks, coordinate_tasks) = match child(tool, "IKTaskSet") {
+        Some(set) => parse_task_set(what, set)?,
+        None => (Vec::new(), Vec::new()),
+    };
     for e in elements(tool) {
         let n = e.tag_name().name();
         let used = matches!(
@@ -250,6 +196,71 @@ pub fn parse_ik_setup(text: &str, what: &str, dir: &Path) -> Result<IkSetup, IoE
         coordinate_tasks,
         warnings,
     })
+}
+
+/// The marker and coordinate tasks of an `<IKTaskSet>` (as in `Setup_IK.xml` and the scale
+/// tool's `MarkerPlacer`).
+pub(crate) fn parse_task_set(
+    what: &str,
+    set: roxmltree::Node,
+) -> Result<(Vec<MarkerTask>, Vec<CoordinateTask>), IoError> {
+    let mut marker_tasks = Vec::new();
+    let mut coordinate_tasks = Vec::new();
+    for t in set_objects(set) {
+        let name = t.attribute("name").unwrap_or("").to_owned();
+        let apply = child_bool(what, t, "apply")?.unwrap_or(true);
+        let weight = child_number(what, t, "weight")?.unwrap_or(1.0);
+        if !(weight.is_finite() && weight >= 0.0) {
+            return Err(node_error(
+                what,
+                t,
+                format!("task {name:?}: weight must be ≥ 0, got {weight}"),
+            ));
+        }
+        match t.tag_name().name() {
+            "IKMarkerTask" => marker_tasks.push(MarkerTask {
+                name,
+                apply,
+                weight,
+            }),
+            "IKCoordinateTask" => {
+                let kind = child_text(t, "value_type").unwrap_or("default_value");
+                let value = match kind {
+                    "default_value" => CoordinateValue::Default,
+                    "manual_value" => {
+                        CoordinateValue::Manual(child_number(what, t, "value")?.unwrap_or(0.0))
+                    }
+                    other => {
+                        if apply {
+                            return Err(node_error(
+                                what,
+                                t,
+                                format!(
+                                    "coordinate task {name:?}: value_type {other:?} is not \
+                                     supported (default_value or manual_value)"
+                                ),
+                            ));
+                        }
+                        CoordinateValue::Default
+                    }
+                };
+                coordinate_tasks.push(CoordinateTask {
+                    name,
+                    apply,
+                    weight,
+                    value,
+                });
+            }
+            other => {
+                return Err(node_error(
+                    what,
+                    t,
+                    format!("unknown task <{other}> in <IKTaskSet>"),
+                ))
+            }
+        }
+    }
+    Ok((marker_tasks, coordinate_tasks))
 }
 
 fn text_trim<'a>(n: roxmltree::Node<'a, '_>) -> &'a str {
