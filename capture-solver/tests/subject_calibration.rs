@@ -479,3 +479,57 @@ fn opensim_scale_setup_matches_opensims_result() {
         "walking IK RMS {ours} vs OpenSim's model {theirs}"
     );
 }
+
+#[test]
+fn calibration_is_the_same_on_any_thread_count() {
+    let mut rng = ChaCha8Rng::seed_from_u64(SEED + 2);
+    let nominal = nominal();
+    let truth = subject(&nominal, &mut rng);
+    let take = sub_take(&take(&truth, &mut rng), 0..60);
+    let config = CalibrationConfig {
+        frames: 12,
+        max_iterations: 5,
+        ..CalibrationConfig::default()
+    };
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool")
+            .install(|| calibrate(&nominal, &take, &config))
+    };
+    let (a, ra) = run(1);
+    let (b, rb) = run(3);
+    assert_eq!(a, b);
+    assert_eq!(ra, rb);
+}
+
+#[test]
+fn a_bad_scale_setup_names_the_file_and_field() {
+    use capture_solver::io::osim::scale::parse_scale_setup;
+    let text = "<OpenSimDocument>\n<ScaleTool name=\"s\">\n<ModelScaler>\n\
+                <scaling_order> measurements stretch </scaling_order>\n\
+                </ModelScaler>\n</ScaleTool>\n</OpenSimDocument>\n";
+    let e = parse_scale_setup(text, "Setup_Scale.xml", std::path::Path::new("."))
+        .expect_err("refused")
+        .to_string();
+    assert!(
+        e.contains("Setup_Scale.xml") && e.contains("scaling_order") && e.contains("stretch"),
+        "{e}"
+    );
+    let text = "<ScaleTool><ModelScaler><ScaleSet><objects><Scale>\
+                <scales> 1 -2 1 </scales><segment> femur_r </segment>\
+                </Scale></objects></ScaleSet></ModelScaler></ScaleTool>";
+    let e = parse_scale_setup(text, "Setup_Scale.xml", std::path::Path::new("."))
+        .expect_err("refused")
+        .to_string();
+    assert!(e.contains("femur_r") && e.contains("positive"), "{e}");
+    let e = parse_scale_setup(
+        "<InverseKinematicsTool/>",
+        "x.xml",
+        std::path::Path::new("."),
+    )
+    .expect_err("refused")
+    .to_string();
+    assert!(e.contains("ScaleTool"), "{e}");
+}
