@@ -15,6 +15,7 @@
 //! `b_from_a`; a missing sample is `None`, never NaN; the same input gives bitwise the same
 //! output with any thread count.
 pub mod cli;
+pub mod face;
 pub mod io;
 pub mod pipeline;
 pub mod progress;

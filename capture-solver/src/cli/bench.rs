@@ -110,7 +110,7 @@ fn time_reconstruct(
 }
 
 /// The stages measured.
-pub const STAGES: [&str; 8] = [
+pub const STAGES: [&str; 9] = [
     "reconstruct_labelled",
     "reconstruct_unlabelled",
     "track_label",
@@ -119,6 +119,7 @@ pub const STAGES: [&str; 8] = [
     "calibrate",
     "rigid_pose",
     "rigid_search",
+    "face_weights",
 ];
 
 /// Runs the benchmark and prints JSON (or a table).
@@ -222,6 +223,19 @@ pub fn run(
             frames,
             (t, t),
             points,
+        ));
+    }
+    // The synthetic face (40 markers, 12 shapes, 0.2 mm noise) solved frame after frame on
+    // one thread (the smoothness term chains the frames), so both columns are one thread.
+    if only.is_none_or(|o| o == "face_weights") && cameras_only.is_none() {
+        let (t, frames) = super::face::bench_face(FRAMES, repeats)?;
+        figures.push(StageFigure::from_times(
+            "face_weights",
+            0,
+            40,
+            frames,
+            (t, t),
+            frames * 40,
         ));
     }
     if figures.is_empty() {

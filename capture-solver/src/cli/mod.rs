@@ -5,6 +5,7 @@ mod bench;
 mod c3d;
 pub mod calibrate;
 mod demo;
+pub mod face;
 mod osim;
 pub mod process;
 pub mod progress;

@@ -72,6 +72,8 @@ pub struct ProcessConfig {
     pub stream: StreamSection,
     /// Props tracked as rigid bodies.
     pub rigid: super::rigid::RigidSection,
+    /// A face solved to blend-shape weights.
+    pub face: super::face::FaceSection,
 }
 
 /// `[input]`: files a config names, relative to the config file.
@@ -241,6 +243,29 @@ min_markers = 3
 min_markers_search = 4
 # Frames a lost prop is predicted from its last pose before its pattern is searched anew.
 max_coast_frames = 3
+
+[face]
+# A face model (face.json, schema capture-solver/face/v1), relative to this file: the face
+# is solved to blend-shape weights when it is given (face_weights.csv, face_residuals.csv,
+# head.glb with a morph-target weights animation, report.json's face).
+# model = "face.json"
+# A labelled take (.c3d, .trc, points.csv) holding the face's markers by name (a `Subject:`
+# prefix is matched); left out: this run's cleaned.c3d.
+# markers = "face_markers.c3d"
+# True weights (truth_face.csv) for report.json's face.weights_rmse.
+# truth = "truth_face.csv"
+
+[face.solver]
+# Weight of the temporal smoothness term λ|w − w_prev|², in mm² of marker residual per
+# unit² of weight change; 0 disables it.
+smoothness_mm2 = 1.0
+# Fewest stabilising markers (forehead, temples, nose bridge) that make a frame's head motion.
+min_stabilising = 3
+# Most active-set iterations of the bounded (0 ≤ w ≤ 1) solve per frame.
+max_iterations = 50
+# Refinements after the stabilising markers' fit: the head's motion again from every marker
+# against the model at the current weights, then the weights again; 0: stabilising only.
+refine_iterations = 3
 "#;
 
 impl ProcessConfig {
@@ -347,6 +372,11 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     config.fill.config()?;
     config.filter.config()?;
     let ik = config.solve.ik.config();
+    config.face.solver.validate().with_context(|| {
+        args.config
+            .as_deref()
+            .map_or_else(String::new, |p| p.display().to_string())
+    })?;
 
     let rig = super::load_rig(rig_path)?;
     let stages = CleanStages {
@@ -531,6 +561,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         }
     }
     report.rigid_bodies = prop_entries;
+    if let Some((entry, files)) = super::face::run_face(&config.face, base, &cleaned_path, out)? {
+        report.face = Some(entry);
+        written.extend(files.iter().map(|p| p.display().to_string()));
+    }
     report.timing.total_seconds = Some(start.elapsed().as_secs_f64());
     // Paths the config named are relative to it; the settings file lives elsewhere.
     let mut used = config.clone();
@@ -541,6 +575,9 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     used.input.rig = used.input.rig.as_ref().map(absolute);
     used.rigid.definitions = used.rigid.definitions.iter().map(absolute).collect();
     used.rigid.truth = used.rigid.truth.iter().map(absolute).collect();
+    used.face.model = used.face.model.as_ref().map(absolute);
+    used.face.markers = used.face.markers.as_ref().map(absolute);
+    used.face.truth = used.face.truth.as_ref().map(absolute);
     written.push(write_settings(out, &used)?.display().to_string());
     write_text_atomic(&report_path, &report.to_json())?;
     written.push(report_path.display().to_string());

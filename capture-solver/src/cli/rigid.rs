@@ -249,26 +249,37 @@ impl Props {
 /// For a synthetic scene with a prop: writes its definition `prop.json` (the generator's
 /// frame, so poses compare with `truth_prop.csv` as they are) and a `process.toml` that
 /// names the take, the rig, the definition and the truth. Returns the files written.
+/// With a face, also writes the face model, its head GLB, its markers and true weights
+/// (see [`super::face::write_synthetic_face`]) and names them in `[face]`.
 pub fn write_synthetic_prop(out: &Path, scene: &crate::synthetic::Scene) -> Result<Vec<PathBuf>> {
-    let Some(prop) = &scene.prop else {
+    let face = super::face::write_synthetic_face(out, scene)?;
+    if scene.prop.is_none() && face.is_none() {
         return Ok(Vec::new());
-    };
-    let tracker = RigidConfig::default();
-    let def = RigidBodyDef::new(
-        &prop.config.name,
-        prop.config.markers.iter().map(|m| m.name.clone()).collect(),
-        &prop.marker_in_prop_m(),
-        tracker.distance_tolerance_m,
-    )
-    .context("the scene's prop")?;
-    let def_path = out.join("prop.json");
-    write_text_atomic(&def_path, &def.to_json())?;
+    }
+    let mut written = Vec::new();
     let mut config = super::process::ProcessConfig::default();
     config.input.centroids = Some("centroids.cst".into());
     config.input.rig = Some("rig.json".into());
     config.reconstruct.mode = "unlabelled".into();
-    config.rigid.definitions = vec!["prop.json".into()];
-    config.rigid.truth = vec!["truth_prop.csv".into()];
+    if let Some(prop) = &scene.prop {
+        let tracker = RigidConfig::default();
+        let def = RigidBodyDef::new(
+            &prop.config.name,
+            prop.config.markers.iter().map(|m| m.name.clone()).collect(),
+            &prop.marker_in_prop_m(),
+            tracker.distance_tolerance_m,
+        )
+        .context("the scene's prop")?;
+        let def_path = out.join("prop.json");
+        write_text_atomic(&def_path, &def.to_json())?;
+        written.push(def_path);
+        config.rigid.definitions = vec!["prop.json".into()];
+        config.rigid.truth = vec!["truth_prop.csv".into()];
+    }
+    if let Some((section, files)) = face {
+        config.face = section;
+        written.extend(files);
+    }
     let text = toml::to_string(&config).context("serialising process.toml")?;
     let config_path = out.join("process.toml");
     write_text_atomic(
@@ -278,7 +289,8 @@ pub fn write_synthetic_prop(out: &Path, scene: &crate::synthetic::Scene) -> Resu
             config_path.display()
         ),
     )?;
-    Ok(vec![def_path, config_path])
+    written.push(config_path);
+    Ok(written)
 }
 
 /// Adds each prop as an animated node to this run's `solved.glb` when `solved` (the

@@ -26,6 +26,8 @@ pub struct Report {
     pub ik: IkSection,
     /// Props tracked as rigid bodies, one entry per prop (`null` when no prop was given).
     pub rigid_bodies: Option<Vec<RigidBodyEntry>>,
+    /// The face solved to blend-shape weights (`null` when no face model was given).
+    pub face: Option<FaceEntry>,
     /// Timing.
     pub timing: TimingSection,
     /// What a person should look at: implausible results, ignored markers (empty when
@@ -280,6 +282,28 @@ impl GapFillSection {
     }
 }
 
+/// `face`: facial markers solved to blend-shape weights.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct FaceEntry {
+    /// The face model's name.
+    pub name: String,
+    /// Its blend shapes.
+    pub shapes: usize,
+    /// Its markers.
+    pub markers: usize,
+    /// Frames with a solve.
+    pub frames_solved: usize,
+    /// Frames without enough stabilising markers to remove the head's motion.
+    pub frames_too_few_stabilising: usize,
+    /// RMS of the weights against the true weights over solved frames and shapes (`null`
+    /// without truth).
+    pub weights_rmse: Option<f64>,
+    /// RMS of the markers' residual distances after the fit, millimetres.
+    pub marker_rms_mm: Option<f64>,
+    /// The weights table, relative to the report.
+    pub weights_file: String,
+}
+
 /// One prop of `rigid_bodies`. The accuracy keys are `null` without true poses.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct RigidBodyEntry {
@@ -384,6 +408,7 @@ mod tests {
             ),
             ("timing", &["total_seconds"]),
         ] {
+            assert!(v["face"].is_null() && v["rigid_bodies"].is_null());
             for k in keys {
                 assert!(
                     v[section].get(*k).is_some_and(serde_json::Value::is_null),

@@ -7,6 +7,7 @@
 //! because each frame draws from its own random stream (`seed`, stream = frame index).
 
 pub mod body;
+pub mod face;
 pub mod markers;
 pub mod prop;
 pub mod rig;
@@ -133,6 +134,9 @@ pub struct SceneConfig {
     /// A handheld prop (a rigid body of markers), when the scene has one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub prop: Option<prop::PropConfig>,
+    /// A face of markers on a head with blend shapes, carried by a joint of the body.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub face: Option<face::FaceSceneConfig>,
 }
 
 impl Default for SceneConfig {
@@ -146,6 +150,7 @@ impl Default for SceneConfig {
             marker_diameter_m: 0.014,
             noise: NoiseConfig::default(),
             prop: None,
+            face: None,
         }
     }
 }
@@ -285,6 +290,8 @@ pub struct Scene {
     pub truth_markers_m: Vec<DVec3>,
     /// The prop's truth, when the scene has one (its markers are labelled after the body's).
     pub prop: Option<prop::PropTruth>,
+    /// The face's truth, when the scene has one (its markers are 3D points of their own).
+    pub face: Option<face::FaceTruth>,
 }
 
 impl Scene {
@@ -361,6 +368,11 @@ pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthE
         )?),
         None => None,
     };
+    let face_truth = config
+        .face
+        .as_ref()
+        .map(|fc| face::generate(fc, &motion, config.seed, frames, config.rate_hz))
+        .transpose()?;
     let prop_exclusions = config.prop.as_ref().map_or_else(Vec::new, |pc| {
         markers::capsule_exclusions(&motion, &prop::rest_markers(pc, &motion), &capsules)
     });
@@ -454,6 +466,7 @@ pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthE
         frames: out_frames,
         truth_markers_m,
         prop: prop_truth,
+        face: face_truth,
     })
 }
 
