@@ -313,6 +313,10 @@ pub struct FaceSolver {
     full_normal: Vec<f64>,
     previous: Option<Vec<f64>>,
     report: FaceReport,
+    /// Per-frame buffers (model markers at the current weights, Kabsch pairs).
+    scratch: Vec<DVec3>,
+    src: Vec<DVec3>,
+    dst: Vec<DVec3>,
 }
 
 impl FaceSolver {
@@ -328,6 +332,9 @@ impl FaceSolver {
             full_normal,
             previous: None,
             report: FaceReport::default(),
+            scratch: Vec::new(),
+            src: Vec::new(),
+            dst: Vec::new(),
         })
     }
 
@@ -375,6 +382,7 @@ impl FaceSolver {
         let mut rotation = crate::rigid::solve::kabsch(&src, &dst, &w1);
         let mut translation = cx - rotation * cn;
         let present: Vec<bool> = (0..n).map(|k| at(k).is_some()).collect();
+        let ones = vec![1.0; present.iter().filter(|p| **p).count()];
         let all = present.iter().all(|p| *p);
         let mut a = if all {
             self.full_normal.clone()
@@ -401,19 +409,38 @@ impl FaceSolver {
         for pass in 0..=self.config.refine_iterations {
             if pass > 0 {
                 // 2b. The head's motion from every present marker at the current weights.
-                let model_at = self.model.markers_at(&w);
-                let count = present.iter().filter(|p| **p).count() as f64;
-                let cm = (0..n)
-                    .filter(|&k| present[k])
-                    .map(|k| model_at[k])
-                    .sum::<DVec3>()
-                    / count;
-                let cx = (0..n).filter_map(at).sum::<DVec3>() / count;
-                let (src, dst): (Vec<DVec3>, Vec<DVec3>) = (0..n)
-                    .filter_map(|k| at(k).map(|x| (model_at[k] - cm, x - cx)))
-                    .unzip();
-                let ones = vec![1.0; src.len()];
-                rotation = crate::rigid::solve::kabsch(&src, &dst, &ones);
+                let model_at = &mut self.scratch;
+                model_at.clear();
+                model_at.extend_from_slice(&self.model.neutral_in_head_m);
+                for (s, ws) in w.iter().enumerate() {
+                    if *ws != 0.0 {
+                        for (m, d) in model_at
+                            .iter_mut()
+                            .zip(&self.model.delta_m[s * n..(s + 1) * n])
+                        {
+                            *m += *d * *ws;
+                        }
+                    }
+                }
+                let (mut cm, mut cx, mut count) = (DVec3::ZERO, DVec3::ZERO, 0.0);
+                for (k, m) in model_at.iter().enumerate() {
+                    if let Some(x) = at(k) {
+                        cm += *m;
+                        cx += x;
+                        count += 1.0;
+                    }
+                }
+                cm /= count;
+                cx /= count;
+                self.src.clear();
+                self.dst.clear();
+                for (k, m) in model_at.iter().enumerate() {
+                    if let Some(x) = at(k) {
+                        self.src.push(*m - cm);
+                        self.dst.push(x - cx);
+                    }
+                }
+                rotation = crate::rigid::solve::kabsch(&self.src, &self.dst, &ones);
                 translation = cx - rotation * cm;
             }
             // 2. Weights: residual from the neutral face, in the head frame.
@@ -428,7 +455,8 @@ impl FaceSolver {
             }
             for (s, bs) in b.iter_mut().enumerate() {
                 let d = &self.model.delta_m[s * n..(s + 1) * n];
-                *bs = (0..n).filter(|&k| present[k]).map(|k| d[k].dot(r[k])).sum();
+                // r is zero at a missing marker.
+                *bs = d.iter().zip(&r).map(|(d, r)| d.dot(*r)).sum();
             }
             if let Some(p) = &self.previous {
                 for (bs, ps) in b.iter_mut().zip(p) {
