@@ -84,6 +84,15 @@ fn synthetic_prop_take_is_processed_from_its_config_and_defined_back() {
         ratio("position_rmse_mm", "position_crlb_mm") <= 1.1,
         "{prop}"
     );
+    // The face synth wrote beside the prop is solved too.
+    assert!(
+        out.contains("face_weights.csv") && out.contains("head.glb"),
+        "{out}"
+    );
+    let face = &report["face"];
+    assert_eq!(face["shapes"], 12);
+    assert_eq!(face["frames_solved"], 1200);
+    assert!(face["weights_rmse"].as_f64().unwrap() <= 0.02, "{face}");
     // The settings it wrote run again from elsewhere (their paths are absolute).
     let again = dir.join("again");
     ok(&[
@@ -96,6 +105,10 @@ fn synthetic_prop_take_is_processed_from_its_config_and_defined_back() {
     assert_eq!(
         std::fs::read_to_string(again.join("prop_poses.csv")).unwrap(),
         std::fs::read_to_string(runs.join("prop_poses.csv")).unwrap()
+    );
+    assert_eq!(
+        std::fs::read(again.join("head.glb")).unwrap(),
+        std::fs::read(runs.join("head.glb")).unwrap()
     );
     let csv = std::fs::read_to_string(runs.join("prop_poses.csv")).unwrap();
     assert!(csv.starts_with("frame,time_s,markers,x_m,y_m,z_m,qx,qy,qz,qw,rx_deg"));
