@@ -126,15 +126,14 @@ pub fn solve_take(
     Ok((frames, solver.report()))
 }
 
-/// Runs `[face]` for a `process` run: reads the model, the markers (or `cleaned`), solves,
-/// writes the tables and the head GLB into `out`, and returns report.json's `face` and the
-/// files written; `None` when no model is named.
-pub fn run_face(
-    section: &FaceSection,
-    base: &Path,
-    cleaned: &Path,
-    out: &Path,
-) -> Result<Option<(FaceEntry, Vec<PathBuf>)>> {
+/// The face of a `process` run, loaded and checked before any work starts.
+pub struct PreparedFace {
+    loaded: LoadedFace,
+    model_path: PathBuf,
+}
+
+/// Reads and checks `[face]`'s model and settings; `None` when no model is named.
+pub fn prepare_face(section: &FaceSection, base: &Path) -> Result<Option<PreparedFace>> {
     let Some(model_path) = &section.model else {
         if section.markers.is_some() || section.truth.is_some() {
             bail!("[face] markers or truth is given without a model");
@@ -144,6 +143,20 @@ pub fn run_face(
     section.solver.validate().context("process config")?;
     let model_path = base.join(model_path);
     let loaded = load_face(&model_path).context("[face] model")?;
+    Ok(Some(PreparedFace { loaded, model_path }))
+}
+
+/// Runs `[face]` for a `process` run: reads the markers (or `cleaned`), solves, writes the
+/// tables and the head GLB into `out`, and returns report.json's `face` and the files
+/// written.
+pub fn run_face(
+    prepared: PreparedFace,
+    section: &FaceSection,
+    base: &Path,
+    cleaned: &Path,
+    out: &Path,
+) -> Result<(FaceEntry, Vec<PathBuf>)> {
+    let PreparedFace { loaded, model_path } = prepared;
     let markers_path = section
         .markers
         .as_ref()
@@ -234,7 +247,7 @@ pub fn run_face(
             .map_or("-".into(), |r| format!("{r:.3}")),
         weights_rmse.map_or(String::new(), |r| format!(", weights RMSE {r:.4}"))
     );
-    Ok(Some((entry, written)))
+    Ok((entry, written))
 }
 
 /// RMS of the solved weights against `truth_face.csv`, over the solved frames and every

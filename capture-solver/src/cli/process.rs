@@ -344,6 +344,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         );
     };
     let mut props = super::rigid::Props::load(&config.rigid, base)?;
+    let face = super::face::prepare_face(&config.face, base)?;
     let mut inputs: Vec<&Path> = vec![centroids, rig_path];
     inputs.extend(args.model.as_deref());
     inputs.extend(args.skeleton.as_deref());
@@ -561,7 +562,8 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         }
     }
     report.rigid_bodies = prop_entries;
-    if let Some((entry, files)) = super::face::run_face(&config.face, base, &cleaned_path, out)? {
+    if let Some(face) = face {
+        let (entry, files) = super::face::run_face(face, &config.face, base, &cleaned_path, out)?;
         report.face = Some(entry);
         written.extend(files.iter().map(|p| p.display().to_string()));
     }
