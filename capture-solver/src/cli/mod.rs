@@ -5,6 +5,7 @@ mod bench;
 mod c3d;
 pub mod calibrate;
 mod demo;
+pub mod face;
 pub mod live;
 mod osim;
 pub mod process;
