@@ -3,6 +3,7 @@
 mod bad_input;
 mod datasets;
 mod demo;
+mod faults;
 mod osim;
 mod pipeline;
 mod props;

@@ -242,6 +242,8 @@ enum CentroidCommand {
 /// Parses the command line and runs it.
 pub fn run() -> Result<()> {
     let cli = Cli::parse();
+    // SIGINT/SIGTERM remove the run's temporary outputs before it exits (130/143).
+    io::temp::install_signal_cleanup().context("cannot install the SIGINT/SIGTERM handler")?;
     match cli.command {
         Command::Demo {
             out,

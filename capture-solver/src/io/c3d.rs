@@ -1814,6 +1814,8 @@ pub struct C3dStreamWriter {
     path: std::path::PathBuf,
     spool_path: std::path::PathBuf,
     spool: std::io::BufWriter<std::fs::File>,
+    /// Removes the spool when the writer is dropped, finished or not.
+    _spool_guard: crate::io::temp::TempFile,
     up: UpAxis,
     rate_hz: f64,
     first_frame: u32,
@@ -1831,16 +1833,14 @@ const STREAM_SCALE: f64 = 0.1;
 impl C3dStreamWriter {
     /// Starts a file at `path` (nothing is there until [`Self::finish`]).
     pub fn create(path: &Path, up: UpAxis) -> Result<Self, IoError> {
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let spool_path = path.with_file_name(format!(".{name}.frames-{}", std::process::id()));
-        let file = std::fs::File::create(&spool_path).map_err(|e| IoError::os(&spool_path, e))?;
+        let spool_path = crate::io::temp::temp_name(path, "frames");
+        let (guard, file) = crate::io::temp::TempFile::create(path, "frames")
+            .map_err(|e| IoError::os(&spool_path, e))?;
         Ok(Self {
             path: path.to_owned(),
             spool_path,
             spool: std::io::BufWriter::new(file),
+            _spool_guard: guard,
             up,
             rate_hz: 0.0,
             first_frame: 1,
@@ -1972,12 +1972,6 @@ impl C3dStreamWriter {
             let pad = written.div_ceil(BLOCK) * BLOCK - written;
             w.write_all(&vec![0u8; pad])
         })
-    }
-}
-
-impl Drop for C3dStreamWriter {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.spool_path);
     }
 }
 

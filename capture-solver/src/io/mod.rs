@@ -30,6 +30,7 @@ pub mod osim;
 pub mod points;
 pub mod report;
 pub mod rigid;
+pub mod temp;
 pub mod trc;
 pub mod truth;
 
@@ -108,32 +109,26 @@ pub fn write_text_to(
     }
 }
 
-/// Writes a file under a temporary name in the same folder, then renames it into place.
-/// `fill` writes the content; on any error the temporary file is removed.
+/// Writes a file under a temporary name in the same folder (`.NAME.tmp-PID`, see
+/// [`temp`]), then renames it into place. `fill` writes the content; on any error, a panic
+/// or SIGINT/SIGTERM the temporary file is removed.
 pub fn write_atomic(
     path: &Path,
     fill: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> std::io::Result<()>,
 ) -> Result<(), IoError> {
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
+    let (tmp, file) = temp::TempFile::create(path, "tmp").map_err(|e| IoError::os(path, e))?;
     let result = (|| {
-        let file = std::fs::File::create(&tmp)?;
         let mut w = std::io::BufWriter::new(file);
         fill(&mut w)?;
         w.flush()?;
         w.into_inner()
             .map_err(std::io::IntoInnerError::into_error)?
-            .sync_all()?;
-        std::fs::rename(&tmp, path)
+            .sync_all()
     })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(IoError::os(path, e));
-    }
-    Ok(())
+    // On error `tmp` is dropped here, which removes it.
+    result
+        .and_then(|()| tmp.commit(path))
+        .map_err(|e| IoError::os(path, e))
 }
 
 /// Writes text atomically (see [`write_atomic`]).
