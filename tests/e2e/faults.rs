@@ -13,7 +13,7 @@ use capture_solver::io::temp::temp_owner;
 use capture_solver_e2e::{binary, repo, run, scratch};
 
 /// The demo's outputs on the 2-second `small-walk` scene, made once per test binary run.
-fn short_demo() -> PathBuf {
+pub(crate) fn short_demo() -> PathBuf {
     static DEMO: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     DEMO.get_or_init(|| {
         let dir = scratch("faults-demo");

@@ -4,6 +4,7 @@ mod bad_input;
 mod datasets;
 mod demo;
 mod faults;
+mod hostile;
 mod osim;
 mod pipeline;
 mod props;

@@ -228,7 +228,7 @@ struct NamedTake {
 }
 
 /// Reads `points.csv` (as `reconstruct` writes it; unlabelled rows are skipped).
-fn read_points_csv(path: &Path) -> Result<NamedTake> {
+fn read_points_csv(path: &Path, rate_hz: f64) -> Result<NamedTake> {
     let text = io::read_text(path)?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines
@@ -249,7 +249,8 @@ fn read_points_csv(path: &Path) -> Result<NamedTake> {
         col("y_m")?,
         col("z_m")?,
     );
-    let mut rows: Vec<(usize, String, DVec3)> = Vec::new();
+    // (frame, label, position, line)
+    let mut rows: Vec<(usize, String, DVec3, usize)> = Vec::new();
     for (i, line) in lines.enumerate() {
         if line.trim().is_empty() {
             continue;
@@ -287,14 +288,21 @@ fn read_points_csv(path: &Path) -> Result<NamedTake> {
             frame,
             label.to_owned(),
             DVec3::new(num(cx, "x_m")?, num(cy, "y_m")?, num(cz, "z_m")?),
+            i + 2,
         ));
     }
+    // Solve's take starts at frame 0: the span checked is from 0.
+    let frame_lines: Vec<(u64, usize)> = std::iter::once((0, 0))
+        .chain(rows.iter().map(|r| (r.0 as u64, r.3)))
+        .collect();
+    io::points::check_frame_span(&frame_lines, &path.display().to_string(), rate_hz)?;
+    drop(frame_lines);
     let mut names: Vec<String> = rows.iter().map(|r| r.1.clone()).collect();
     names.sort();
     names.dedup();
     let frames = rows.iter().map(|r| r.0 + 1).max().unwrap_or(0);
     let mut positions_m = vec![None; frames * names.len()];
-    for (f, label, p) in rows {
+    for (f, label, p, _) in rows {
         if let Ok(m) = names.binary_search(&label) {
             if let Some(slot) = positions_m.get_mut(f * names.len() + m) {
                 *slot = Some(p);
@@ -351,7 +359,7 @@ fn read_markers(path: &Path, units: Units, rate_hz: f64) -> Result<TrackTake> {
             if !(rate_hz.is_finite() && rate_hz > 0.0) {
                 bail!("--rate-hz must be positive, got {rate_hz}");
             }
-            let named = read_points_csv(path)?;
+            let named = read_points_csv(path, rate_hz)?;
             if named.frames == 0 || named.names.is_empty() {
                 bail!(
                     "{source}: no labelled markers (reconstruct with --mode labelled, or label the take first)"
@@ -1819,10 +1827,14 @@ mod tests {
         assert!(e.contains("kilometres") && e.contains("millimetres"), "{e}");
         // points.csv reader errors name the line and the field.
         std::fs::write(&points, "frame,label,x_m,y_m,z_m\n0,LASI,1,nan,3\n").expect("write");
-        let e = read_points_csv(&points).expect_err("nan").to_string();
+        let e = read_points_csv(&points, 120.0)
+            .expect_err("nan")
+            .to_string();
         assert!(e.contains("line 2") && e.contains("y_m"), "{e}");
         std::fs::write(&points, "frame,label,x_m,y_m\n").expect("write");
-        let e = read_points_csv(&points).expect_err("no z").to_string();
+        let e = read_points_csv(&points, 120.0)
+            .expect_err("no z")
+            .to_string();
         std::fs::remove_dir_all(&dir).ok();
         assert!(e.contains("z_m"), "{e}");
     }

@@ -1171,6 +1171,17 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
         .string("ANALOG", "FORMAT")
         .is_some_and(|s| s.trim().eq_ignore_ascii_case("UNSIGNED"));
     let frame_bytes = (n_points * 4 + channels * analog_per_frame) * word;
+    // A frame of no data takes no bytes, so the file's length cannot bound the count:
+    // more frames than the 16-bit header holds are refused rather than taken on trust.
+    if frame_bytes == 0 && frames > 65535 {
+        return Err(r.err(
+            16,
+            format!(
+                "{frames} frames (TRIAL:ACTUAL_START_FIELD..ACTUAL_END_FIELD) of no data \
+                 (0 points, 0 analog channels): the file cannot hold that many, refused as corrupt"
+            ),
+        ));
+    }
     let needed = frame_bytes
         .checked_mul(frames)
         .and_then(|b| b.checked_add(data_start))

@@ -95,6 +95,59 @@ struct Row {
     prov: crate::track::take::Provenance,
 }
 
+/// Checks the frame numbers of a text take's rows (`(frame, line)` pairs, any order) before a
+/// dense take is allocated from them: a run of more than [`super::centroids::MAX_EMPTY_SECS`]
+/// at `rate_hz` without a row between two frames that have rows, or a span longer than
+/// [`super::centroids::MAX_TAKE_SECS`], is taken for a corrupt frame number and refused,
+/// naming its line (a take is dense in memory: one frame 10⁶ makes a million-frame take).
+/// A pair with line 0 stands for the take's fixed first frame (no row).
+pub fn check_frame_span(
+    rows: &[(u64, usize)],
+    what: &str,
+    rate_hz: f64,
+) -> Result<(), super::IoError> {
+    let frames_in = |secs: f64| (secs * rate_hz).ceil().max(1.0) as u64;
+    let mut sorted: Vec<(u64, usize)> = rows.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup_by_key(|r| r.0);
+    let (Some(&(first, first_line)), Some(&(last, last_line))) = (sorted.first(), sorted.last())
+    else {
+        return Ok(());
+    };
+    let most_empty = frames_in(super::centroids::MAX_EMPTY_SECS);
+    for pair in sorted.windows(2) {
+        let [(a, line_a), (b, line_b)] = [pair[0], pair[1]];
+        let empty = b - a - 1;
+        if empty > most_empty {
+            let previous = if line_a == 0 {
+                format!("the take's first frame, {a}")
+            } else {
+                format!("the previous frame with a row, {a} (line {line_a})")
+            };
+            return Err(super::IoError::Line {
+                what: what.to_owned(),
+                line: line_b,
+                msg: format!(
+                    "frame {b} comes {empty} frames after {previous}: more than an hour at \
+                     {rate_hz} Hz without a point, taken for a corrupt frame number"
+                ),
+            });
+        }
+    }
+    let span = last - first + 1;
+    let most = frames_in(super::centroids::MAX_TAKE_SECS);
+    if span > most {
+        return Err(super::IoError::Line {
+            what: what.to_owned(),
+            line: last_line,
+            msg: format!(
+                "frames {first} (line {first_line}) to {last} span {span} frames, more than a day at {rate_hz} Hz ({most} frames)"
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// Reads a `points.csv` (as `reconstruct` or a take writer makes it) as a take at
 /// `rate_hz` (the file carries no rate). Columns are found by name; `frame,label,x_m,y_m,
 /// z_m` are required, `residual_3d_mm`, `cameras` and `residuals_px` kept when present.
@@ -141,6 +194,7 @@ pub fn read_points_take(
     let (cr, cc) = (col("residual_3d_mm"), col("cameras"));
     let cres = col("residuals_px");
     let mut rows = Vec::new();
+    let mut frame_lines = Vec::new();
     for (i, line) in lines.enumerate() {
         let n = i + 2;
         if line.trim().is_empty() {
@@ -184,6 +238,7 @@ pub fn read_points_take(
             .unwrap_or_default();
         let residual_px =
             (!res.is_empty()).then(|| (res.iter().sum::<f64>() / res.len() as f64) as f32);
+        frame_lines.push((u64::from(frame), n));
         rows.push(Row {
             frame,
             label: (!label.is_empty()).then(|| label.to_owned()),
@@ -196,6 +251,8 @@ pub fn read_points_take(
             },
         });
     }
+    check_frame_span(&frame_lines, what, rate_hz)?;
+    drop(frame_lines);
     let mut names: Vec<String> = Vec::new();
     let mut index = std::collections::HashMap::new();
     for r in &rows {

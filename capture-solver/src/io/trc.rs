@@ -40,7 +40,10 @@
 //! a missing or unparsable header value, a marker count on line 4 that differs from
 //! `NumMarkers`, duplicate marker names, rows with too few or too many cells, a number that
 //! does not parse or is not finite (`NaN`, `inf`), a marker with only some of its three cells
-//! blank, and a row count that differs from `NumFrames` (a truncated file).
+//! blank, a row count that differs from `NumFrames` (a truncated file), and frame numbers
+//! that do not count up by one from row to row (descending, repeated or skipping: rows are
+//! read as consecutive frames, so a gap would shift every later frame in time; a frame
+//! without data is a row with its markers blank).
 //!
 //! # Writing
 //!
@@ -317,6 +320,25 @@ pub fn parse_trc(text: &str, what: &str) -> Result<Trc, IoError> {
                 format!("column 1: frame number '{frame_text}' is invalid"),
             )
         })?;
+        if let Some(&previous) = frame_numbers.last() {
+            if frame <= previous {
+                return Err(err(
+                    n,
+                    format!(
+                        "column 1: frame {frame} after frame {previous}: frame numbers must increase (frames in descending order or repeated)"
+                    ),
+                ));
+            }
+            if frame != previous + 1 {
+                return Err(err(
+                    n,
+                    format!(
+                        "column 1: frame {frame} after frame {previous} skips {} frames: rows are consecutive frames (a frame without data is a row with blank markers)",
+                        frame - previous - 1
+                    ),
+                ));
+            }
+        }
         let time_text = row[1];
         let time = time_text
             .parse::<f64>()

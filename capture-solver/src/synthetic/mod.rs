@@ -172,6 +172,12 @@ pub enum SynthError {
     Rig(#[from] calibration::RigError),
 }
 
+/// Longest synthetic scene, seconds (an hour): `synth` holds the whole take and its truth in
+/// memory (about 3.7 MiB per second at 240 Hz with 12 cameras and 39 markers).
+pub const MAX_SCENE_SECS: f64 = 3600.0;
+/// Most frames of a synthetic scene (an hour at 240 Hz).
+pub const MAX_SCENE_FRAMES: f64 = 864_000.0;
+
 impl SceneConfig {
     /// Checks ranges, naming the field at fault.
     pub fn validate(&self) -> Result<(), SynthError> {
@@ -182,8 +188,28 @@ impl SceneConfig {
                 format!("must be positive, got {}", self.duration_secs),
             );
         }
+        if self.duration_secs > MAX_SCENE_SECS {
+            return bad(
+                "duration_secs",
+                format!(
+                    "{} s is longer than the longest synthetic scene, {MAX_SCENE_SECS} s (the whole take is generated in memory)",
+                    self.duration_secs
+                ),
+            );
+        }
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
             return bad("rate_hz", format!("must be positive, got {}", self.rate_hz));
+        }
+        if (self.duration_secs * self.rate_hz).round() > MAX_SCENE_FRAMES {
+            return bad(
+                "rate_hz",
+                format!(
+                    "{} s at {} Hz is {} frames, more than the most a synthetic scene has ({MAX_SCENE_FRAMES}, an hour at 240 Hz)",
+                    self.duration_secs,
+                    self.rate_hz,
+                    (self.duration_secs * self.rate_hz).round()
+                ),
+            );
         }
         if self.rig.cameras < 2 || self.rig.cameras > 256 {
             return bad(
