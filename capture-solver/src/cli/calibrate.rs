@@ -13,8 +13,10 @@
 //!     [--refine-intrinsics] [--refine-distortion] [--sigma-px 0.2]
 //!     --out DIR
 //! ```
-//! `calibrate` writes `DIR/rig.json` and `DIR/calibration-report.json` in every case, prints a per-camera table, and exits non-zero when the verdict is
-//! `failed` (the rig then holds input poses for the cameras that failed).
+//! `calibrate` writes `DIR/calibration-report.json` in every case, prints a per-camera table,
+//! and writes `DIR/rig.json` unless the verdict is `failed`: a failed calibration exits
+//! non-zero with its report and no rig, unless `--write-failed` asks for the rig anyway (it
+//! then holds input poses for the cameras that failed).
 
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
@@ -66,6 +68,10 @@ pub struct CalibrateArgs {
     /// Output folder (created with its parents): `rig.json` and `calibration-report.json`.
     #[arg(long)]
     pub out: PathBuf,
+    /// Write rig.json even when the verdict is FAILED (by default a failed calibration writes
+    /// its report only, so that no failed rig is taken for a calibrated one).
+    #[arg(long)]
+    pub write_failed: bool,
 }
 
 /// Arguments of `synth-wand`.
@@ -294,14 +300,27 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         let truth = super::load_rig(t)?;
         wand::compare_with_truth(&mut cal.report, &cal.rig, &truth);
     }
-    write_text_atomic(&rig_path, &cal.rig.to_json())?;
+    let failed = cal.report.verdict == Verdict::Failed;
     write_text_atomic(&report_path, &cal.report.to_json())?;
     print_report(&cal);
-    println!("wrote {}, {}", rig_path.display(), report_path.display());
-    if cal.report.verdict == Verdict::Failed {
+    if failed && !args.write_failed {
+        println!(
+            "wrote {} (no rig.json: the calibration failed)",
+            report_path.display()
+        );
+    } else {
+        write_text_atomic(&rig_path, &cal.rig.to_json())?;
+        println!("wrote {}, {}", rig_path.display(), report_path.display());
+    }
+    if failed {
         bail!(
-            "calibration failed (see {}): {}",
+            "calibration failed (see {}{}): {}",
             report_path.display(),
+            if args.write_failed {
+                ""
+            } else {
+                "; no rig.json written, --write-failed writes it anyway"
+            },
             cal.report.reasons.join("; ")
         );
     }
@@ -766,6 +785,7 @@ mod tests {
             refine_distortion: false,
             sigma_px: 0.2,
             out: dir.join("out"),
+            write_failed: false,
         };
         super::run(&args("wand.json")).expect("calibrates");
         let rig =
@@ -790,6 +810,33 @@ mod tests {
         .expect("writes");
         let e = format!("{:#}", super::run(&args("bad.json")).expect_err("bad spec"));
         assert!(e.contains("bad.json") && e.contains("markers_m"), "{e}");
+        // A wand spec 10 % too long fails the calibration: the report is written, the rig
+        // only with --write-failed.
+        let mut long = scene.spec.clone();
+        for m in &mut long.markers_m {
+            *m *= 1.1;
+        }
+        std::fs::write(dir.join("long.json"), long.to_json()).expect("writes");
+        let failed = CalibrateArgs {
+            out: dir.join("failed"),
+            ..args("long.json")
+        };
+        let e = format!("{:#}", super::run(&failed).expect_err("fails"));
+        assert!(e.contains("no rig.json written"), "{e}");
+        assert!(dir.join("failed/calibration-report.json").is_file());
+        assert!(
+            !dir.join("failed/rig.json").exists(),
+            "a failed rig was written"
+        );
+        let forced = CalibrateArgs {
+            write_failed: true,
+            ..failed
+        };
+        super::run(&forced).expect_err("still fails");
+        assert!(
+            dir.join("failed/rig.json").is_file(),
+            "--write-failed wrote no rig"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
