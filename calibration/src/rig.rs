@@ -21,6 +21,87 @@ pub struct CameraRig {
     pub cameras: Vec<Camera>,
 }
 
+/// Plausible focal length, as a multiple of the image's longer side: from a 175° fisheye
+/// (0.02) to a 0.6° telephoto (100).
+pub const FOCAL_RANGE_PER_SIDE: (f64, f64) = (0.02, 100.0);
+/// Plausible pixel aspect `fy / fx`.
+pub const ASPECT_RANGE: (f64, f64) = (0.5, 2.0);
+/// Plausible factor by which radial distortion scales the radius at the image's farthest
+/// corner (1 is no distortion).
+pub const RADIAL_FACTOR_RANGE: (f64, f64) = (0.25, 4.0);
+/// Largest plausible tangential coefficient `|p1|`, `|p2|` (real lenses: about 1e-3).
+pub const MAX_TANGENTIAL: f64 = 0.1;
+
+/// Checks that a camera's lens could be a real one: focal lengths, pixel aspect, the
+/// principal point (inside the image widened by one image size each side) and the
+/// distortion at the image's farthest corner. Returns the field and why it is implausible.
+fn plausible_lens(cam: &Camera) -> Result<(), (&'static str, String)> {
+    let [w, h] = cam.image_size_px.map(f64::from);
+    let side = w.max(h);
+    let i = cam.intrinsics;
+    let (lo, hi) = FOCAL_RANGE_PER_SIDE;
+    for (field, f) in [("intrinsics.fx", i.fx), ("intrinsics.fy", i.fy)] {
+        if !(lo * side..=hi * side).contains(&f) {
+            return Err((
+                field,
+                format!(
+                    "{f} px is implausible for a {w}×{h} image: a lens's focal length is {lo}–{hi} × the longer side ({:.0}–{:.0} px; a 175° fisheye to a 0.6° telephoto)",
+                    lo * side,
+                    hi * side
+                ),
+            ));
+        }
+    }
+    let aspect = i.fy / i.fx;
+    if !(ASPECT_RANGE.0..=ASPECT_RANGE.1).contains(&aspect) {
+        return Err((
+            "intrinsics.fy",
+            format!(
+                "fy / fx = {aspect:.3} is implausible (pixels are near square: {}–{})",
+                ASPECT_RANGE.0, ASPECT_RANGE.1
+            ),
+        ));
+    }
+    for (field, c, size) in [("intrinsics.cx", i.cx, w), ("intrinsics.cy", i.cy, h)] {
+        if !(-size..=2.0 * size).contains(&c) {
+            return Err((
+                field,
+                format!(
+                    "principal point {c} px is far outside the image (0–{size} px; at most one image size beyond either edge is plausible)"
+                ),
+            ));
+        }
+    }
+    let d = cam.distortion;
+    for (field, p) in [("distortion.p1", d.p1), ("distortion.p2", d.p2)] {
+        if p.abs() > MAX_TANGENTIAL {
+            return Err((
+                field,
+                format!("{p} is implausible for a lens (|p| ≤ {MAX_TANGENTIAL}; real lenses: about 0.001)"),
+            ));
+        }
+    }
+    // The normalised radius of the image corner farthest from the principal point.
+    let dx = (w - i.cx).abs().max(i.cx.abs()) / i.fx;
+    let dy = (h - i.cy).abs().max(i.cy.abs()) / i.fy;
+    let r2 = dx * dx + dy * dy;
+    let factor = 1.0 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3));
+    let (lo, hi) = RADIAL_FACTOR_RANGE;
+    if !(lo..=hi).contains(&factor) {
+        return Err((
+            "distortion.k1",
+            format!(
+                "k1 {}, k2 {}, k3 {} scale the radius at the image corner (r = {:.3}) by {factor:.4e}: implausible for a lens ({lo}–{hi}; coefficients in other units, or corrupt?)",
+                d.k1,
+                d.k2,
+                d.k3,
+                r2.sqrt()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl CameraRig {
     /// A rig from cameras, with the current schema tag.
     pub fn new(cameras: Vec<Camera>) -> Self {
@@ -89,6 +170,7 @@ impl CameraRig {
                     return Err(bad(field, format!("must be finite, got {v}")));
                 }
             }
+            plausible_lens(cam).map_err(|(field, what)| bad(field, what))?;
             let q = cam.world_from_camera.rotation_xyzw;
             if !q.is_finite() || (q.length() - 1.0).abs() > 1e-6 {
                 return Err(bad(

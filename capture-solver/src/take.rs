@@ -76,6 +76,7 @@ impl CentroidFrame {
 
 /// What a take holds besides its frames (the header of a centroid file).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TakeInfo {
     /// Schema tag, `capture-solver/centroids/v1`.
     pub schema: String,

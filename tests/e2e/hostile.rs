@@ -222,3 +222,192 @@ fn c3d_frame_counts_are_checked_against_the_file_length() {
         &out,
     );
 }
+
+/// The short demo's skeleton.json as JSON, changed by `edit`, written to `dir/name`.
+fn skeleton_with(
+    dir: &Path,
+    name: &str,
+    edit: impl FnOnce(&mut serde_json::Value),
+) -> std::path::PathBuf {
+    let demo = crate::faults::short_demo();
+    let text = std::fs::read_to_string(demo.join("skeleton.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    edit(&mut v);
+    let p = dir.join(name);
+    std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
+    p
+}
+
+#[test]
+fn implausible_or_unknown_skeleton_fields_and_an_empty_marker_set_blame_the_skeleton() {
+    let dir = scratch("hostile-skeleton");
+    let points = dir.join("points.csv");
+    std::fs::write(&points, points_csv()).unwrap();
+    let out = dir.join("out");
+    let solve = |skeleton: &Path, needles: &[&str]| {
+        refused(
+            &[
+                "solve",
+                "--markers",
+                s(&points),
+                "--skeleton",
+                s(skeleton),
+                "--out",
+                s(&out),
+            ],
+            needles,
+            &out,
+        );
+    };
+    let far = skeleton_with(&dir, "far.json", |v| {
+        v["segments"][1]["joint"]["offset_m"] = serde_json::json!([1e300, 0.0, 0.0]);
+    });
+    solve(
+        &far,
+        &["far.json", "joint.offset_m", "1e300", "implausible"],
+    );
+    let typo = skeleton_with(&dir, "typo.json", |v| {
+        v["segments"][1]["joint"]["offest_m"] = serde_json::json!([0.1, 0.0, 0.0]);
+    });
+    solve(&typo, &["typo.json", "unknown key \"offest_m\""]);
+    let empty = skeleton_with(&dir, "empty.json", |v| {
+        v["markers"] = serde_json::json!([]);
+    });
+    let said = {
+        let o = Command::new(binary())
+            .args([
+                "solve",
+                "--markers",
+                s(&points),
+                "--skeleton",
+                s(&empty),
+                "--out",
+                s(&out),
+            ])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    assert!(
+        said.contains("empty.json") && said.contains("marker set is empty"),
+        "{said}"
+    );
+    assert!(!said.contains("points.csv"), "blames the take: {said}");
+    solve(&empty, &["empty.json", "marker set is empty"]);
+}
+
+#[test]
+fn implausible_lenses_are_refused_naming_camera_field_and_range() {
+    let dir = scratch("hostile-lens");
+    let demo = crate::faults::short_demo();
+    let text = std::fs::read_to_string(demo.join("rig_calibrated.json")).unwrap();
+    let out = dir.join("out");
+    for (name, field, value, needles) in [
+        (
+            "k1.json",
+            "distortion",
+            ("k1", 1e6),
+            &["k1.json", "distortion.k1", "implausible for a lens"][..],
+        ),
+        (
+            "fx.json",
+            "intrinsics",
+            ("fx", 1e9),
+            &["fx.json", "intrinsics.fx", "focal length"][..],
+        ),
+        (
+            "cx.json",
+            "intrinsics",
+            ("cx", 1e5),
+            &["cx.json", "intrinsics.cx", "far outside the image"][..],
+        ),
+    ] {
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["cameras"][2][field][value.0] = serde_json::json!(value.1);
+        let rig = dir.join(name);
+        std::fs::write(&rig, serde_json::to_string(&v).unwrap()).unwrap();
+        let mut needles = needles.to_vec();
+        let camera = v["cameras"][2]["name"].as_str().unwrap().to_owned();
+        needles.push(&camera);
+        refused(
+            &[
+                "reconstruct",
+                "--rig",
+                s(&rig),
+                "--centroids",
+                s(&demo.join("centroids.cst")),
+                "--out",
+                s(&out),
+            ],
+            &needles,
+            &out,
+        );
+    }
+}
+
+#[test]
+fn a_negative_blob_radius_is_refused_at_import() {
+    let dir = scratch("hostile-radius");
+    let demo = crate::faults::short_demo();
+    let rig = demo.join("rig_calibrated.json");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&rig).unwrap()).unwrap();
+    let cam = v["cameras"][0]["name"].as_str().unwrap();
+    let csv = dir.join("blobs.csv");
+    std::fs::write(
+        &csv,
+        format!("frame,camera,x_px,y_px,radius_px\n0,{cam},10,10,2\n1,{cam},10,10,-3\n"),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    refused(
+        &[
+            "centroids",
+            "import-csv",
+            "--csv",
+            s(&csv),
+            "--rig",
+            s(&rig),
+            "--rate-hz",
+            "120",
+            "--out",
+            s(&out),
+        ],
+        &["blobs.csv", "line 3", "radius_px -3"],
+        &out,
+    );
+}
+
+#[test]
+fn cameras_of_a_take_in_another_order_than_the_rig_are_matched_by_name() {
+    let dir = scratch("hostile-camera-order");
+    let demo = crate::faults::short_demo();
+    let rig = demo.join("rig_calibrated.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&rig).unwrap()).unwrap();
+    let cams = v["cameras"].as_array_mut().unwrap();
+    cams.reverse();
+    let reversed = dir.join("reversed.json");
+    std::fs::write(&reversed, serde_json::to_string(&v).unwrap()).unwrap();
+    let points = |rig: &Path, out: &Path| {
+        let o = Command::new(binary())
+            .args([
+                "reconstruct",
+                "--rig",
+                s(rig),
+                "--centroids",
+                s(&demo.join("centroids.cst")),
+                "--points-csv",
+                "--out",
+                s(out),
+            ])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read_to_string(out.join("points.csv")).unwrap()
+    };
+    let a = points(&rig, &dir.join("a"));
+    let b = points(&reversed, &dir.join("b"));
+    assert!(a.lines().count() > 1000);
+    assert!(a == b, "a rig in another camera order changes the points");
+}

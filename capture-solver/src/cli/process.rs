@@ -17,7 +17,6 @@ use super::track::{self, CleanStages};
 use crate::io::report::Report;
 use crate::io::{self, write_text_atomic};
 use crate::pipeline::Processor;
-use crate::skeleton::Skeleton;
 use crate::track::label::LabelModel;
 
 /// `process` arguments.
@@ -337,9 +336,7 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let skeleton = args
         .skeleton
         .as_deref()
-        .map(|p| -> Result<Skeleton> {
-            Skeleton::from_json(&io::read_text(p)?).with_context(|| format!("{}", p.display()))
-        })
+        .map(track::load_skeleton)
         .transpose()?;
     // Settings are checked before any work starts.
     config.track.config()?;

@@ -924,6 +924,17 @@ impl<'a> SolveStream<'a> {
                 names: &names,
                 positions_m: p,
             });
+        let (rms, max) = solved.marker_rms_max_m();
+        // A non-finite fit is a failure, not a result: nothing of it is kept.
+        if let Some(bad) = [rms, max].into_iter().flatten().find(|v| !v.is_finite()) {
+            for p in &written {
+                let _ = std::fs::remove_file(p);
+            }
+            bail!(
+                "{source}: the solve did not give a finite result (marker error {bad} m): \
+                 a skeleton or marker offset out of range, or markers far from the skeleton; no output written"
+            );
+        }
         written.extend(write_outputs(
             &self.out,
             &self.skeleton,
@@ -931,7 +942,6 @@ impl<'a> SolveStream<'a> {
             rate,
             markers.as_ref(),
         )?);
-        let (rms, max) = solved.marker_rms_max_m();
         let (rms_mm, max_mm) = (rms.map(|r| r * 1e3), max.map(|r| r * 1e3));
         let sparse = solved
             .reports
@@ -1071,8 +1081,7 @@ pub fn write_outputs(
 
 /// Reads the take and the skeleton of `args` and solves (what `run` prints).
 fn solve_file(args: &SolveArgs) -> Result<SolveSummary> {
-    let skeleton = Skeleton::from_json(&io::read_text(&args.skeleton)?)
-        .with_context(|| format!("{}", args.skeleton.display()))?;
+    let skeleton = super::track::load_skeleton(&args.skeleton)?;
     let marker_map = args
         .marker_map
         .as_deref()

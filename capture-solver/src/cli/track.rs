@@ -797,9 +797,18 @@ fn leading(t: &MarkerTake, secs: f64) -> MarkerTake {
     out
 }
 
-/// Reads a skeleton.json, naming the file in errors.
+/// Reads a skeleton.json, naming the file in errors; a skeleton with no markers is refused
+/// here (it cannot label, fill or be solved), not blamed on the take later.
 pub fn load_skeleton(path: &Path) -> Result<Skeleton> {
-    Skeleton::from_json(&cio::read_text(path)?).with_context(|| format!("{}", path.display()))
+    let skeleton = Skeleton::from_json(&cio::read_text(path)?)
+        .with_context(|| format!("{}", path.display()))?;
+    if skeleton.markers.is_empty() {
+        bail!(
+            "{}: the skeleton's marker set is empty (\"markers\": []): no marker to label, fill or solve with",
+            path.display()
+        );
+    }
+    Ok(skeleton)
 }
 
 /// Fills a take's gaps; with a skeleton, solved on the take first, the skeleton fill is

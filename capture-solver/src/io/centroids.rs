@@ -438,7 +438,16 @@ pub fn parse_csv<R: BufRead>(
         let x_px = num(cx, "x_px")?;
         let y_px = num(cy, "y_px")?;
         let radius_px = match cr {
-            Some(k) if !cells[k].is_empty() => Some(num(k, "radius_px")? as f32),
+            Some(k) if !cells[k].is_empty() => {
+                let r = num(k, "radius_px")?;
+                if !(r >= 0.0 && r <= f64::from(f32::MAX)) {
+                    return Err(line_err(
+                        n,
+                        format!("radius_px {r} is not a blob radius (a radius is ≥ 0 pixels)"),
+                    ));
+                }
+                Some(r as f32)
+            }
             _ => None,
         };
         let label = match cl {

@@ -19,6 +19,9 @@ pub const SKELETON_SCHEMA: &str = "capture-solver/skeleton/v1";
 
 /// Shortest allowed distance between a joint and its parent's origin, metres.
 pub const MIN_SEGMENT_LENGTH_M: f64 = 1e-4;
+/// Longest plausible joint offset, end site or marker offset, metres: no body segment (nor a
+/// marker on one) is 10 m long; a larger value is a file in millimetres or a corrupt number.
+pub const MAX_OFFSET_M: f64 = 10.0;
 
 /// A per-coordinate twist in the parent frame: angular part `omega` and linear part `v`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -381,6 +384,70 @@ pub struct Skeleton {
     dof_count: usize,
 }
 
+/// Whether an offset is longer than [`MAX_OFFSET_M`] (without overflow: 1e300 squared is
+/// not finite).
+fn too_long(v: DVec3) -> bool {
+    let big = v.abs().max_element();
+    big > MAX_OFFSET_M || (v / big.max(1.0)).length() * big.max(1.0) > MAX_OFFSET_M
+}
+
+/// Why an offset longer than [`MAX_OFFSET_M`] is refused.
+fn implausible_offset(v: DVec3) -> String {
+    format!(
+        "[{:e}, {:e}, {:e}] m, implausible for a body segment (longer than {MAX_OFFSET_M} m: \
+         a skeleton in millimetres, or a corrupt number?)",
+        v.x, v.y, v.z
+    )
+}
+
+/// Unknown keys of each segment's `joint` object (the joint's kind is flattened into it,
+/// which serde's `deny_unknown_fields` cannot check): the first one is an error naming it.
+fn check_joint_keys(text: &str) -> Result<(), SkeletonError> {
+    let Ok(value) = serde_json::from_str::<serde_json::Value>(text) else {
+        return Ok(()); // the typed parse reports the syntax error with its line
+    };
+    let Some(segments) = value.get("segments").and_then(|s| s.as_array()) else {
+        return Ok(());
+    };
+    for segment in segments {
+        let Some(joint) = segment.get("joint").and_then(|j| j.as_object()) else {
+            continue;
+        };
+        let kind = joint.get("kind").and_then(|k| k.as_str()).unwrap_or("");
+        let own: &[&str] = match kind {
+            "universal" => &["axes"],
+            "hinge" | "slider" => &["axis"],
+            "spatial" => &[
+                "parent_from_frame",
+                "child_from_frame",
+                "rotations",
+                "translations",
+                "coordinates",
+            ],
+            _ => &[],
+        };
+        let mut keys: Vec<&String> = joint.keys().collect();
+        keys.sort();
+        for key in keys {
+            let k = key.as_str();
+            if !(["kind", "offset_m", "limits"].contains(&k) || own.contains(&k)) {
+                let name = segment.get("name").and_then(|n| n.as_str()).unwrap_or("?");
+                let mut allowed = vec!["kind", "offset_m", "limits"];
+                allowed.extend_from_slice(own);
+                return Err(SkeletonError::Invalid {
+                    item: format!("segment {name}"),
+                    field: "joint".into(),
+                    what: format!(
+                        "unknown key {k:?} (a {kind} joint has {})",
+                        allowed.join(", ")
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
 fn finite(v: DVec3) -> bool {
     v.is_finite()
 }
@@ -474,6 +541,13 @@ impl Skeleton {
             if !finite(j.offset_m) {
                 return Err(bad(&s.name, "joint.offset_m", "not finite".into()));
             }
+            if too_long(j.offset_m) {
+                return Err(bad(
+                    &s.name,
+                    "joint.offset_m",
+                    implausible_offset(j.offset_m),
+                ));
+            }
             let spatial = matches!(j.kind, JointKind::Spatial(_));
             // An OpenSim joint may sit at its parent's origin (a weld, a knee whose offset is
             // all in its translation functions).
@@ -552,6 +626,9 @@ impl Skeleton {
                 if !finite(e) {
                     return Err(bad(&s.name, "end_site_m", "not finite".into()));
                 }
+                if too_long(e) {
+                    return Err(bad(&s.name, "end_site_m", implausible_offset(e)));
+                }
             }
             segments.push(Segment {
                 name: s.name.clone(),
@@ -585,6 +662,13 @@ impl Skeleton {
             if !finite(m.segment_from_marker_m) {
                 return Err(bad(&m.name, "segment_from_marker_m", "not finite".into()));
             }
+            if too_long(m.segment_from_marker_m) {
+                return Err(bad(
+                    &m.name,
+                    "segment_from_marker_m",
+                    implausible_offset(m.segment_from_marker_m),
+                ));
+            }
             if !(m.weight.is_finite() && m.weight > 0.0) {
                 return Err(bad(
                     &m.name,
@@ -613,6 +697,7 @@ impl Skeleton {
             column: e.column(),
             what: e.to_string(),
         })?;
+        check_joint_keys(text)?;
         Self::new(&file)
     }
 

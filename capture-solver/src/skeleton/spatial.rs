@@ -22,6 +22,7 @@ use super::model::Twist;
 
 /// A rigid transform stored as a rotation and a translation (`b_from_a`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Frame {
     /// Rotation part.
     pub rotation: DQuat,
@@ -283,6 +284,7 @@ fn natural_coefficients(x: &[f64], y: &[f64]) -> (Vec<f64>, Vec<f64>, Vec<f64>) 
 /// One transform axis: a unit axis and the function of one coordinate (or of none: a
 /// constant) that gives the angle (rad) or the distance (m) along it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TransformAxis {
     /// Unit axis (rotations: carried by the rotations before it; translations: in `F`).
     pub axis: DVec3,
@@ -294,6 +296,7 @@ pub struct TransformAxis {
 
 /// A joint's coordinate as the spatial transform sees it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SpatialCoordinate {
     /// Name (OpenSim's coordinate name, e.g. `knee_angle_r`).
     pub name: String,

@@ -51,6 +51,7 @@ pub const MODEL_SCHEMA: &str = "capture-solver/label-model/v1";
 
 /// Distance statistics of one marker pair.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PairStat {
     /// Frames where both were present.
     pub count: u32,
@@ -62,6 +63,7 @@ pub struct PairStat {
 
 /// A labelling model: the marker names and their pairwise distance statistics.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LabelModel {
     /// Always [`MODEL_SCHEMA`].
     pub schema: String,
@@ -80,6 +82,7 @@ pub struct LabelModel {
 /// `det[b − a, c − a, d − a]` kept one sign over the training frames where all four were
 /// present.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Chirality {
     /// The markers.
     pub markers: [u32; 4],
