@@ -1041,6 +1041,20 @@ fn decode_f32(processor: Processor, b: [u8; 4]) -> f32 {
 }
 
 /// Latin-1 decoding: every byte is one char, so names round-trip exactly.
+/// Longest excerpt of a file's text that an error message quotes, characters.
+const EXCERPT_CHARS: usize = 60;
+
+/// A name or string from a file as an error message quotes it: escaped as Rust's `{:?}` does
+/// (NUL and control characters shown as `\u{0}`, `\n`…), cut to [`EXCERPT_CHARS`] characters.
+pub fn excerpt(s: &str) -> String {
+    let escaped = format!("{s:?}");
+    if escaped.chars().count() <= EXCERPT_CHARS {
+        return escaped;
+    }
+    let cut: String = escaped.chars().take(EXCERPT_CHARS - 1).collect();
+    format!("{cut}…")
+}
+
 fn latin1(bytes: &[u8]) -> String {
     bytes.iter().map(|&b| char::from(b)).collect()
 }
@@ -1083,7 +1097,12 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
     r.processor = Processor::from_code(code).ok_or_else(|| {
         r.err(
             param_start + 3,
-            format!("processor type {code} is not 84 (Intel), 85 (DEC) or 86 (MIPS)"),
+            format!(
+                "byte {} is {code}, not a C3D processor type (84 Intel, 85 DEC, 86 MIPS): it is byte 4 \
+                 of the parameter section at block {param_block}, where the header's first byte points: \
+                 that pointer is bad (or the file is not C3D)",
+                param_start + 3
+            ),
         )
     })?;
     if data.len() < BLOCK {
@@ -1385,7 +1404,7 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
                 .ok_or_else(|| {
                     r.err(
                         q - ndims,
-                        format!("parameter {name}: dimensions {dims:?} overflow"),
+                        format!("parameter {}: dimensions {dims:?} overflow", excerpt(&name)),
                     )
                 })?;
             let size = match type_code {
@@ -1395,14 +1414,20 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
                 t => {
                     return Err(r.err(
                         next_at + 2,
-                        format!("parameter {name}: data type {t} is not -1, 1, 2 or 4"),
+                        format!(
+                            "parameter {}: data type {t} is not -1, 1, 2 or 4",
+                            excerpt(&name)
+                        ),
                     ))
                 }
             };
-            let n_bytes = count
-                .checked_mul(size)
-                .ok_or_else(|| r.err(q, format!("parameter {name}: {count} values overflow")))?;
-            let raw = r.bytes(q, n_bytes, &format!("parameter {name}: data"))?;
+            let n_bytes = count.checked_mul(size).ok_or_else(|| {
+                r.err(
+                    q,
+                    format!("parameter {}: {count} values overflow", excerpt(&name)),
+                )
+            })?;
+            let raw = r.bytes(q, n_bytes, &format!("parameter {}: data", excerpt(&name)))?;
             let value = match type_code {
                 -1 => ParamValue::Char(raw.to_vec()),
                 1 => ParamValue::Byte(raw.to_vec()),
@@ -1418,9 +1443,15 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
                 ),
             };
             q += n_bytes;
-            let dlen = r.u8(q, &format!("parameter {name}: description length"))? as usize;
-            let description =
-                latin1(r.bytes(q + 1, dlen, &format!("parameter {name}: description"))?);
+            let dlen = r.u8(
+                q,
+                &format!("parameter {}: description length", excerpt(&name)),
+            )? as usize;
+            let description = latin1(r.bytes(
+                q + 1,
+                dlen,
+                &format!("parameter {}: description", excerpt(&name)),
+            )?);
             pending.push((
                 id as u8,
                 Parameter {
@@ -2463,7 +2494,20 @@ mod tests {
         check(&b, "header key");
         let mut b = good.clone();
         b[BLOCK + 3] = 90;
-        check(&b, "processor type 90");
+        check(&b, "is 90, not a C3D processor type");
+        // A processor byte of 255 is reported as what it is: a bad parameter-block pointer.
+        let mut b = good.clone();
+        b[BLOCK + 3] = 255;
+        check(&b, "byte 515 is 255, not a C3D processor type");
+        check(&b, "that pointer is bad");
+        // A parameter name of control characters is quoted short and escaped.
+        let long: String = "\u{0}\u{1}\n".repeat(100);
+        let shown = excerpt(&long);
+        assert!(shown.chars().count() <= EXCERPT_CHARS, "{shown}");
+        assert!(
+            shown.starts_with("\"\\0\\u{1}\\n") && !shown.contains('\n'),
+            "{shown}"
+        );
         // a parameter record pointing backwards
         let mut b = good.clone();
         let at = param_record_offset(&b, "VENDOR_X") + 8;
