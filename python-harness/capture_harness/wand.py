@@ -136,7 +136,9 @@ def run_calibrate(
     The command writes ``DIR/rig.json`` and ``DIR/calibration-report.json`` (see
     :data:`CALIBRATION_REPORT`). It exits non-zero when its verdict is ``failed``; that raises
     the solver's :class:`~capture_harness.cli.CliError`, unless ``allow_failed`` and the report
-    says ``failed`` (then the stdout returned is the error text).
+    says ``failed`` (then the stdout returned is the error text). A failed calibration writes no
+    ``rig.json`` unless ``--write-failed``, which ``allow_failed`` passes (the failed rig is then
+    there to compare).
     """
     out_dir = Path(out_dir)
     rig, report = out_dir / "rig.json", out_dir / CALIBRATION_REPORT
@@ -147,6 +149,8 @@ def run_calibrate(
         args += ["--truth", truth]
     if sigma_px is not None:
         args += ["--sigma-px", repr(float(sigma_px))]
+    if allow_failed:
+        args += ["--write-failed"]
     args += ["--out", out_dir]
     # a report left by an earlier run must not pass for this run's
     report.unlink(missing_ok=True)
