@@ -3,6 +3,8 @@
 mod bad_input;
 mod datasets;
 mod demo;
+mod faults;
+mod hostile;
 mod live;
 mod osim;
 mod pipeline;

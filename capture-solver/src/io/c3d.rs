@@ -1041,6 +1041,20 @@ fn decode_f32(processor: Processor, b: [u8; 4]) -> f32 {
 }
 
 /// Latin-1 decoding: every byte is one char, so names round-trip exactly.
+/// Longest excerpt of a file's text that an error message quotes, characters.
+const EXCERPT_CHARS: usize = 60;
+
+/// A name or string from a file as an error message quotes it: escaped as Rust's `{:?}` does
+/// (NUL and control characters shown as `\u{0}`, `\n`…), cut to [`EXCERPT_CHARS`] characters.
+pub fn excerpt(s: &str) -> String {
+    let escaped = format!("{s:?}");
+    if escaped.chars().count() <= EXCERPT_CHARS {
+        return escaped;
+    }
+    let cut: String = escaped.chars().take(EXCERPT_CHARS - 1).collect();
+    format!("{cut}…")
+}
+
 fn latin1(bytes: &[u8]) -> String {
     bytes.iter().map(|&b| char::from(b)).collect()
 }
@@ -1083,7 +1097,12 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
     r.processor = Processor::from_code(code).ok_or_else(|| {
         r.err(
             param_start + 3,
-            format!("processor type {code} is not 84 (Intel), 85 (DEC) or 86 (MIPS)"),
+            format!(
+                "byte {} is {code}, not a C3D processor type (84 Intel, 85 DEC, 86 MIPS): it is byte 4 \
+                 of the parameter section at block {param_block}, where the header's first byte points: \
+                 that pointer is bad (or the file is not C3D)",
+                param_start + 3
+            ),
         )
     })?;
     if data.len() < BLOCK {
@@ -1171,6 +1190,17 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
         .string("ANALOG", "FORMAT")
         .is_some_and(|s| s.trim().eq_ignore_ascii_case("UNSIGNED"));
     let frame_bytes = (n_points * 4 + channels * analog_per_frame) * word;
+    // A frame of no data takes no bytes, so the file's length cannot bound the count:
+    // more frames than the 16-bit header holds are refused rather than taken on trust.
+    if frame_bytes == 0 && frames > 65535 {
+        return Err(r.err(
+            16,
+            format!(
+                "{frames} frames (TRIAL:ACTUAL_START_FIELD..ACTUAL_END_FIELD) of no data \
+                 (0 points, 0 analog channels): the file cannot hold that many, refused as corrupt"
+            ),
+        ));
+    }
     let needed = frame_bytes
         .checked_mul(frames)
         .and_then(|b| b.checked_add(data_start))
@@ -1374,7 +1404,7 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
                 .ok_or_else(|| {
                     r.err(
                         q - ndims,
-                        format!("parameter {name}: dimensions {dims:?} overflow"),
+                        format!("parameter {}: dimensions {dims:?} overflow", excerpt(&name)),
                     )
                 })?;
             let size = match type_code {
@@ -1384,14 +1414,20 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
                 t => {
                     return Err(r.err(
                         next_at + 2,
-                        format!("parameter {name}: data type {t} is not -1, 1, 2 or 4"),
+                        format!(
+                            "parameter {}: data type {t} is not -1, 1, 2 or 4",
+                            excerpt(&name)
+                        ),
                     ))
                 }
             };
-            let n_bytes = count
-                .checked_mul(size)
-                .ok_or_else(|| r.err(q, format!("parameter {name}: {count} values overflow")))?;
-            let raw = r.bytes(q, n_bytes, &format!("parameter {name}: data"))?;
+            let n_bytes = count.checked_mul(size).ok_or_else(|| {
+                r.err(
+                    q,
+                    format!("parameter {}: {count} values overflow", excerpt(&name)),
+                )
+            })?;
+            let raw = r.bytes(q, n_bytes, &format!("parameter {}: data", excerpt(&name)))?;
             let value = match type_code {
                 -1 => ParamValue::Char(raw.to_vec()),
                 1 => ParamValue::Byte(raw.to_vec()),
@@ -1407,9 +1443,15 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
                 ),
             };
             q += n_bytes;
-            let dlen = r.u8(q, &format!("parameter {name}: description length"))? as usize;
-            let description =
-                latin1(r.bytes(q + 1, dlen, &format!("parameter {name}: description"))?);
+            let dlen = r.u8(
+                q,
+                &format!("parameter {}: description length", excerpt(&name)),
+            )? as usize;
+            let description = latin1(r.bytes(
+                q + 1,
+                dlen,
+                &format!("parameter {}: description", excerpt(&name)),
+            )?);
             pending.push((
                 id as u8,
                 Parameter {
@@ -1814,6 +1856,8 @@ pub struct C3dStreamWriter {
     path: std::path::PathBuf,
     spool_path: std::path::PathBuf,
     spool: std::io::BufWriter<std::fs::File>,
+    /// Removes the spool when the writer is dropped, finished or not.
+    _spool_guard: crate::io::temp::TempFile,
     up: UpAxis,
     rate_hz: f64,
     first_frame: u32,
@@ -1831,16 +1875,14 @@ const STREAM_SCALE: f64 = 0.1;
 impl C3dStreamWriter {
     /// Starts a file at `path` (nothing is there until [`Self::finish`]).
     pub fn create(path: &Path, up: UpAxis) -> Result<Self, IoError> {
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let spool_path = path.with_file_name(format!(".{name}.frames-{}", std::process::id()));
-        let file = std::fs::File::create(&spool_path).map_err(|e| IoError::os(&spool_path, e))?;
+        let spool_path = crate::io::temp::temp_name(path, "frames");
+        let (guard, file) = crate::io::temp::TempFile::create(path, "frames")
+            .map_err(|e| IoError::os(&spool_path, e))?;
         Ok(Self {
             path: path.to_owned(),
             spool_path,
             spool: std::io::BufWriter::new(file),
+            _spool_guard: guard,
             up,
             rate_hz: 0.0,
             first_frame: 1,
@@ -1972,12 +2014,6 @@ impl C3dStreamWriter {
             let pad = written.div_ceil(BLOCK) * BLOCK - written;
             w.write_all(&vec![0u8; pad])
         })
-    }
-}
-
-impl Drop for C3dStreamWriter {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.spool_path);
     }
 }
 
@@ -2458,7 +2494,20 @@ mod tests {
         check(&b, "header key");
         let mut b = good.clone();
         b[BLOCK + 3] = 90;
-        check(&b, "processor type 90");
+        check(&b, "is 90, not a C3D processor type");
+        // A processor byte of 255 is reported as what it is: a bad parameter-block pointer.
+        let mut b = good.clone();
+        b[BLOCK + 3] = 255;
+        check(&b, "byte 515 is 255, not a C3D processor type");
+        check(&b, "that pointer is bad");
+        // A parameter name of control characters is quoted short and escaped.
+        let long: String = "\u{0}\u{1}\n".repeat(100);
+        let shown = excerpt(&long);
+        assert!(shown.chars().count() <= EXCERPT_CHARS, "{shown}");
+        assert!(
+            shown.starts_with("\"\\0\\u{1}\\n") && !shown.contains('\n'),
+            "{shown}"
+        );
         // a parameter record pointing backwards
         let mut b = good.clone();
         let at = param_record_offset(&b, "VENDOR_X") + 8;
