@@ -510,12 +510,17 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     let mut prop_tracks = Vec::new();
     let mut prop_entries = None;
     let mut prop_files = Vec::new();
+    let mut rotation_warning = None;
     if let Some(p) = props {
         // The body's take is solved as it is; cleaned.c3d also holds the props' markers.
         let mut with_props = crate::pipeline::join(kept)?
             .with_context(|| format!("{}: no frames", centroids.display()))?;
         let (entries, files, tracks) = p.finish(&mut with_props, out)?;
-        track::save_take(&cleaned_path, &with_props, None)?;
+        // The poses also go to cleaned.c3d's ROTATION section, frame by frame.
+        let (first, frames) = (with_props.first_frame, with_props.frames);
+        rotation_warning = track::save_take_with_rotations(&cleaned_path, &with_props, |k| {
+            super::rigid::rotation_data(&tracks, first, frames, k)
+        })?;
         for e in &entries {
             println!(
                 "prop {}: {} of {} frames tracked ({} from a pattern search), {} outlying markers dropped",
@@ -530,6 +535,10 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     written.extend(prop_files.iter().map(|p| p.display().to_string()));
 
     let mut report = Report::new();
+    if let Some(w) = rotation_warning {
+        eprintln!("warning: {w}");
+        report.warnings.push(w);
+    }
     report.input.frames = Some(rec.frames);
     report.input.cameras = Some(rig.cameras.len());
     let named = names

@@ -396,6 +396,44 @@ pub fn bench_rigid(frames: usize, repeats: usize, search: bool) -> Result<(f64, 
     Ok((best, points.len(), offered))
 }
 
+/// The props' poses as a C3D `ROTATION` section over the `frames` frames of a take from
+/// `first_frame`: per frame and prop the `world_from_pivot` matrix (the pose the CSV
+/// gives), translation in file units (`metres_per_unit`), Z up, reliability the pose's
+/// marker residual in file units; untracked frames are left invalid.
+pub fn rotation_data(
+    tracks: &[PropTrack],
+    first_frame: u32,
+    frames: usize,
+    metres_per_unit: f64,
+) -> io::c3d::RotationData {
+    let labels = tracks.iter().map(|t| t.def.name.clone()).collect();
+    let mut rot = io::c3d::RotationData::new(labels, frames);
+    for (body, t) in tracks.iter().enumerate() {
+        for (i, pose) in t.poses.iter().enumerate() {
+            let Some(p) = pose else { continue };
+            let frame = i64::from(t.first_frame) + i as i64 - i64::from(first_frame);
+            let Ok(frame) = usize::try_from(frame) else {
+                continue;
+            };
+            if frame >= frames {
+                continue;
+            }
+            let (q, x) = p.world_from_pivot(&t.def);
+            let m = glam::DMat3::from_quat(q);
+            let rows = [0, 1, 2].map(|r| [0, 1, 2].map(|c| m.col(c)[r]));
+            let x = x / metres_per_unit;
+            rot.set(
+                frame,
+                body,
+                rows,
+                [x.x, x.y, x.z],
+                p.residual_rms_m / metres_per_unit,
+            );
+        }
+    }
+    rot
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1299,6 +1299,33 @@ pub fn save_take(path: &Path, take: &MarkerTake, source: Option<&C3dSource>) -> 
     write_fill_table(path, take)
 }
 
+/// Saves `take` as a new C3D file at `path` (Z up) with `rotations` as its `ROTATION`
+/// section, and its fill table. Returns a warning when the section cannot be written (it
+/// would start past the last block `ROTATION:DATA_START` can name): the points are written
+/// without it.
+pub fn save_take_with_rotations(
+    path: &Path,
+    take: &MarkerTake,
+    rotations: impl FnOnce(f64) -> c3d::RotationData,
+) -> Result<Option<String>> {
+    let mut file = C3dFile::from_markers(&c3d_from_take(take), UpAxis::Z)?;
+    let k = c3d::metres_per_unit(&file.points.units).unwrap_or(1e-3);
+    file.rotations = rotations(k);
+    let mut warning = None;
+    if !c3d::rotations_fit(&file)? {
+        warning = Some(format!(
+            "{}: the ROTATION section would start past block {}; the props' poses are in \
+             their _poses.csv and the points only",
+            path.display(),
+            c3d::MAX_ROTATION_BLOCK
+        ));
+        file.rotations = c3d::RotationData::default();
+    }
+    c3d::write_c3d(path, &file)?;
+    write_fill_table(path, take)?;
+    Ok(warning)
+}
+
 /// A written take file for a "wrote …" line: the file and, when there is one, its fill table.
 pub fn written_take(path: &Path) -> String {
     let side = fill_table_path(path);

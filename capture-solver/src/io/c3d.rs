@@ -82,6 +82,18 @@
 //! every other parameter and group is written back verbatim. `parse_c3d(&to_bytes(f)?)`
 //! gives `f` back for any file read from Intel float data; integer and DEC data come back
 //! as the same values in float form.
+//!
+//! # Rotations (6-DOF rigid bodies)
+//!
+//! The `ROTATION` group and its data section (C-Motion's extension, written by Vicon Nexus
+//! and Qualisys for 6-DOF bodies, read by ezc3d) are read into and written from
+//! [`RotationData`]: `ROTATION:USED` bodies, `DATA_START` the block where the section
+//! starts (after the point data), `RATE` and `RATIO` (rotation frames per point frame),
+//! `LABELS`, `DESCRIPTIONS`. Per rotation frame and body, 16 floats (the 4×4
+//! `world_from_body` matrix, column-major, translation in `POINT:UNITS`) and a reliability
+//! float (≥ 0 valid; we store the pose's marker residual in `POINT:UNITS`); an untracked
+//! body has a NaN matrix and reliability −1, as ezc3d writes and reads it. The section is
+//! always float, whatever the point format.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -493,6 +505,77 @@ pub struct C3dFile {
     pub points: PointData,
     /// Analog channels.
     pub analog: AnalogData,
+    /// 6-DOF rigid bodies (the `ROTATION` section; empty when the file has none).
+    pub rotations: RotationData,
+}
+
+/// The `ROTATION` section: per rotation frame and body, a 4×4 `world_from_body` matrix
+/// (column-major, translation in `POINT:UNITS`, file axes) and a reliability.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RotationData {
+    /// `ROTATION:LABELS`, one per body.
+    pub labels: Vec<String>,
+    /// `ROTATION:DESCRIPTIONS` (same length as `labels`).
+    pub descriptions: Vec<String>,
+    /// Rotation frames per point frame (`ROTATION:RATIO`; 1 when the file has none).
+    pub ratio: usize,
+    /// Rotation frames (`ratio` × the point frames).
+    pub frames: usize,
+    /// Frame-major, then body: the matrix column-major, `None` where the body was not
+    /// tracked (NaN matrix or negative reliability in the file).
+    pub matrices: Vec<Option<[f64; 16]>>,
+    /// Reliability per frame and body (≥ 0 where tracked, −1 where not).
+    pub reliabilities: Vec<f64>,
+}
+
+impl RotationData {
+    /// `bodies` bodies over `frames` point frames (ratio 1), none tracked.
+    pub fn new(labels: Vec<String>, frames: usize) -> Self {
+        let n = labels.len() * frames;
+        Self {
+            descriptions: vec![String::new(); labels.len()],
+            labels,
+            ratio: 1,
+            frames,
+            matrices: vec![None; n],
+            reliabilities: vec![-1.0; n],
+        }
+    }
+
+    /// Whether the file carries no rotation data.
+    pub fn is_empty(&self) -> bool {
+        self.labels.is_empty()
+    }
+
+    /// Sets body `body` at rotation frame `frame` from its rotation (rows of the 3×3
+    /// matrix), translation and reliability (all in file units and axes).
+    pub fn set(
+        &mut self,
+        frame: usize,
+        body: usize,
+        rows: [[f64; 3]; 3],
+        translation: [f64; 3],
+        reliability: f64,
+    ) {
+        let i = frame * self.labels.len() + body;
+        let mut m = [0.0; 16];
+        for (c, col) in m.chunks_exact_mut(4).take(3).enumerate() {
+            for (r, row) in rows.iter().enumerate() {
+                col[r] = row[c];
+            }
+        }
+        m[12..15].copy_from_slice(&translation);
+        m[15] = 1.0;
+        if let (Some(slot), Some(rel)) = (self.matrices.get_mut(i), self.reliabilities.get_mut(i)) {
+            *slot = Some(m);
+            *rel = reliability.max(0.0);
+        }
+    }
+
+    /// Bytes of the section (17 floats per frame and body).
+    fn byte_len(&self) -> usize {
+        self.matrices.len() * 17 * 4
+    }
 }
 
 /// Which file axis points up.
@@ -801,6 +884,7 @@ impl C3dFile {
                 samples_per_frame: 0,
                 values: Vec::new(),
             },
+            rotations: RotationData::default(),
         }
     }
 
@@ -906,6 +990,8 @@ impl C3dFile {
             self.analog.values.clear();
             self.analog.channels = 0;
             self.analog.samples_per_frame = 0;
+            // The bodies' frames no longer line up with the points'.
+            self.rotations = RotationData::default();
         }
         self.points = pts;
         Ok(())
@@ -1304,6 +1390,8 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
         }
     }
 
+    let rotations = read_rotations(&r, &parameters, frames, f64::from(rate))?;
+
     Ok(C3dFile {
         header: Header {
             processor: r.processor,
@@ -1333,6 +1421,102 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
             samples_per_frame: analog_per_frame,
             values: analog_values,
         },
+        rotations,
+    })
+}
+
+/// A block pointer stored as a 16-bit word (read unsigned: files past block 32 767 store
+/// the pattern).
+fn block_word(p: &Parameters, group: &str, name: &str) -> Option<usize> {
+    let v = p.number(group, name)?;
+    if v < 0.0 {
+        Some(usize::from(v as i16 as u16))
+    } else {
+        Some(v as usize)
+    }
+}
+
+/// The `ROTATION` section, when `ROTATION:USED` is positive (see the module docs).
+fn read_rotations(
+    r: &Reader<'_>,
+    parameters: &Parameters,
+    frames: usize,
+    point_rate: f64,
+) -> Result<RotationData, IoError> {
+    let used = parameters
+        .number("ROTATION", "USED")
+        .map_or(0, |u| u.max(0.0) as usize);
+    if used == 0 {
+        return Ok(RotationData::default());
+    }
+    let field = |name: &str| {
+        r.err(
+            0,
+            format!("ROTATION:USED is {used} but ROTATION:{name} is missing or invalid"),
+        )
+    };
+    let start_block = block_word(parameters, "ROTATION", "DATA_START")
+        .filter(|&b| b > 0)
+        .ok_or_else(|| field("DATA_START"))?;
+    let ratio = match parameters.number("ROTATION", "RATIO") {
+        Some(v) if v >= 1.0 => v as usize,
+        Some(_) => return Err(field("RATIO")),
+        None => {
+            let rate = parameters
+                .number("ROTATION", "RATE")
+                .ok_or_else(|| field("RATIO (or RATE)"))?;
+            let k = (rate / point_rate).round();
+            if !(k >= 1.0 && k.is_finite()) {
+                return Err(field("RATE"));
+            }
+            k as usize
+        }
+    };
+    let mut labels = parameters.strings_multi("ROTATION", "LABELS");
+    labels.resize(used, String::new());
+    let mut descriptions = parameters.strings_multi("ROTATION", "DESCRIPTIONS");
+    descriptions.resize(used, String::new());
+    let start = (start_block - 1) * BLOCK;
+    let rot_frames = frames.checked_mul(ratio).ok_or_else(|| field("RATIO"))?;
+    let n = rot_frames.checked_mul(used).ok_or_else(|| field("USED"))?;
+    let bytes = r.bytes(
+        start,
+        n.saturating_mul(68),
+        &format!(
+            "ROTATION section ({rot_frames} frames × {used} bodies × 17 floats from block \
+             {start_block}, ROTATION:DATA_START)"
+        ),
+    )?;
+    let mut matrices = Vec::with_capacity(n);
+    let mut reliabilities = Vec::with_capacity(n);
+    for rec in bytes.chunks_exact(68) {
+        let v = |k: usize| {
+            let o = 4 * k;
+            f64::from(decode_f32(
+                r.processor,
+                [rec[o], rec[o + 1], rec[o + 2], rec[o + 3]],
+            ))
+        };
+        let reliability = v(16);
+        let mut m = [0.0; 16];
+        for (k, x) in m.iter_mut().enumerate() {
+            *x = v(k);
+        }
+        if reliability >= 0.0 && m.iter().all(|x| x.is_finite()) {
+            matrices.push(Some(m));
+            reliabilities.push(reliability);
+        } else {
+            matrices.push(None);
+            reliabilities.push(-1.0);
+        }
+    }
+    Ok(RotationData {
+        labels,
+        descriptions,
+        ratio,
+        frames: rot_frames,
+        matrices,
+        reliabilities,
     })
 }
 
@@ -1505,6 +1689,30 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
 /// Checks the shapes of `file` and returns the error message of the first mismatch.
 fn check_shapes(file: &C3dFile) -> Result<(), String> {
     let p = &file.points;
+    let rot = &file.rotations;
+    if !rot.is_empty() {
+        let n = rot.labels.len() * rot.frames;
+        if rot.ratio == 0
+            || rot.frames != p.frames * rot.ratio
+            || rot.matrices.len() != n
+            || rot.reliabilities.len() != n
+            || rot.descriptions.len() != rot.labels.len()
+            || rot.labels.len() > 32767
+            || rot.ratio > 32767
+        {
+            return Err(format!(
+                "rotations: {} matrices, {} reliabilities for {} frames (ratio {}) × {} bodies, \
+                 {} descriptions; the points have {} frames",
+                rot.matrices.len(),
+                rot.reliabilities.len(),
+                rot.frames,
+                rot.ratio,
+                rot.labels.len(),
+                rot.descriptions.len(),
+                p.frames
+            ));
+        }
+    }
     let n = p.labels.len() * p.frames;
     if p.positions.len() != n || p.residuals.len() != n || p.camera_masks.len() != n {
         return Err(format!(
@@ -1555,8 +1763,56 @@ fn check_shapes(file: &C3dFile) -> Result<(), String> {
 }
 
 /// Parameters for writing: `file.parameters` with the data-describing ones replaced.
+/// Bytes of the point and analog data section (unpadded).
+fn data_section_bytes(file: &C3dFile) -> usize {
+    let n_points = file.points.labels.len();
+    let per_frame = file.analog.channels * file.analog.samples_per_frame;
+    if n_points + per_frame == 0 {
+        0
+    } else {
+        file.points.frames * (n_points * 16 + per_frame * 4)
+    }
+}
+
+/// The block where the rotation section starts when the point data start at `data_block`.
+fn rotation_block(file: &C3dFile, data_block: usize) -> usize {
+    data_block + data_section_bytes(file).div_ceil(BLOCK)
+}
+
+/// Highest block `ROTATION:DATA_START` can name (a 16-bit word, read unsigned).
+pub const MAX_ROTATION_BLOCK: usize = 65535;
+
+/// Whether `file`'s rotation section (if any) starts at a block `ROTATION:DATA_START` can
+/// name ([`MAX_ROTATION_BLOCK`]); [`to_bytes`] refuses a file where it does not.
+pub fn rotations_fit(file: &C3dFile) -> Result<bool, IoError> {
+    if file.rotations.is_empty() {
+        return Ok(true);
+    }
+    let head = head_bytes(file)?;
+    Ok(rotation_block(file, head.len() / BLOCK + 1) <= MAX_ROTATION_BLOCK)
+}
+
 fn synced_parameters(file: &C3dFile, data_block: u16) -> Parameters {
     let mut params = file.parameters.clone();
+    let rot = &file.rotations;
+    if !rot.is_empty() {
+        let block = rotation_block(file, usize::from(data_block)).min(MAX_ROTATION_BLOCK);
+        let g = params.group_mut("ROTATION");
+        g.set(Parameter::int16("USED", rot.labels.len() as i16));
+        g.set(Parameter::int16("DATA_START", block as u16 as i16));
+        g.set(Parameter::float(
+            "RATE",
+            (file.points.rate_hz * rot.ratio as f64) as f32,
+        ));
+        g.set(Parameter::int16("RATIO", rot.ratio as i16));
+        g.set(Parameter::strings("LABELS", &rot.labels));
+        g.set(Parameter::strings("DESCRIPTIONS", &rot.descriptions));
+    } else if params.group("ROTATION").is_some() {
+        // No section is written: a stale pointer would name bytes that are not there.
+        params
+            .group_mut("ROTATION")
+            .set(Parameter::int16("USED", 0));
+    }
     let p = &file.points;
     let point = params.group_mut("POINT");
     point.set(Parameter::int16("USED", p.labels.len() as i16));
@@ -1818,6 +2074,36 @@ pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
     }
     let padded = out.len().div_ceil(BLOCK) * BLOCK;
     out.resize(padded, 0);
+    let rot = &file.rotations;
+    if !rot.is_empty() {
+        let block = out.len() / BLOCK + 1;
+        if block > MAX_ROTATION_BLOCK {
+            return Err(IoError::Format {
+                what: "C3D writer".to_owned(),
+                offset: out.len(),
+                msg: format!(
+                    "ROTATION:DATA_START: the rotation section would start at block {block} \
+                     (at most {MAX_ROTATION_BLOCK})"
+                ),
+            });
+        }
+        out.reserve(rot.byte_len() + BLOCK);
+        for (m, &rel) in rot.matrices.iter().zip(&rot.reliabilities) {
+            if let Some(m) = m {
+                for x in m {
+                    out.extend_from_slice(&(*x as f32).to_le_bytes());
+                }
+                out.extend_from_slice(&(rel.max(0.0) as f32).to_le_bytes());
+            } else {
+                for _ in 0..16 {
+                    out.extend_from_slice(&f32::NAN.to_le_bytes());
+                }
+                out.extend_from_slice(&(-1.0f32).to_le_bytes());
+            }
+        }
+        let padded = out.len().div_ceil(BLOCK) * BLOCK;
+        out.resize(padded, 0);
+    }
     Ok(out)
 }
 
@@ -2274,6 +2560,133 @@ mod tests {
         // A second pass is byte-identical: the written parameters are a fixed point.
         assert_eq!(to_bytes(&back).unwrap(), to_bytes(&reread(&back)).unwrap());
         assert_eq!(reread(&back).parameters, back.parameters);
+    }
+
+    /// `f` with two bodies whose poses are f32-exact, the second untracked every 3rd frame.
+    fn with_rotations(mut f: C3dFile, seed: u64) -> C3dFile {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let frames = f.points.frames;
+        let mut rot = RotationData::new(vec!["wand".into(), "sword".into()], frames);
+        rot.descriptions[1] = "a prop".into();
+        let q = |rng: &mut ChaCha8Rng| f64::from(rng.gen_range(-1000i32..1000)) / 1024.0;
+        for frame in 0..frames {
+            for body in 0..2 {
+                if body == 1 && frame % 3 == 0 {
+                    continue;
+                }
+                let rows = [0; 3].map(|_| [0; 3].map(|_| q(&mut rng)));
+                let t = [0; 3].map(|_| q(&mut rng) * 1000.0);
+                rot.set(
+                    frame,
+                    body,
+                    rows,
+                    t,
+                    f64::from(rng.gen_range(0..100u8)) / 8.0,
+                );
+            }
+        }
+        f.rotations = rot;
+        f
+    }
+
+    #[test]
+    fn rotations_round_trip_after_the_point_data_as_ezc3d_lays_them_out() {
+        let f = with_rotations(synthetic(40, 5, 3), 4);
+        let bytes = to_bytes(&f).unwrap();
+        let back = parse_c3d(&bytes, "test").unwrap();
+        assert_same_content(&f, &back);
+        assert_eq!(back.rotations, f.rotations);
+        assert_eq!(back.rotations.matrices.iter().flatten().count(), 40 + 26);
+        // The section starts at ROTATION:DATA_START, after the point data, and holds
+        // the matrix column-major then the reliability; an untracked body is NaN, −1.
+        let block = back.parameters.number("ROTATION", "DATA_START").unwrap() as usize;
+        let data_block = back.parameters.number("POINT", "DATA_START").unwrap() as usize;
+        // 40 frames of 5 points and 3 analog channels × 2 samples.
+        assert_eq!(data_section_bytes(&f), 40 * (5 * 16 + 6 * 4));
+        assert_eq!(
+            block,
+            data_block + (40 * (5 * 16 + 6 * 4usize)).div_ceil(BLOCK)
+        );
+        assert_eq!(back.parameters.number("ROTATION", "USED"), Some(2.0));
+        assert_eq!(back.parameters.number("ROTATION", "RATIO"), Some(1.0));
+        assert_eq!(back.parameters.number("ROTATION", "RATE"), Some(120.0));
+        let at = (block - 1) * BLOCK;
+        let float =
+            |k: usize| f32::from_le_bytes(bytes[at + 4 * k..at + 4 * k + 4].try_into().unwrap());
+        let m = f.rotations.matrices[0].unwrap();
+        for (k, &x) in m.iter().enumerate() {
+            assert_eq!(f64::from(float(k)), x, "float {k}");
+        }
+        assert_eq!(
+            [float(3), float(7), float(11), float(15)],
+            [0.0, 0.0, 0.0, 1.0]
+        );
+        assert_eq!(f64::from(float(16)), f.rotations.reliabilities[0]);
+        // Frame 0, body 1: untracked.
+        assert!((17..33).all(|k| float(k).is_nan()));
+        assert_eq!(float(33), -1.0);
+        assert_eq!(
+            bytes.len(),
+            (block - 1) * BLOCK + (40 * 2 * 68usize).div_ceil(BLOCK) * BLOCK
+        );
+        // A second pass is byte-identical.
+        assert_eq!(to_bytes(&back).unwrap(), bytes);
+        assert!(rotations_fit(&f).unwrap());
+    }
+
+    #[test]
+    fn rows_given_to_set_are_stored_column_major() {
+        let mut rot = RotationData::new(vec!["p".into()], 1);
+        rot.set(
+            0,
+            0,
+            [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0], [7.0, 8.0, 9.0]],
+            [10.0, 11.0, 12.0],
+            0.5,
+        );
+        let m = rot.matrices[0].unwrap();
+        assert_eq!(
+            m,
+            [1.0, 4.0, 7.0, 0.0, 2.0, 5.0, 8.0, 0.0, 3.0, 6.0, 9.0, 0.0, 10.0, 11.0, 12.0, 1.0]
+        );
+    }
+
+    #[test]
+    fn a_truncated_or_unpointed_rotation_section_is_an_error_naming_the_parameter() {
+        let f = with_rotations(synthetic(10, 3, 5), 6);
+        let bytes = to_bytes(&f).unwrap();
+        let short = &bytes[..bytes.len() - BLOCK];
+        let e = parse_c3d(short, "t.c3d").unwrap_err().to_string();
+        assert!(
+            e.contains("ROTATION:DATA_START") && e.contains("t.c3d"),
+            "{e}"
+        );
+        // ROTATION:DATA_START renamed away (the ROTATION group is written after POINT).
+        let mut unpointed = bytes.clone();
+        let at = unpointed
+            .windows(10)
+            .rposition(|w| w == b"DATA_START")
+            .unwrap();
+        unpointed[at + 9] = b'X';
+        let e = parse_c3d(&unpointed, "t.c3d").unwrap_err().to_string();
+        assert!(e.contains("ROTATION:DATA_START"), "{e}");
+    }
+
+    #[test]
+    fn rotations_are_dropped_when_the_points_change_length() {
+        // Read back, the file's parameters hold the ROTATION group.
+        let mut f = reread(&with_rotations(synthetic(10, 3, 7), 8));
+        let m = f.markers(UpAxis::Z).unwrap();
+        f.set_markers(&m, UpAxis::Z).unwrap();
+        assert_eq!(f.rotations.labels.len(), 2, "same frames: kept");
+        let mut short = C3dMarkers::new(m.labels.clone(), 4, m.rate_hz);
+        short.first_frame = m.first_frame;
+        f.set_markers(&short, UpAxis::Z).unwrap();
+        assert!(f.rotations.is_empty());
+        // The stale group is not left pointing at a section that is not written.
+        let back = reread(&f);
+        assert_eq!(back.parameters.number("ROTATION", "USED"), Some(0.0));
+        assert!(back.rotations.is_empty());
     }
 
     #[test]
