@@ -14,6 +14,7 @@ mod report;
 pub mod retarget;
 mod rigid;
 pub mod solve;
+mod solve_output;
 pub mod stages;
 pub mod track;
 

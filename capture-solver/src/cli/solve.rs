@@ -21,11 +21,11 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use glam::DVec3;
 
-use crate::io::{self, report::Report, write_atomic, write_text_atomic};
+use crate::io::{self, report::Report, write_text_atomic};
 use crate::skeleton::animation::{AnimJoint, Animation};
 use crate::skeleton::calibrate::{self, CalibrationConfig};
 use crate::skeleton::default::{self, BodySkeleton};
-use crate::skeleton::ik::{self, IkConfig, MarkerTake, SkeletonTake, Termination};
+use crate::skeleton::ik::{self, IkConfig, MarkerTake, SkeletonTake};
 use crate::skeleton::Skeleton;
 use crate::synthetic::{self, Motion, Scene};
 use crate::track::fill;
@@ -679,7 +679,7 @@ pub fn solve_take_with_solution(
     out: &Path,
     source: &str,
 ) -> Result<(SolveSummary, SkeletonTake, Skeleton)> {
-    let mut stream = SolveStream::new(skeleton, options, out, source)?;
+    let mut stream = SolveStream::new(skeleton, options, out, source)?.keep_solution();
     stream.push(take.clone())?;
     stream.finish_with_solution()
 }
@@ -691,8 +691,10 @@ const STREAM_BLOCK_CHUNKS: usize = 32;
 
 /// [`solve_take`] on a take that arrives in runs of frames: the checks (markers matched,
 /// scale) and the calibration run on the first block, IK on each block as it fills, and
-/// the outputs are written at [`SolveStream::finish`]. What it holds is one block of the
-/// take and the solution (coordinates and a report per frame), not the take.
+/// the outputs are written as the blocks are solved ([`super::solve_output`]: the files are
+/// renamed into place at [`SolveStream::finish`]). What it holds is one block of the take,
+/// not the take nor its solution (unless [`SolveStream::keep_solution`]; with
+/// `--glb-markers` the markers' samples are kept for solved.glb).
 pub struct SolveStream<'a> {
     skeleton: Skeleton,
     options: &'a SolveOptions,
@@ -702,7 +704,13 @@ pub struct SolveStream<'a> {
     held: Vec<TrackTake>,
     held_frames: usize,
     prepared: bool,
-    solved: SkeletonTake,
+    /// The outputs, written as blocks are solved (made on the first block, after the
+    /// calibration).
+    writer: Option<super::solve_output::SolveWriter>,
+    /// Frames solved so far.
+    solved_frames: usize,
+    /// The whole solution, kept only when asked for ([`SolveStream::keep_solution`]).
+    kept: Option<SkeletonTake>,
     ignored: Vec<String>,
     /// The IK's marker samples of every frame, kept only to draw them in solved.glb
     /// (`--glb-markers`).
@@ -721,7 +729,6 @@ impl<'a> SolveStream<'a> {
         source: &str,
     ) -> Result<Self> {
         check_ik_config(&options.ik)?;
-        let dof_count = skeleton.dof_count();
         Ok(Self {
             skeleton,
             options,
@@ -731,17 +738,26 @@ impl<'a> SolveStream<'a> {
             held: Vec::new(),
             held_frames: 0,
             prepared: false,
-            solved: SkeletonTake {
-                dof_count,
-                coordinates: Vec::new(),
-                reports: Vec::new(),
-            },
+            writer: None,
+            solved_frames: 0,
+            kept: None,
             ignored: Vec::new(),
             marker_positions: options.glb_markers.then(Vec::new),
             warnings: Vec::new(),
             written: Vec::new(),
             secs: 0.0,
         })
+    }
+
+    /// Keeps the whole solution for [`SolveStream::finish_with_solution`] (it grows with the
+    /// take; without it only one block is held).
+    pub fn keep_solution(mut self) -> Self {
+        self.kept = Some(SkeletonTake {
+            dof_count: self.skeleton.dof_count(),
+            coordinates: Vec::new(),
+            reports: Vec::new(),
+        });
+        self
     }
 
     fn block_frames(&self) -> usize {
@@ -753,7 +769,7 @@ impl<'a> SolveStream<'a> {
         if run.frames == 0 {
             return Ok(());
         }
-        if self.held.is_empty() && self.solved.reports.is_empty() {
+        if self.held.is_empty() && self.solved_frames == 0 {
             self.rate_hz = run.rate_hz;
             if !(run.rate_hz.is_finite() && run.rate_hz > 0.0) {
                 bail!(
@@ -829,21 +845,32 @@ impl<'a> SolveStream<'a> {
             solve(&crate::progress::NoProgress)?
         };
         self.secs += t.elapsed().as_secs_f64();
-        let offset = self.solved.reports.len();
-        self.solved.coordinates.extend(solved.coordinates);
-        self.solved
-            .reports
-            .extend(solved.reports.into_iter().map(|mut r| {
-                r.frame += offset;
-                r
-            }));
+        let mut solved = solved;
+        let offset = self.solved_frames;
+        for r in &mut solved.reports {
+            r.frame += offset;
+        }
+        self.solved_frames += solved.frame_count();
+        let writer = match &mut self.writer {
+            Some(w) => w,
+            None => self.writer.insert(super::solve_output::SolveWriter::new(
+                &self.out,
+                &self.skeleton,
+                self.rate_hz,
+            )?),
+        };
+        writer.push(&solved)?;
+        if let Some(kept) = &mut self.kept {
+            kept.coordinates.extend(solved.coordinates);
+            kept.reports.extend(solved.reports);
+        }
         Ok(())
     }
 
     /// Whether a block is the whole take so far (a take solved at once shows a progress
     /// bar; a streamed one's progress is the reconstruction's).
     fn prepared_whole(&self) -> bool {
-        self.solved.reports.is_empty() && self.held_frames == 0
+        self.solved_frames == 0 && self.held_frames == 0
     }
 
     /// The checks and the calibration, on the first block.
@@ -930,11 +957,11 @@ impl<'a> SolveStream<'a> {
         self.finish_with_solution().map(|(s, _, _)| s)
     }
 
-    /// [`Self::finish`], also returning the solution and the skeleton solved with.
+    /// [`Self::finish`], also returning the solution (empty unless [`Self::keep_solution`]) and
+    /// the skeleton solved with.
     pub fn finish_with_solution(mut self) -> Result<(SolveSummary, SkeletonTake, Skeleton)> {
         let source = self.source.clone();
-        let rate = self.rate_hz;
-        if self.held_frames + self.solved.reports.len() == 0 {
+        if self.held_frames + self.solved_frames == 0 {
             bail!("{source}: the take has no frames");
         }
         while self.held_frames > 0 {
@@ -981,8 +1008,10 @@ impl<'a> SolveStream<'a> {
             warn(&mut warnings, w);
         }
         let config = &self.options.ik;
-        let solved = &self.solved;
         let mut written = std::mem::take(&mut self.written);
+        let Some(writer) = self.writer.take() else {
+            bail!("{source}: the take has no frames");
+        };
         let names: Vec<String> = self
             .skeleton
             .markers
@@ -996,9 +1025,11 @@ impl<'a> SolveStream<'a> {
                 names: &names,
                 positions_m: p,
             });
-        let (rms, max) = solved.marker_rms_max_m();
+        let (rms, max) = writer.marker_rms_max_m();
+        let (frames, sparse) = (writer.frames(), writer.too_few_markers());
         // A non-finite fit is a failure, not a result: nothing of it is kept.
         if let Some(bad) = [rms, max].into_iter().flatten().find(|v| !v.is_finite()) {
+            drop(writer);
             for p in &written {
                 let _ = std::fs::remove_file(p);
             }
@@ -1007,25 +1038,13 @@ impl<'a> SolveStream<'a> {
                  a skeleton or marker offset out of range, or markers far from the skeleton; no output written"
             );
         }
-        written.extend(write_outputs(
-            &self.out,
-            &self.skeleton,
-            solved,
-            rate,
-            markers.as_ref(),
-        )?);
+        written.extend(writer.finish(markers.as_ref())?);
         let (rms_mm, max_mm) = (rms.map(|r| r * 1e3), max.map(|r| r * 1e3));
-        let sparse = solved
-            .reports
-            .iter()
-            .filter(|r| r.termination == Termination::TooFewMarkers)
-            .count();
         if sparse > 0 {
             warn(
                 &mut warnings,
                 format!(
-                    "{source}: {sparse} of {} frames had fewer than {} markers and were not solved (they keep the previous pose; see ik_frames.csv)",
-                    solved.frame_count(),
+                    "{source}: {sparse} of {frames} frames had fewer than {} markers and were not solved (they keep the previous pose; see ik_frames.csv)",
                     config.min_markers
                 ),
             );
@@ -1041,7 +1060,7 @@ impl<'a> SolveStream<'a> {
             );
         }
         let summary = SolveSummary {
-            frames: solved.frame_count(),
+            frames,
             dof: self.skeleton.dof_count(),
             marker_rms_mm: rms_mm,
             marker_max_mm: max_mm,
@@ -1050,14 +1069,11 @@ impl<'a> SolveStream<'a> {
             written,
             secs: self.secs,
         };
-        let solved = std::mem::replace(
-            &mut self.solved,
-            SkeletonTake {
-                dof_count: 0,
-                coordinates: Vec::new(),
-                reports: Vec::new(),
-            },
-        );
+        let solved = self.kept.take().unwrap_or(SkeletonTake {
+            dof_count: self.skeleton.dof_count(),
+            coordinates: Vec::new(),
+            reports: Vec::new(),
+        });
         Ok((summary, solved, self.skeleton))
     }
 }
@@ -1072,83 +1088,9 @@ pub fn write_outputs(
     rate_hz: f64,
     markers: Option<&io::gltf_markers::MarkerPoints>,
 ) -> Result<Vec<PathBuf>> {
-    use std::io::Write as _;
-    // Each file is written as it is made (no copy of an hour's text in memory).
-    let mut written = Vec::new();
-    let anim = Animation::from_solution(skeleton, solved, rate_hz);
-    let bvh = io::bvh_export::bvh_from_animation(&anim);
-    let path = out.join("solved.bvh");
-    write_atomic(&path, |w| write!(w, "{bvh}"))?;
-    written.push(path);
-    drop(bvh);
-    let glb = io::gltf::glb_from_animation_with_markers(&anim, "solved", markers)?;
-    let path = out.join("solved.glb");
-    write_atomic(&path, |w| std::io::Write::write_all(w, &glb))?;
-    written.push(path);
-    drop(glb);
-    let mm = |v: Option<f64>| v.map(|x| (x * 1e3).to_string()).unwrap_or_default();
-    let path = out.join("ik_frames.csv");
-    write_atomic(&path, |w| {
-        writeln!(
-            w,
-            "frame,markers_used,rms_mm,max_mm,worst_marker,iterations,termination,final_cost,cold_start"
-        )?;
-        for r in &solved.reports {
-            let worst = r
-                .worst_marker
-                .and_then(|m| skeleton.markers.get(m))
-                .map_or("", |m| m.name.as_str());
-            let term = serde_json::to_value(r.termination)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_owned))
-                .unwrap_or_default();
-            writeln!(
-                w,
-                "{},{},{},{},{worst},{},{term},{},{}",
-                r.frame,
-                r.markers_used,
-                mm(r.rms_m),
-                mm(r.max_m),
-                r.iterations,
-                r.final_cost,
-                r.cold_start
-            )?;
-        }
-        Ok(())
-    })?;
-    written.push(path);
-    let path = out.join("solved_joints.csv");
-    write_atomic(&path, |w| {
-        writeln!(w, "frame,joint,x_m,y_m,z_m")?;
-        for f in 0..anim.frame_count() {
-            for (j, p) in anim.world_from_joints(f).iter().enumerate() {
-                let name = anim.joints.get(j).map_or("", |x| x.name.as_str());
-                writeln!(
-                    w,
-                    "{f},{name},{},{},{}",
-                    p.translation.x, p.translation.y, p.translation.z
-                )?;
-            }
-        }
-        Ok(())
-    })?;
-    written.push(path);
-    drop(anim);
-    let mot = io::mot::mot_from_solution(skeleton, solved, rate_hz, "solved");
-    let path = out.join("solved.mot");
-    write_atomic(&path, |w| {
-        io::write_text_to(w, |s| io::mot::write_mot_into(s, &mot))
-    })?;
-    written.push(path);
-    drop(mot);
-    let path = out.join("joint_angles.csv");
-    write_atomic(&path, |w| {
-        io::write_text_to(w, |s| {
-            io::mot::write_joint_angles_csv_into(s, skeleton, solved, rate_hz)
-        })
-    })?;
-    written.push(path);
-    Ok(written)
+    let mut w = super::solve_output::SolveWriter::new(out, skeleton, rate_hz)?;
+    w.push(solved)?;
+    w.finish(markers)
 }
 
 /// Reads the take and the skeleton of `args` and solves (what `run` prints).

@@ -862,6 +862,20 @@ pub fn read_bvh(path: &Path) -> Result<Bvh, BvhError> {
 impl fmt::Display for Bvh {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let order = self.write_order();
+        self.write_head(f, self.frame_count)?;
+        for frame in 0..self.frame_count {
+            self.write_row(f, &order, frame)?;
+        }
+        Ok(())
+    }
+}
+
+impl Bvh {
+    /// The text before the motion rows, as [`write_bvh`] writes it, for a file of `frames`
+    /// frames: the hierarchy, `MOTION`, `Frames:` and `Frame Time:`. With
+    /// [`Bvh::write_row`] it writes a file whose rows are made one at a time.
+    pub fn write_head(&self, f: &mut dyn fmt::Write, frames: usize) -> fmt::Result {
+        let order = self.write_order();
         writeln!(f, "HIERARCHY")?;
         // (joint, depth) of the joints whose '{' is written but not yet their '}'.
         let mut open: Vec<(usize, usize)> = Vec::new();
@@ -886,31 +900,44 @@ impl fmt::Display for Bvh {
         self.close_joints(f, &mut open, 0)?;
 
         writeln!(f, "MOTION")?;
-        writeln!(f, "Frames: {}", self.frame_count)?;
-        writeln!(f, "Frame Time: {}", self.frame_time_secs)?;
-        for frame in 0..self.frame_count {
-            let row_start = frame.checked_mul(self.channel_count);
-            let mut first = true;
-            for &(index, _) in &order {
-                let Some(joint) = self.joints.get(index) else {
-                    continue;
-                };
-                for k in 0..joint.channels.len() {
-                    let value = row_start
-                        .and_then(|r| r.checked_add(joint.channel_start)?.checked_add(k))
-                        .and_then(|i| self.motion.get(i))
-                        .copied()
-                        .unwrap_or(0.0);
-                    if !first {
-                        f.write_str(" ")?;
-                    }
-                    first = false;
-                    write!(f, "{value}")?;
+        writeln!(f, "Frames: {frames}")?;
+        writeln!(f, "Frame Time: {}", self.frame_time_secs)
+    }
+
+    /// Motion row `frame` of [`Bvh::motion`] as the file holds it, with its line end;
+    /// `order` is [`Bvh::row_order`].
+    pub fn write_row(
+        &self,
+        f: &mut dyn fmt::Write,
+        order: &[(usize, usize)],
+        frame: usize,
+    ) -> fmt::Result {
+        let row_start = frame.checked_mul(self.channel_count);
+        let mut first = true;
+        for &(index, _) in order {
+            let Some(joint) = self.joints.get(index) else {
+                continue;
+            };
+            for k in 0..joint.channels.len() {
+                let value = row_start
+                    .and_then(|r| r.checked_add(joint.channel_start)?.checked_add(k))
+                    .and_then(|i| self.motion.get(i))
+                    .copied()
+                    .unwrap_or(0.0);
+                if !first {
+                    f.write_str(" ")?;
                 }
+                first = false;
+                write!(f, "{value}")?;
             }
-            writeln!(f)?;
         }
-        Ok(())
+        writeln!(f)
+    }
+
+    /// The order [`Bvh::write_row`] writes the joints' channels in (depth-first from the
+    /// roots, with depths).
+    pub fn row_order(&self) -> Vec<(usize, usize)> {
+        self.write_order()
     }
 }
 
@@ -946,7 +973,7 @@ impl Bvh {
     /// Writes the End Site and `}` of every open joint at `depth` or deeper.
     fn close_joints(
         &self,
-        f: &mut fmt::Formatter<'_>,
+        f: &mut dyn fmt::Write,
         open: &mut Vec<(usize, usize)>,
         depth: usize,
     ) -> fmt::Result {

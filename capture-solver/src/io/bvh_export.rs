@@ -8,11 +8,29 @@
 
 use super::axes;
 use super::bvh::{Bvh, BvhChannel, BvhJoint};
-use crate::skeleton::animation::Animation;
+use crate::skeleton::animation::{Animation, AnimationBlock, AnimationLayout};
 
 /// The BVH of an animation. Every channel value comes from [`Bvh::set_local`], so reading
 /// the file back gives the same local transforms (to the writer's round-trip formatting).
 pub fn bvh_from_animation(anim: &Animation) -> Bvh {
+    let mut bvh = bvh_hierarchy(&AnimationLayout::of(anim));
+    let frames = anim.frame_count();
+    bvh.frame_count = frames;
+    bvh.motion = vec![0.0; frames * bvh.channel_count];
+    set_frames(
+        &mut bvh,
+        0,
+        AnimationBlock {
+            rotations: &anim.local_rotations,
+            translations_m: &anim.local_translations_m,
+        },
+    );
+    bvh
+}
+
+/// The hierarchy [`bvh_from_animation`] writes for an animation of this layout, with no
+/// frames (`frame_count` 0, `motion` empty).
+pub fn bvh_hierarchy(layout: &AnimationLayout) -> Bvh {
     let rotations = [
         BvhChannel::Zrotation,
         BvhChannel::Yrotation,
@@ -23,11 +41,11 @@ pub fn bvh_from_animation(anim: &Animation) -> Bvh {
         BvhChannel::Yposition,
         BvhChannel::Zposition,
     ];
-    let mut joints = Vec::with_capacity(anim.joints.len());
+    let mut joints = Vec::with_capacity(layout.joints.len());
     let mut channel_count = 0;
-    for (j, joint) in anim.joints.iter().enumerate() {
+    for (j, joint) in layout.joints.iter().enumerate() {
         let mut channels = Vec::with_capacity(6);
-        if joint.parent.is_none() || anim.translation_varies(j) {
+        if joint.parent.is_none() || layout.translation_varies.get(j).copied().unwrap_or(false) {
             channels.extend(positions);
         }
         channels.extend(rotations);
@@ -41,30 +59,34 @@ pub fn bvh_from_animation(anim: &Animation) -> Bvh {
         });
         channel_count += joints.last().map_or(0, |x: &BvhJoint| x.channels.len());
     }
-    let frames = anim.frame_count();
-    let mut bvh = Bvh {
+    Bvh {
         joints,
-        frame_time_secs: 1.0 / anim.rate_hz,
-        frame_count: frames,
+        frame_time_secs: 1.0 / layout.rate_hz,
+        frame_count: 0,
         channel_count,
-        motion: vec![0.0; frames * channel_count],
-    };
-    let n = anim.joints.len();
+        motion: Vec::new(),
+    }
+}
+
+/// Sets frames `first..` of `bvh.motion` from a block of the animation (frames × joints);
+/// frames past `bvh.frame_count` are left out.
+pub fn set_frames(bvh: &mut Bvh, first: usize, block: AnimationBlock) {
+    let n = bvh.joints.len();
+    let frames = block.rotations.len().checked_div(n).unwrap_or(0);
     for f in 0..frames {
         for j in 0..n {
             let (Some(r), Some(t)) = (
-                anim.local_rotations.get(f * n + j),
-                anim.local_translations_m.get(f * n + j),
+                block.rotations.get(f * n + j),
+                block.translations_m.get(f * n + j),
             ) else {
                 continue;
             };
             bvh.set_local(
-                f,
+                first + f,
                 j,
                 axes::rot_yup_from_zup(*r),
                 Some(axes::vec_yup_from_zup(*t)),
             );
         }
     }
-    bvh
 }

@@ -210,6 +210,21 @@ pub fn write_mot(table: &MotTable) -> String {
 
 /// [`write_mot`] into any text sink (a file's writer: no copy of the text in memory).
 pub fn write_mot_into(s: &mut dyn std::fmt::Write, table: &MotTable) -> std::fmt::Result {
+    write_mot_head(s, table, table.rows.len())?;
+    for (t, row) in table.time_s.iter().zip(&table.rows) {
+        write_mot_row(s, *t, row)?;
+    }
+    Ok(())
+}
+
+/// The header [`write_mot_into`] writes for `table` with `rows` rows (`table.rows` is not
+/// read), through the column labels' line: with [`write_mot_row`], a file written a row at
+/// a time.
+pub fn write_mot_head(
+    s: &mut dyn std::fmt::Write,
+    table: &MotTable,
+    rows: usize,
+) -> std::fmt::Result {
     let name = if table.name.trim().is_empty() {
         "Coordinates"
     } else {
@@ -217,7 +232,7 @@ pub fn write_mot_into(s: &mut dyn std::fmt::Write, table: &MotTable) -> std::fmt
     };
     writeln!(s, "{name}")?;
     writeln!(s, "version=1")?;
-    writeln!(s, "nRows={}", table.rows.len())?;
+    writeln!(s, "nRows={rows}")?;
     writeln!(s, "nColumns={}", table.columns.len() + 1)?;
     writeln!(
         s,
@@ -237,15 +252,16 @@ pub fn write_mot_into(s: &mut dyn std::fmt::Write, table: &MotTable) -> std::fmt
         s.write_char('\t')?;
         s.write_str(c)?;
     }
-    s.write_char('\n')?;
-    for (t, row) in table.time_s.iter().zip(&table.rows) {
-        write!(s, "{t}")?;
-        for v in row {
-            write!(s, "\t{v}")?;
-        }
-        s.write_char('\n')?;
+    s.write_char('\n')
+}
+
+/// One row of a `.mot` table: the time, then each value after a tab.
+pub fn write_mot_row(s: &mut dyn std::fmt::Write, time_s: f64, row: &[f64]) -> std::fmt::Result {
+    write!(s, "{time_s}")?;
+    for v in row {
+        write!(s, "\t{v}")?;
     }
-    Ok(())
+    s.write_char('\n')
 }
 
 /// Parses `.mot`/`.sto` text (header version 1, as OpenSim writes it). `what` names the
@@ -391,20 +407,41 @@ pub fn write_joint_angles_csv_into(
     rate_hz: f64,
 ) -> std::fmt::Result {
     let table = mot_from_solution(skeleton, solved, rate_hz, "");
-    let rotation = coordinate_is_rotation(skeleton);
-    s.write_str("time_s,frame")?;
-    for (c, &rot) in table.columns.iter().zip(&rotation) {
-        write!(s, ",{c}_{}", if rot { "deg" } else { "m" })?;
-    }
-    s.write_char('\n')?;
+    write_joint_angles_head(s, skeleton)?;
     for (f, (t, row)) in table.time_s.iter().zip(&table.rows).enumerate() {
-        write!(s, "{t},{f}")?;
-        for v in row {
-            write!(s, ",{v}")?;
-        }
-        s.write_char('\n')?;
+        write_joint_angles_row(s, *t, f, row)?;
     }
     Ok(())
+}
+
+/// The column line of [`write_joint_angles_csv_into`].
+pub fn write_joint_angles_head(
+    s: &mut dyn std::fmt::Write,
+    skeleton: &Skeleton,
+) -> std::fmt::Result {
+    s.write_str("time_s,frame")?;
+    for (c, rot) in coordinate_names(skeleton)
+        .iter()
+        .zip(coordinate_is_rotation(skeleton))
+    {
+        write!(s, ",{c}_{}", if rot { "deg" } else { "m" })?;
+    }
+    s.write_char('\n')
+}
+
+/// One row of [`write_joint_angles_csv_into`]: time, frame, then the values (degrees and
+/// metres, as in a [`mot_from_solution`] row).
+pub fn write_joint_angles_row(
+    s: &mut dyn std::fmt::Write,
+    time_s: f64,
+    frame: usize,
+    row: &[f64],
+) -> std::fmt::Result {
+    write!(s, "{time_s},{frame}")?;
+    for v in row {
+        write!(s, ",{v}")?;
+    }
+    s.write_char('\n')
 }
 
 /// Parses `joint_angles.csv` as a table in degrees: column names lose their `_deg`/`_m`

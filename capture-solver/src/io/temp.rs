@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
 /// Tags of the temporary names this crate makes (`.NAME.TAG-PID`).
-pub const TEMP_TAGS: [&str; 2] = ["tmp", "frames"];
+pub const TEMP_TAGS: [&str; 3] = ["tmp", "frames", "spool"];
 
 #[derive(Default)]
 struct Registry {

@@ -90,6 +90,17 @@ impl Animation {
 
     /// The animation of a solved take.
     pub fn from_solution(skeleton: &Skeleton, take: &SkeletonTake, rate_hz: f64) -> Self {
+        let k = take.frame_count() * take.dof_count;
+        Self::from_coordinates(
+            skeleton,
+            take.coordinates.get(..k).unwrap_or(&take.coordinates),
+            rate_hz,
+        )
+    }
+
+    /// The animation of consecutive frames of a skeleton's coordinates (frames ×
+    /// `skeleton.dof_count()`; a skeleton without coordinates gives no frames).
+    pub fn from_coordinates(skeleton: &Skeleton, coordinates: &[f64], rate_hz: f64) -> Self {
         let joints = skeleton
             .segments
             .iter()
@@ -101,10 +112,11 @@ impl Animation {
             })
             .collect();
         let n = skeleton.segments.len();
-        let mut local_rotations = Vec::with_capacity(take.frame_count() * n);
-        let mut local_translations_m = Vec::with_capacity(take.frame_count() * n);
-        for f in 0..take.frame_count() {
-            let q = take.frame(f);
+        let dof = skeleton.dof_count();
+        let frames = coordinates.len().checked_div(dof).unwrap_or(0);
+        let mut local_rotations = Vec::with_capacity(frames * n);
+        let mut local_translations_m = Vec::with_capacity(frames * n);
+        for q in coordinates.chunks_exact(dof.max(1)).take(frames) {
             for (i, s) in skeleton.segments.iter().enumerate() {
                 let local = s
                     .joint
@@ -121,4 +133,46 @@ impl Animation {
             local_translations_m,
         }
     }
+}
+
+/// What a writer of an animation (GLB, BVH) needs to know before its frames: the hierarchy, the rate,
+/// the frame count, the first frame's local transforms (the nodes' rest pose) and which
+/// joints' translations move (those get a translation channel).
+pub struct AnimationLayout<'a> {
+    /// The hierarchy.
+    pub joints: &'a [AnimJoint],
+    /// Frame rate, Hz.
+    pub rate_hz: f64,
+    /// Frames of the animation.
+    pub frames: usize,
+    /// `parent_from_joint` of every joint at the first frame; empty without frames.
+    pub first: Vec<DAffine3>,
+    /// Per joint, whether its local translation changes over the take
+    /// ([`Animation::translation_varies`]).
+    pub translation_varies: Vec<bool>,
+}
+
+impl<'a> AnimationLayout<'a> {
+    /// The layout of a whole animation in memory.
+    pub fn of(anim: &'a Animation) -> Self {
+        Self {
+            joints: &anim.joints,
+            rate_hz: anim.rate_hz,
+            frames: anim.frame_count(),
+            first: anim.locals(0),
+            translation_varies: (0..anim.joints.len())
+                .map(|j| anim.translation_varies(j))
+                .collect(),
+        }
+    }
+}
+
+/// A run of consecutive frames of an animation: local rotations and translations (Z up),
+/// frames × joints, as [`Animation`] holds them.
+#[derive(Clone, Copy)]
+pub struct AnimationBlock<'b> {
+    /// Local rotations, frames × joints.
+    pub rotations: &'b [DQuat],
+    /// Local translations, frames × joints.
+    pub translations_m: &'b [DVec3],
 }
