@@ -298,7 +298,7 @@ fn weights_rmse(
 /// and the files written.
 pub fn write_synthetic_face(
     out: &Path,
-    scene: &crate::synthetic::Scene,
+    scene: &crate::synthetic::SceneSource,
 ) -> Result<Option<(FaceSection, Vec<PathBuf>)>> {
     let Some(face) = &scene.face else {
         return Ok(None);

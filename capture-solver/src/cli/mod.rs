@@ -393,22 +393,65 @@ pub fn write_scene(out: &Path, scene: &synthetic::Scene) -> Result<()> {
     Ok(())
 }
 
+/// Frames `synth` makes (in parallel) and writes at a time.
+const SYNTH_RUN_FRAMES: usize = 1024;
+
+/// `capture-solver synth`: the scene made and written a run of frames at a time, so that
+/// what it holds is the motion and one run, not the take's centroids or truth.
 fn synth(config: &Path, out: &Path) -> Result<()> {
     let (cfg, bvh) = load_scene(config)?;
-    let bar = spinner("synthesising capture");
-    let scene = synthetic::generate(&cfg, bvh.as_ref())
+    let source = synthetic::prepare(&cfg, bvh.as_ref())
         .with_context(|| format!("scene {}", config.display()))?;
-    bar.finish_and_clear();
-    write_scene(out, &scene)?;
-    for p in rigid::write_synthetic_prop(out, &scene)? {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_text_atomic(&out.join("rig.json"), &source.rig.to_json())?;
+    let frames = source.frame_count();
+    let (centroids_path, markers_path) = (out.join("centroids.cst"), out.join("truth_markers.npy"));
+    let os = |p: &Path| {
+        let p = p.to_owned();
+        move |e: std::io::Error| anyhow::anyhow!("{}: {e}", p.display())
+    };
+    let cst = io::temp::Pending::create(&centroids_path, "tmp").map_err(os(&centroids_path))?;
+    let mut cst = centroids::CentroidWriter::new(cst, &source.info).map_err(os(&centroids_path))?;
+    let mut truth = io::temp::Pending::create(&markers_path, "tmp").map_err(os(&markers_path))?;
+    io::npy::write_f64_header(&mut truth.w, &[frames, source.markers.len(), 3])
+        .map_err(os(&markers_path))?;
+    let bar = progress::CliProgress::new();
+    crate::progress::Progress::start(&bar, "synthesising capture", "frames", frames as u64);
+    let mut count = 0usize;
+    for start in (0..frames).step_by(SYNTH_RUN_FRAMES) {
+        let run = source.frames(start..(start + SYNTH_RUN_FRAMES).min(frames));
+        for (frame, points) in &run {
+            count += frame.centroids.len();
+            cst.write_frame(frame).map_err(os(&centroids_path))?;
+            for v in points.iter().flat_map(|p| p.to_array()) {
+                std::io::Write::write_all(&mut truth.w, &v.to_le_bytes())
+                    .map_err(os(&markers_path))?;
+            }
+        }
+        crate::progress::Progress::advance(&bar, run.len() as u64);
+    }
+    crate::progress::Progress::finish(&bar);
+    cst.finish()
+        .and_then(io::temp::Pending::commit)
+        .map_err(os(&centroids_path))?;
+    truth.commit().map_err(os(&markers_path))?;
+    io::truth::write_truth_of_motion(
+        out,
+        &io::truth::TruthOf {
+            config: &source.config,
+            markers: &source.markers,
+            motion: &source.motion,
+            prop: source.prop.as_ref(),
+            frames,
+        },
+    )?;
+    for p in rigid::write_synthetic_prop(out, &source)? {
         println!("wrote {}", p.display());
     }
-    let centroids: usize = scene.frames.iter().map(|f| f.centroids.len()).sum();
     println!(
-        "wrote {} frames, {} cameras, {} markers, {centroids} centroids to {}",
-        scene.frames.len(),
-        scene.rig.cameras.len(),
-        scene.markers.len(),
+        "wrote {frames} frames, {} cameras, {} markers, {count} centroids to {}",
+        source.rig.cameras.len(),
+        source.markers.len(),
         out.display()
     );
     Ok(())

@@ -251,7 +251,10 @@ impl Props {
 /// names the take, the rig, the definition and the truth. Returns the files written.
 /// With a face, also writes the face model, its head GLB, its markers and true weights
 /// (see [`super::face::write_synthetic_face`]) and names them in `[face]`.
-pub fn write_synthetic_prop(out: &Path, scene: &crate::synthetic::Scene) -> Result<Vec<PathBuf>> {
+pub fn write_synthetic_prop(
+    out: &Path,
+    scene: &crate::synthetic::SceneSource,
+) -> Result<Vec<PathBuf>> {
     let face = super::face::write_synthetic_face(out, scene)?;
     if scene.prop.is_none() && face.is_none() {
         return Ok(Vec::new());

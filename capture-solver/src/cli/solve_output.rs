@@ -12,14 +12,14 @@
 //! [`SolveWriter::finish`] renames it into place; an error or a dropped writer leaves none.
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read, Write};
+use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use glam::DAffine3;
 
 use crate::io::gltf_markers::MarkerPoints;
-use crate::io::temp::TempFile;
+use crate::io::temp;
 use crate::io::{self, bvh_export, mot};
 use crate::skeleton::animation::{AnimJoint, Animation, AnimationBlock, AnimationLayout};
 use crate::skeleton::ik::{FrameReport, SkeletonTake, Termination};
@@ -28,41 +28,25 @@ use crate::skeleton::Skeleton;
 /// Frames read back from the spool at a time.
 const READ_FRAMES: usize = 4096;
 
-/// A file being written under its temporary name.
-struct Pending {
-    target: PathBuf,
-    temp: TempFile,
-    w: BufWriter<File>,
-}
+/// A file being written under its temporary name, with the solve's error messages.
+struct Pending(temp::Pending);
 
 impl Pending {
     fn create(target: PathBuf, tag: &str) -> Result<Self> {
-        let (temp, file) = TempFile::create(&target, tag)
-            .with_context(|| format!("creating a temporary beside {}", target.display()))?;
-        Ok(Self {
-            target,
-            temp,
-            w: BufWriter::new(file),
-        })
+        temp::Pending::create(&target, tag)
+            .map(Self)
+            .with_context(|| format!("creating a temporary beside {}", target.display()))
     }
 
     fn text(&mut self, f: impl FnOnce(&mut dyn std::fmt::Write) -> std::fmt::Result) -> Result<()> {
-        io::write_text_to(&mut self.w, f)
-            .with_context(|| format!("writing {}", self.target.display()))
+        io::write_text_to(&mut self.0.w, f)
+            .with_context(|| format!("writing {}", self.0.target.display()))
     }
 
     /// Flushes and renames the file into place; returns its path.
     fn commit(self) -> Result<PathBuf> {
-        let Self { target, temp, w } = self;
-        let file = w
-            .into_inner()
-            .map_err(std::io::IntoInnerError::into_error)
-            .and_then(|f| f.sync_all().map(|()| f))
-            .with_context(|| format!("writing {}", target.display()))?;
-        drop(file);
-        temp.commit(&target)
-            .with_context(|| format!("writing {}", target.display()))?;
-        Ok(target)
+        let what = self.0.target.display().to_string();
+        self.0.commit().with_context(|| format!("writing {what}"))
     }
 }
 
@@ -165,9 +149,10 @@ impl SolveWriter {
         }
         let bytes: Vec<u8> = coordinates.iter().flat_map(|v| v.to_le_bytes()).collect();
         self.spool
+            .0
             .w
             .write_all(&bytes)
-            .with_context(|| format!("writing {}", self.spool.temp.path().display()))?;
+            .with_context(|| format!("writing {}", self.spool.0.temp.path().display()))?;
         self.frames += frames;
         Ok(())
     }
@@ -223,14 +208,11 @@ impl SolveWriter {
             varies,
             ..
         } = self;
-        let spool_path = spool.temp.path().to_owned();
-        let spool_guard = {
-            let Pending { temp, w, .. } = spool;
-            w.into_inner()
-                .map_err(std::io::IntoInnerError::into_error)
-                .with_context(|| format!("writing {}", spool_path.display()))?;
-            temp
-        };
+        let spool_path = spool.0.temp.path().to_owned();
+        let (_, spool_guard) = spool
+            .0
+            .close()
+            .with_context(|| format!("writing {}", spool_path.display()))?;
         let layout = AnimationLayout {
             joints: &joints,
             rate_hz,
@@ -255,14 +237,9 @@ impl SolveWriter {
         {
             let mut source = blocks()?;
             let mut failed = None;
-            let what = glb.target.display().to_string();
-            io::gltf::write_glb(
-                &mut glb.w,
-                &what,
-                &layout,
-                "solved",
-                markers,
-                |visit| match source.next() {
+            let what = glb.0.target.display().to_string();
+            io::gltf::write_glb(&mut glb.0.w, &what, &layout, "solved", markers, |visit| {
+                match source.next() {
                     Ok(Some(coordinates)) => {
                         let anim = Animation::from_coordinates(&skeleton, &coordinates, rate_hz);
                         visit(AnimationBlock {
@@ -276,8 +253,8 @@ impl SolveWriter {
                         failed = Some(e);
                         Ok(true)
                     }
-                },
-            )?;
+                }
+            })?;
             if let Some(e) = failed {
                 return Err(e);
             }

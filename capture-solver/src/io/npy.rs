@@ -7,6 +7,16 @@ use super::IoError;
 
 /// Writes an `f64` array of the given shape. `data.len()` must equal the shape's product.
 pub fn write_f64<W: Write>(mut w: W, shape: &[usize], data: &[f64]) -> std::io::Result<()> {
+    write_f64_header(&mut w, shape)?;
+    for v in data {
+        w.write_all(&v.to_le_bytes())?;
+    }
+    Ok(())
+}
+
+/// Writes the header of an `f64` array of the given shape: the values follow, little-endian,
+/// in C order (an array written as it is made).
+pub fn write_f64_header<W: Write>(mut w: W, shape: &[usize]) -> std::io::Result<()> {
     let shape_text = match shape {
         [n] => format!("({n},)"),
         dims => format!(
@@ -26,11 +36,7 @@ pub fn write_f64<W: Write>(mut w: W, shape: &[usize], data: &[f64]) -> std::io::
     let len = u16::try_from(header.len())
         .map_err(|_| std::io::Error::other("npy header longer than 65535 bytes"))?;
     w.write_all(&len.to_le_bytes())?;
-    w.write_all(header.as_bytes())?;
-    for v in data {
-        w.write_all(&v.to_le_bytes())?;
-    }
-    Ok(())
+    w.write_all(header.as_bytes())
 }
 
 /// Reads an `f64` array written by [`write_f64`] (or by numpy with dtype `<f8`, C order).

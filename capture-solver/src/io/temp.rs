@@ -164,6 +164,61 @@ impl Drop for TempFile {
     }
 }
 
+/// A file being written under its temporary name ([`TempFile`]) through a buffer, renamed
+/// into place by [`Pending::commit`]; dropped before that, it leaves nothing.
+pub struct Pending {
+    /// The final name.
+    pub target: PathBuf,
+    /// The temporary (removed when dropped uncommitted).
+    pub temp: TempFile,
+    /// The buffered writer of the temporary.
+    pub w: std::io::BufWriter<std::fs::File>,
+}
+
+impl Pending {
+    /// Creates the temporary `.NAME.TAG-PID` of `target` ([`TempFile::create`]).
+    pub fn create(target: &Path, tag: &str) -> std::io::Result<Self> {
+        let (temp, file) = TempFile::create(target, tag)?;
+        Ok(Self {
+            target: target.to_owned(),
+            temp,
+            w: std::io::BufWriter::new(file),
+        })
+    }
+
+    /// Flushes the buffer and syncs the file; the temporary is kept (and still removed when
+    /// the returned guard is dropped).
+    pub fn close(self) -> std::io::Result<(PathBuf, TempFile)> {
+        let Self { target, temp, w } = self;
+        let file = w
+            .into_inner()
+            .map_err(std::io::IntoInnerError::into_error)?;
+        file.sync_all()?;
+        Ok((target, temp))
+    }
+
+    /// Flushes, syncs and renames the file into place; returns its path.
+    pub fn commit(self) -> std::io::Result<PathBuf> {
+        let (target, temp) = self.close()?;
+        temp.commit(&target)?;
+        Ok(target)
+    }
+}
+
+impl std::io::Write for Pending {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.w.write(buf)
+    }
+
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        self.w.write_all(buf)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.w.flush()
+    }
+}
+
 /// Removes every registered temporary now; returns how many were removed.
 fn remove_live(reg: &mut Registry) -> usize {
     let n = reg

@@ -15,7 +15,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::{npy, write_atomic, write_text_atomic, IoError};
-use crate::synthetic::{body::BodyJoint, MarkerDef, Scene, SceneConfig};
+use crate::synthetic::{body::BodyJoint, prop::PropTruth, MarkerDef, Motion, Scene, SceneConfig};
 
 /// Schema tag of `truth.json`.
 pub const TRUTH_SCHEMA: &str = "capture-solver/truth/v1";
@@ -34,17 +34,6 @@ struct TruthFile<'a> {
 /// Writes the truth files of a scene into `dir`.
 pub fn write_truth(dir: &Path, scene: &Scene) -> Result<(), IoError> {
     let frames = scene.frames.len();
-    let file = TruthFile {
-        schema: TRUTH_SCHEMA,
-        rate_hz: scene.config.rate_hz,
-        frame_count: frames,
-        centroid_sigma_px: scene.config.noise.centroid_sigma_px,
-        markers: &scene.markers,
-        joints: &scene.motion.joints,
-        scene: &scene.config,
-    };
-    let text = serde_json::to_string_pretty(&file).unwrap_or_default() + "\n";
-    write_text_atomic(&dir.join("truth.json"), &text)?;
     let markers: Vec<f64> = scene
         .truth_markers_m
         .iter()
@@ -53,7 +42,49 @@ pub fn write_truth(dir: &Path, scene: &Scene) -> Result<(), IoError> {
     write_atomic(&dir.join("truth_markers.npy"), |w| {
         npy::write_f64(w, &[frames, scene.markers.len(), 3], &markers)
     })?;
-    let root: Vec<f64> = scene
+    write_truth_of_motion(
+        dir,
+        &TruthOf {
+            config: &scene.config,
+            markers: &scene.markers,
+            motion: &scene.motion,
+            prop: scene.prop.as_ref(),
+            frames,
+        },
+    )
+}
+
+/// What the truth files other than `truth_markers.npy` are made of.
+pub struct TruthOf<'a> {
+    /// The scene's config.
+    pub config: &'a SceneConfig,
+    /// The marker set.
+    pub markers: &'a [MarkerDef],
+    /// The body motion.
+    pub motion: &'a Motion,
+    /// The prop's truth.
+    pub prop: Option<&'a PropTruth>,
+    /// Frames of the take.
+    pub frames: usize,
+}
+
+/// Writes `truth.json`, `truth_root_m.npy`, `truth_joints.npy` and (with a prop)
+/// `truth_prop.csv` into `dir`: every truth file but the markers', which a take written as
+/// it is made writes itself (`npy::write_f64_header`, then its rows).
+pub fn write_truth_of_motion(dir: &Path, t: &TruthOf) -> Result<(), IoError> {
+    let frames = t.frames;
+    let file = TruthFile {
+        schema: TRUTH_SCHEMA,
+        rate_hz: t.config.rate_hz,
+        frame_count: frames,
+        centroid_sigma_px: t.config.noise.centroid_sigma_px,
+        markers: t.markers,
+        joints: &t.motion.joints,
+        scene: t.config,
+    };
+    let text = serde_json::to_string_pretty(&file).unwrap_or_default() + "\n";
+    write_text_atomic(&dir.join("truth.json"), &text)?;
+    let root: Vec<f64> = t
         .motion
         .root_translation_m
         .iter()
@@ -62,19 +93,20 @@ pub fn write_truth(dir: &Path, scene: &Scene) -> Result<(), IoError> {
     write_atomic(&dir.join("truth_root_m.npy"), |w| {
         npy::write_f64(w, &[frames, 3], &root)
     })?;
-    let joints: Vec<f64> = scene
+    drop(root);
+    let joints: Vec<f64> = t
         .motion
         .local_rotations
         .iter()
         .flat_map(glam::DQuat::to_array)
         .collect();
     write_atomic(&dir.join("truth_joints.npy"), |w| {
-        npy::write_f64(w, &[frames, scene.motion.joints.len(), 4], &joints)
+        npy::write_f64(w, &[frames, t.motion.joints.len(), 4], &joints)
     })?;
-    if let Some(prop) = &scene.prop {
+    if let Some(prop) = t.prop {
         write_text_atomic(
             &dir.join("truth_prop.csv"),
-            &super::rigid::write_truth_csv(&prop.world_from_prop, scene.config.rate_hz),
+            &super::rigid::write_truth_csv(&prop.world_from_prop, t.config.rate_hz),
         )?;
     }
     Ok(())

@@ -358,6 +358,47 @@ fn resample(motion: &Motion, frames: usize, rate_hz: f64) -> Motion {
 
 /// Generates a scene. `bvh` must be given when the config's motion is a BVH file.
 pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthError> {
+    let source = prepare(config, bvh)?;
+    let frames = source.frame_count();
+    let mut out_frames = Vec::with_capacity(frames);
+    let mut truth_markers_m = Vec::with_capacity(frames * source.markers.len());
+    for (frame, truth) in source.frames(0..frames) {
+        out_frames.push(frame);
+        truth_markers_m.extend(truth);
+    }
+    Ok(source.into_scene(out_frames, truth_markers_m))
+}
+
+/// A scene ready to be generated a run of frames at a time ([`prepare`]): the rig, the
+/// motion, the marker set, the take header and the prop's and face's truth, without the
+/// centroids and the markers' truth, which [`SceneSource::frames`] makes. Every frame draws
+/// from a random stream of its own, so frames made in runs are the frames [`generate`] makes.
+pub struct SceneSource {
+    /// The config it came from.
+    pub config: SceneConfig,
+    /// The true rig.
+    pub rig: CameraRig,
+    /// The body motion (resampled to the scene's rate).
+    pub motion: Motion,
+    /// The marker set; a centroid's label is an index into it.
+    pub markers: Vec<MarkerDef>,
+    /// Take header.
+    pub info: TakeInfo,
+    /// The prop's truth, when the scene has one.
+    pub prop: Option<prop::PropTruth>,
+    /// The face's truth, when the scene has one.
+    pub face: Option<face::FaceTruth>,
+    capsules: Vec<Capsule>,
+    exclusions: Vec<Vec<bool>>,
+    prop_exclusions: Vec<Vec<bool>>,
+    projectors: Vec<calibration::Projector>,
+    centers: Vec<DVec3>,
+    lost: Vec<Vec<std::ops::Range<usize>>>,
+}
+
+/// Everything of a scene but its frames (see [`SceneSource`]). `bvh` must be given when the
+/// config's motion is a BVH file.
+pub fn prepare(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<SceneSource, SynthError> {
     config.validate()?;
     let frames = config.frame_count();
     let motion = match (&config.motion, bvh) {
@@ -418,60 +459,6 @@ pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthE
         .collect();
 
     let lost = lost_episodes(config, frames, markers.len());
-    let per_frame: Vec<(CentroidFrame, Vec<DVec3>)> = (0..frames)
-        .into_par_iter()
-        .map(|f| {
-            let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-            rng.set_stream(f as u64);
-            let world = motion.world_from_joints(f);
-            let truth: Vec<DVec3> = markers
-                .iter()
-                .map(|m| world[m.joint].transform_point3(m.joint_from_marker_m))
-                .collect();
-            let lost_now: Vec<bool> = lost
-                .iter()
-                .map(|episodes| episodes.iter().any(|e| e.contains(&f)))
-                .collect();
-            let ctx = FrameContext {
-                config,
-                capsules: &capsules,
-                exclusions: &exclusions,
-                world: &world,
-                lost: &lost_now,
-            };
-            let mut per_camera: Vec<Vec<Centroid>> = projectors
-                .iter()
-                .zip(&centers)
-                .map(|(proj, center)| ctx.camera_centroids(proj, *center, &truth, &mut rng))
-                .collect();
-            if let Some(pt) = &prop_truth {
-                // A stream of its own per frame, so the body's draws are as without a prop.
-                let mut prop_rng = ChaCha8Rng::seed_from_u64(config.seed);
-                prop_rng.set_stream((1 << 40) + f as u64);
-                let at = pt.markers_at(f);
-                let lost: Vec<bool> = (0..at.len()).map(|k| pt.lost_at(k, f)).collect();
-                for ((proj, center), out) in projectors.iter().zip(&centers).zip(&mut per_camera) {
-                    out.extend(ctx.prop_centroids(
-                        proj,
-                        *center,
-                        &at,
-                        &lost,
-                        &prop_exclusions,
-                        pt.first_label,
-                        &mut prop_rng,
-                    ));
-                    sort_raster(out);
-                }
-            }
-            (CentroidFrame::from_cameras(f as u32, per_camera), truth)
-        })
-        .collect();
-    let mut out_frames = Vec::with_capacity(frames);
-    let mut truth_markers_m = Vec::with_capacity(frames * markers.len());
-    for (frame, truth) in per_frame {
-        out_frames.push(frame);
-        truth_markers_m.extend(truth);
-    }
     let info = TakeInfo {
         schema: crate::io::centroids::SCHEMA.to_owned(),
         rate_hz: config.rate_hz,
@@ -483,17 +470,102 @@ pub fn generate(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<Scene, SynthE
             .collect(),
         frame_count: Some(frames as u32),
     };
-    Ok(Scene {
+    Ok(SceneSource {
         config: config.clone(),
         rig,
         motion,
         markers,
         info,
-        frames: out_frames,
-        truth_markers_m,
         prop: prop_truth,
         face: face_truth,
+        capsules,
+        exclusions,
+        prop_exclusions,
+        projectors,
+        centers,
+        lost,
     })
+}
+
+impl SceneSource {
+    /// Frames of the scene.
+    pub fn frame_count(&self) -> usize {
+        self.config.frame_count()
+    }
+
+    /// Frames `range` of the scene: each frame's centroids and its markers' truth (metres,
+    /// world), made in parallel.
+    pub fn frames(&self, range: std::ops::Range<usize>) -> Vec<(CentroidFrame, Vec<DVec3>)> {
+        let config = &self.config;
+        let (motion, markers, lost) = (&self.motion, &self.markers, &self.lost);
+        let (capsules, exclusions) = (&self.capsules, &self.exclusions);
+        let (projectors, centers) = (&self.projectors, &self.centers);
+        let (prop_truth, prop_exclusions) = (&self.prop, &self.prop_exclusions);
+        range
+            .into_par_iter()
+            .map(|f| {
+                let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+                rng.set_stream(f as u64);
+                let world = motion.world_from_joints(f);
+                let truth: Vec<DVec3> = markers
+                    .iter()
+                    .map(|m| world[m.joint].transform_point3(m.joint_from_marker_m))
+                    .collect();
+                let lost_now: Vec<bool> = lost
+                    .iter()
+                    .map(|episodes| episodes.iter().any(|e| e.contains(&f)))
+                    .collect();
+                let ctx = FrameContext {
+                    config,
+                    capsules,
+                    exclusions,
+                    world: &world,
+                    lost: &lost_now,
+                };
+                let mut per_camera: Vec<Vec<Centroid>> = projectors
+                    .iter()
+                    .zip(centers)
+                    .map(|(proj, center)| ctx.camera_centroids(proj, *center, &truth, &mut rng))
+                    .collect();
+                if let Some(pt) = prop_truth {
+                    // A stream of its own per frame, so the body's draws are as without a prop.
+                    let mut prop_rng = ChaCha8Rng::seed_from_u64(config.seed);
+                    prop_rng.set_stream((1 << 40) + f as u64);
+                    let at = pt.markers_at(f);
+                    let lost: Vec<bool> = (0..at.len()).map(|k| pt.lost_at(k, f)).collect();
+                    for ((proj, center), out) in projectors.iter().zip(centers).zip(&mut per_camera)
+                    {
+                        out.extend(ctx.prop_centroids(
+                            proj,
+                            *center,
+                            &at,
+                            &lost,
+                            prop_exclusions,
+                            pt.first_label,
+                            &mut prop_rng,
+                        ));
+                        sort_raster(out);
+                    }
+                }
+                (CentroidFrame::from_cameras(f as u32, per_camera), truth)
+            })
+            .collect()
+    }
+
+    /// The scene of these frames (all of them, in order, as [`SceneSource::frames`] made them).
+    pub fn into_scene(self, frames: Vec<CentroidFrame>, truth_markers_m: Vec<DVec3>) -> Scene {
+        Scene {
+            config: self.config,
+            rig: self.rig,
+            motion: self.motion,
+            markers: self.markers,
+            info: self.info,
+            frames,
+            truth_markers_m,
+            prop: self.prop,
+            face: self.face,
+        }
+    }
 }
 
 /// Per marker, the frame ranges in which every camera loses it
