@@ -423,7 +423,7 @@ fn synth(config: &Path, out: &Path) -> Result<()> {
         for (frame, points) in &run {
             count += frame.centroids.len();
             cst.write_frame(frame).map_err(os(&centroids_path))?;
-            for v in points.iter().flat_map(|p| p.to_array()) {
+            for v in points.iter().flat_map(glam::DVec3::to_array) {
                 std::io::Write::write_all(&mut truth.w, &v.to_le_bytes())
                     .map_err(os(&markers_path))?;
             }

@@ -32,8 +32,8 @@ const READ_FRAMES: usize = 4096;
 struct Pending(temp::Pending);
 
 impl Pending {
-    fn create(target: PathBuf, tag: &str) -> Result<Self> {
-        temp::Pending::create(&target, tag)
+    fn create(target: &Path, tag: &str) -> Result<Self> {
+        temp::Pending::create(target, tag)
             .map(Self)
             .with_context(|| format!("creating a temporary beside {}", target.display()))
     }
@@ -73,8 +73,8 @@ pub struct SolveWriter {
 impl SolveWriter {
     /// A writer of `skeleton`'s solution at `rate_hz` into `out` (which must exist).
     pub fn new(out: &Path, skeleton: &Skeleton, rate_hz: f64) -> Result<Self> {
-        let spool = Pending::create(out.join("solved.coordinates"), "spool")?;
-        let mut ik_frames = Pending::create(out.join("ik_frames.csv"), "tmp")?;
+        let spool = Pending::create(&out.join("solved.coordinates"), "spool")?;
+        let mut ik_frames = Pending::create(&out.join("ik_frames.csv"), "tmp")?;
         ik_frames.text(|w| {
             writeln!(
                 w,
@@ -233,7 +233,7 @@ impl SolveWriter {
         };
 
         // solved.glb: its samples go to their places in the file as the blocks pass.
-        let mut glb = Pending::create(out.join("solved.glb"), "tmp")?;
+        let mut glb = Pending::create(&out.join("solved.glb"), "tmp")?;
         {
             let mut source = blocks()?;
             let mut failed = None;
@@ -261,10 +261,10 @@ impl SolveWriter {
         }
 
         // The text files, row by row from one more pass.
-        let mut bvh = Pending::create(out.join("solved.bvh"), "tmp")?;
-        let mut joints_csv = Pending::create(out.join("solved_joints.csv"), "tmp")?;
-        let mut mot_file = Pending::create(out.join("solved.mot"), "tmp")?;
-        let mut angles = Pending::create(out.join("joint_angles.csv"), "tmp")?;
+        let mut bvh = Pending::create(&out.join("solved.bvh"), "tmp")?;
+        let mut joints_csv = Pending::create(&out.join("solved_joints.csv"), "tmp")?;
+        let mut mot_file = Pending::create(&out.join("solved.mot"), "tmp")?;
+        let mut angles = Pending::create(&out.join("joint_angles.csv"), "tmp")?;
         let mut hierarchy = bvh_export::bvh_hierarchy(&layout);
         let order = hierarchy.row_order();
         bvh.text(|w| hierarchy.write_head(w, frames))?;
