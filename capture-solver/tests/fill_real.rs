@@ -10,7 +10,7 @@
 
 mod common;
 
-use capture_solver::track::fill::{decide_gap, fill_gap, fill_gaps, FillConfig};
+use capture_solver::track::fill::{decide_gap, fill_gap, fill_gaps, trial_errors, FillConfig};
 use capture_solver::track::label::LabelModel;
 use capture_solver::track::take::{FillMethod, Gap, MarkerTake, Provenance};
 use rand::{Rng, SeedableRng};
@@ -142,6 +142,133 @@ fn run_gap(take: &MarkerTake, stats: &LabelModel, g: Gap, config: &FillConfig) -
     }
 }
 
+/// Mean speed (m/s) of marker `m` over frames `r` where measured in `t`.
+fn speed(t: &MarkerTake, m: usize, r: std::ops::Range<usize>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for f in r.start..r.end.saturating_sub(1) {
+        if let (Some(a), Some(b)) = (t.position(m, f), t.position(m, f + 1)) {
+            s += a.distance(b);
+            n += 1;
+        }
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        s / n as f64 * t.rate_hz
+    }
+}
+
+/// Diagnostic rows of one gap: per method variant, its real error and each of up to 12
+/// held-back trials' errors with the motion there.
+fn dump_gap(
+    take: &MarkerTake,
+    stats: &LabelModel,
+    g: Gap,
+    config: &FillConfig,
+    key: &str,
+) -> Vec<String> {
+    let mut cut = take.clone();
+    for f in g.first..g.first + g.len {
+        cut.clear(g.marker, f);
+    }
+    let (outcome, points) = decide_gap(&cut, stats, None, g, config);
+    let rms = |pts: &[glam::DVec3]| -> f64 {
+        let s2: f64 = pts
+            .iter()
+            .enumerate()
+            .map(|(k, p)| p.distance_squared(take.position(g.marker, g.first + k).unwrap()))
+            .sum();
+        (s2 / pts.len().max(1) as f64).sqrt()
+    };
+    let chosen = format!(
+        "{:?},{},{}",
+        outcome.method,
+        outcome.estimated_error_m.unwrap_or(f64::NAN),
+        points.as_deref().map_or(f64::NAN, rms)
+    );
+    let mut partners: Vec<(usize, f64)> = (0..take.markers())
+        .filter(|&j| j != g.marker)
+        .filter_map(|j| {
+            stats
+                .pair(g.marker, j)
+                .filter(|p| p.count >= 3)
+                .map(|p| (j, p.std_m))
+        })
+        .collect();
+    partners.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let pspeed = |r: std::ops::Range<usize>| -> f64 {
+        let v: Vec<f64> = partners
+            .iter()
+            .filter(|(j, _)| r.clone().all(|f| cut.position(*j, f).is_some()))
+            .take(3)
+            .map(|(j, _)| speed(&cut, *j, r.clone()))
+            .collect();
+        v.iter().sum::<f64>() / v.len() as f64
+    };
+    let end = g.first + g.len;
+    let gap_feats = format!(
+        "{},{},{}",
+        speed(take, g.marker, g.first.saturating_sub(1)..end + 1),
+        pspeed(g.first..end),
+        speed(&cut, g.marker, g.first.saturating_sub(CONTEXT)..g.first)
+            + speed(&cut, g.marker, end..end + CONTEXT)
+    );
+    let mut variants: Vec<(String, FillMethod, FillConfig)> = vec![
+        ("rigid".into(), FillMethod::RigidBody, config.clone()),
+        ("pattern".into(), FillMethod::Pattern, config.clone()),
+    ];
+    if g.len as f64 <= config.spline_max_gap_secs * take.rate_hz + 1e-9 {
+        variants.push(("spline".into(), FillMethod::Spline, config.clone()));
+    }
+    for &k in &config.pca_donors {
+        variants.push((
+            format!("pca{k}"),
+            FillMethod::Pca,
+            FillConfig {
+                pca_donors: vec![k],
+                ..config.clone()
+            },
+        ));
+    }
+    let mut rows = Vec::new();
+    for (name, m, c) in variants {
+        let Some(p) = fill_gap(&cut, stats, g, m, &c) else {
+            continue;
+        };
+        let real = rms(&p);
+        let c12 = FillConfig {
+            estimate_trials: 12,
+            ..c.clone()
+        };
+        let trials = trial_errors(&cut, stats, None, g, m, &c12);
+        if trials.is_empty() {
+            rows.push(format!(
+                "{key},{},{},{},{},{chosen},{gap_feats},{name},{real},-1,,,,,,",
+                g.marker, g.first, g.len, take.rate_hz
+            ));
+        }
+        for (k, t) in trials.iter().enumerate() {
+            let s = t.stretch;
+            let te = s.first + s.len;
+            rows.push(format!(
+                "{key},{},{},{},{},{chosen},{gap_feats},{name},{real},{k},{},{},{},{},{},{}",
+                g.marker,
+                g.first,
+                g.len,
+                take.rate_hz,
+                s.first,
+                t.weight,
+                t.error_m.unwrap_or(f64::NAN),
+                speed(take, g.marker, s.first.saturating_sub(1)..te + 1),
+                pspeed(s.first..te),
+                speed(&cut, g.marker, s.first.saturating_sub(CONTEXT)..s.first)
+                    + speed(&cut, g.marker, te..te + CONTEXT)
+            ));
+        }
+    }
+    rows
+}
+
 /// Pooled figures of gaps: count, filled, RMSE (sample-weighted), share of estimates
 /// within a factor of 2 of the real error.
 #[derive(Default, Clone, Copy)]
@@ -256,6 +383,8 @@ fn fills_artificial_gaps_in_real_takes() {
         }
     }
     let config = config_from_env();
+    let dump = std::env::var("FILL_REAL_DUMP").ok();
+    let mut dump_rows: Vec<String> = Vec::new();
     let mut added = 0;
     let mut pooled = [Pool::default(); LENGTHS_SECS.len()];
     let mut pooled_method = [[Pool::default(); METHODS.len()]; LENGTHS_SECS.len()];
@@ -280,6 +409,17 @@ fn fills_artificial_gaps_in_real_takes() {
                 }
             }
             let stats = LabelModel::train(&[&all_cut]).expect("trains");
+            if dump.is_some() {
+                dump_rows.extend(
+                    gaps.par_iter()
+                        .enumerate()
+                        .flat_map_iter(|(gi, g)| {
+                            dump_gap(take, &stats, *g, &config, &format!("{ti},{li},{gi}"))
+                        })
+                        .collect::<Vec<_>>(),
+                );
+                continue;
+            }
             let results: Vec<GapResult> = gaps
                 .par_iter()
                 .map(|g| run_gap(take, &stats, *g, &config))
@@ -313,6 +453,11 @@ fn fills_artificial_gaps_in_real_takes() {
                 per.iter().map(Pool::cells).collect::<Vec<_>>().join(" | ")
             );
         }
+    }
+    if let Some(path) = dump {
+        let head = "take,li,gi,marker,first,len,rate,chosen,chosen_est,chosen_real,gap_speed,gap_pspeed,gap_edge_speed,variant,real,k,t_first,t_weight,t_err,t_speed,t_pspeed,t_edge_speed";
+        std::fs::write(&path, format!("{head}\n{}\n", dump_rows.join("\n"))).unwrap();
+        return;
     }
     println!("Pooled over {} takes:", takes.len());
     println!("| gap s | chosen | rigid_body | pca | pattern | spline | chosen by method (rigid, pattern, spline, skeleton, pca) |");

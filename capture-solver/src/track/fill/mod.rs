@@ -5,8 +5,11 @@
 //! *tried on the same take*: stretches of `A` of the gap's length, measured, near the gap
 //! (up to `estimate_trials`, alternately before and after it, within
 //! `estimate_window_secs`) are held back one at a time, filled by the method, and compared
-//! with what was measured there. The method's estimated error on the gap is the RMS error
-//! over those trial samples; the gap takes the method of least estimate, and is filled only
+//! with what was measured there. The method's estimated error on the gap is the RMS of its
+//! errors on those stretches, each weighted by how like the gap's the motion of the
+//! marker's partners is over it (`estimate_speed_width`: a stretch where the partners move
+//! twice as fast or as slow as over the gap weighs 0.38 of one in the same motion); the
+//! gap takes the method of least estimate, and is filled only
 //! when that estimate is at most `max_error_m` (otherwise it stays missing and the report
 //! says why). Every sample made is flagged [`Provenance::Filled`] with its method and
 //! carries the estimate ([`MarkerTake::fill_error_m`]).
@@ -103,6 +106,10 @@ pub struct FillConfig {
     pub estimate_context_frames: usize,
     /// Held-back stretches are taken within this many seconds of the gap.
     pub estimate_window_secs: f64,
+    /// Width `s` of the weight `exp(−d² / 2s²)` a held-back stretch has in the estimate,
+    /// `d` the natural log of the ratio of the gap's partners' mean speed over the gap to
+    /// theirs over the stretch (0: every stretch weighs the same).
+    pub estimate_speed_width: f64,
     /// Frames on each side of a gap over which the measured-minus-model offset of a
     /// skeleton fill is averaged.
     pub skeleton_reference_frames: usize,
@@ -170,6 +177,7 @@ impl Default for FillConfig {
             estimate_trials: 4,
             estimate_context_frames: 5,
             estimate_window_secs: 10.0,
+            estimate_speed_width: 0.5,
             skeleton_reference_frames: 5,
             skeleton_max_fit_m: 0.005,
             rigid_max_std_m: 0.005,
@@ -202,6 +210,7 @@ impl FillConfig {
             ("spline_max_gap_secs", self.spline_max_gap_secs),
             ("skeleton_max_gap_secs", self.skeleton_max_gap_secs),
             ("estimate_window_secs", self.estimate_window_secs),
+            ("estimate_speed_width", self.estimate_speed_width),
             ("pca_window_secs", self.pca_window_secs),
             ("rigid_context_secs", self.rigid_context_secs),
         ] {
@@ -571,7 +580,7 @@ fn decide(ctx: &Ctx, gap: Gap) -> (GapOutcome, Option<Vec<DVec3>>) {
         outcome.left_open = Some(LeftOpen::TooLong);
         return (outcome, None);
     }
-    let trials = Trials::for_gap(&ctx.view, gap, config);
+    let trials = Trials::for_gap(&ctx.view, ctx.stats, gap, config);
     let mut best: Option<(f64, FillMethod, Vec<DVec3>)> = None;
     // The PCA fill's donor counts are variants of one method: each is estimated, the
     // least estimate stands for the method.
@@ -648,15 +657,22 @@ fn decide(ctx: &Ctx, gap: Gap) -> (GapOutcome, Option<Vec<DVec3>>) {
 /// `e(L) = e(l) · (L / l)^p` with `p = log(e(l) / e(l/2)) / log 2` clamped to
 /// `[GROWTH_MIN, GROWTH_MAX]` (`GROWTH_MAX` when only `l` could be filled).
 enum Trials {
-    Full(Vec<Gap>),
+    Full(Vec<Trial>),
     Shorter {
         /// The gap's length.
         len: usize,
         /// The longer stretches' length and the stretches.
-        longer: (usize, Vec<Gap>),
+        longer: (usize, Vec<Trial>),
         /// The shorter stretches' length and the stretches.
-        shorter: (usize, Vec<Gap>),
+        shorter: (usize, Vec<Trial>),
     },
+}
+
+/// A held-back stretch and its weight in the estimate.
+#[derive(Debug, Clone, Copy)]
+struct Trial {
+    stretch: Gap,
+    weight: f64,
 }
 
 /// Least growth exponent of an extrapolated estimate: errors at least proportional to
@@ -668,19 +684,20 @@ const GROWTH_MAX: f64 = 3.0;
 const SHORTER_TRIALS_MIN_FRAMES: usize = 4;
 
 impl Trials {
-    fn for_gap(view: &View, gap: Gap, config: &FillConfig) -> Self {
-        let full = trial_stretches(view, gap, gap.len, config);
+    fn for_gap(view: &View, stats: &LabelModel, gap: Gap, config: &FillConfig) -> Self {
+        let weigh = |len: usize| weighted_trials(view, stats, gap, len, config);
+        let full = weigh(gap.len);
         if !full.is_empty() {
             return Self::Full(full);
         }
         let mut l = gap.len / 2;
         while l / 2 >= SHORTER_TRIALS_MIN_FRAMES {
-            let longer = trial_stretches(view, gap, l, config);
+            let longer = weigh(l);
             if !longer.is_empty() {
                 return Self::Shorter {
                     len: gap.len,
                     longer: (l, longer),
-                    shorter: (l / 2, trial_stretches(view, gap, l / 2, config)),
+                    shorter: (l / 2, weigh(l / 2)),
                 };
             }
             l /= 2;
@@ -788,27 +805,143 @@ fn trial_stretches(view: &View, gap: Gap, len: usize, config: &FillConfig) -> Ve
     out
 }
 
-/// A method's RMS error over the held-back `trials` it can fill, and their number.
-fn estimate(ctx: &Ctx, trials: &[Gap], method: FillMethod) -> (Option<f64>, usize) {
-    let (mut s2, mut n, mut filled) = (0.0, 0usize, 0usize);
+/// A method's RMS error on one held-back stretch (`None` when it cannot fill it).
+fn trial_error(ctx: &Ctx, t: Gap, method: FillMethod) -> Option<f64> {
+    let range = t.first..t.first + t.len;
+    let trial = Ctx {
+        view: ctx.view.hiding(t.marker, range.clone()),
+        ..*ctx
+    };
+    let points = run(&trial, t, method)?;
+    let (mut s2, mut n) = (0.0, 0usize);
+    for (p, f) in points.iter().zip(range) {
+        if let Some(truth) = ctx.view.measured(t.marker, f) {
+            s2 += p.distance_squared(truth);
+            n += 1;
+        }
+    }
+    (n > 0).then(|| (s2 / n as f64).sqrt())
+}
+
+/// A method's weighted RMS error over the held-back `trials` it can fill,
+/// `sqrt(Σ w_t e_t² / Σ w_t)` with `e_t` its RMS error on stretch `t`, and their number.
+fn estimate(ctx: &Ctx, trials: &[Trial], method: FillMethod) -> (Option<f64>, usize) {
+    let (mut s2, mut w, mut filled) = (0.0, 0.0, 0usize);
     for t in trials {
-        let range = t.first..t.first + t.len;
-        let trial = Ctx {
-            view: ctx.view.hiding(t.marker, range.clone()),
-            ..*ctx
-        };
-        let Some(points) = run(&trial, *t, method) else {
+        let Some(e) = trial_error(ctx, t.stretch, method) else {
             continue;
         };
         filled += 1;
-        for (p, f) in points.iter().zip(range) {
-            if let Some(truth) = ctx.view.measured(t.marker, f) {
-                s2 += p.distance_squared(truth);
-                n += 1;
-            }
+        s2 += t.weight * e * e;
+        w += t.weight;
+    }
+    ((w > 0.0).then(|| (s2 / w).sqrt()), filled)
+}
+
+/// Partners whose speed stands for the motion around a gap.
+const SPEED_PARTNERS: usize = 3;
+
+/// Mean speed over `frames` of the first [`SPEED_PARTNERS`] markers of least distance σ
+/// to `a` measured at every one of them, metres per second (`None` without any).
+fn partner_speed(view: &View, stats: &LabelModel, a: usize, frames: Range<usize>) -> Option<f64> {
+    if frames.len() < 2 {
+        return None;
+    }
+    let (mut sum, mut n) = (0.0, 0usize);
+    let mut partners = 0;
+    for (j, _) in donors_by_std(stats, a) {
+        if partners == SPEED_PARTNERS {
+            break;
+        }
+        let Some(pts) = frames
+            .clone()
+            .map(|f| view.measured(j, f))
+            .collect::<Option<Vec<DVec3>>>()
+        else {
+            continue;
+        };
+        partners += 1;
+        for w in pts.windows(2) {
+            sum += w[0].distance(w[1]);
+            n += 1;
         }
     }
-    ((n > 0).then(|| (s2 / n as f64).sqrt()), filled)
+    (n > 0).then(|| sum / n as f64 * view.rate_hz())
+}
+
+/// The held-back stretches of `len` frames for `gap` ([`trial_stretches`]), each weighted
+/// by how like the gap's the motion of the marker's partners is over it: `exp(−d² / 2s²)`
+/// with `d = ln(v_gap / v_stretch)` the log ratio of the partners' mean speeds and `s` =
+/// `estimate_speed_width` (weight 1 where a speed is not known or is zero, or `s` is 0).
+/// A fill's error grows with the motion it has to follow, so a stretch in motion like the
+/// gap's says more about the gap than one in faster or slower motion.
+fn weighted_trials(
+    view: &View,
+    stats: &LabelModel,
+    gap: Gap,
+    len: usize,
+    config: &FillConfig,
+) -> Vec<Trial> {
+    let stretches = trial_stretches(view, gap, len, config);
+    let s = config.estimate_speed_width;
+    let at_gap = (s > 0.0 && !stretches.is_empty())
+        .then(|| partner_speed(view, stats, gap.marker, gap.first..gap.first + gap.len))
+        .flatten()
+        .filter(|v| *v > 0.0);
+    stretches
+        .into_iter()
+        .map(|t| {
+            let weight = at_gap
+                .zip(
+                    partner_speed(view, stats, t.marker, t.first..t.first + t.len)
+                        .filter(|v| *v > 0.0),
+                )
+                .map_or(1.0, |(g, v)| {
+                    let d = (g / v).ln();
+                    (-d * d / (2.0 * s * s)).exp()
+                });
+            Trial { stretch: t, weight }
+        })
+        .collect()
+}
+
+/// One held-back stretch of a gap's marker and a method's RMS error on it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TrialError {
+    /// The stretch, as a gap bounded like the real one.
+    pub stretch: Gap,
+    /// Its weight in the estimate (see [`FillConfig::estimate_speed_width`]).
+    pub weight: f64,
+    /// The method's RMS error over the stretch, metres (`None` when it could not fill it).
+    pub error_m: Option<f64>,
+}
+
+/// The held-back stretches of the gap's own length that estimate a method's error on
+/// `gap` (up to `config.estimate_trials`, nearest first, see the module docs), each with
+/// the method's RMS error on it. Empty when the marker has no room for a stretch of the
+/// gap's length (the estimate is then extrapolated from shorter ones).
+pub fn trial_errors(
+    take: &MarkerTake,
+    stats: &LabelModel,
+    skeleton: Option<&SkeletonSolution>,
+    gap: Gap,
+    method: FillMethod,
+    config: &FillConfig,
+) -> Vec<TrialError> {
+    let ctx = Ctx {
+        view: View::of(take),
+        stats,
+        skeleton,
+        config,
+    };
+    weighted_trials(&ctx.view, stats, gap, gap.len, config)
+        .into_iter()
+        .map(|t| TrialError {
+            stretch: t.stretch,
+            weight: t.weight,
+            error_m: trial_error(&ctx, t.stretch, method),
+        })
+        .collect()
 }
 
 /// Markers other than `a` in order of increasing distance σ to `a`, with their σ.
@@ -1271,6 +1404,62 @@ mod tests {
             let f = gap.first + k;
             assert!(x.distance(truth4[f * 4 + 3]) < 1e-9, "frame {f}");
         }
+    }
+
+    #[test]
+    fn held_back_stretches_weigh_by_how_like_the_gaps_their_partners_motion_is() {
+        // Four markers translating together at 1 m/s until frame 70, at 2 m/s after.
+        let names = ["A", "B", "C", "D"].map(String::from).to_vec();
+        let mut t = MarkerTake::new(names, 200, 100.0);
+        let shape = [
+            DVec3::new(0.0, 0.0, 0.0),
+            DVec3::new(0.1, 0.0, 0.0),
+            DVec3::new(0.0, 0.1, 0.0),
+            DVec3::new(0.0, 0.0, 0.1),
+        ];
+        for f in 0..t.frames {
+            let x = if f < 70 {
+                f as f64 * 0.01
+            } else {
+                0.7 + (f - 70) as f64 * 0.02
+            };
+            for (m, p) in shape.iter().enumerate() {
+                let q = *p + DVec3::new(x, 0.0, 1.0);
+                t.set(m, f, q, Provenance::MEASURED_UNKNOWN);
+            }
+        }
+        for f in 50..60 {
+            t.clear(0, f);
+        }
+        let stats = LabelModel::train(&[&t]).expect("trains");
+        let gap = t.gaps(0)[0];
+        let config = FillConfig {
+            estimate_trials: 8,
+            ..FillConfig::default()
+        };
+        let trials = trial_errors(&t, &stats, None, gap, FillMethod::RigidBody, &config);
+        let s = config.estimate_speed_width;
+        let twice = (-(2f64.ln().powi(2)) / (2.0 * s * s)).exp();
+        let mut seen = (0, 0);
+        for tr in &trials {
+            let (a, b) = (tr.stretch.first, tr.stretch.first + tr.stretch.len);
+            if b <= 71 {
+                assert!((tr.weight - 1.0).abs() < 1e-9, "{tr:?}");
+                seen.0 += 1;
+            } else if a >= 70 {
+                assert!((tr.weight - twice).abs() < 1e-9, "{tr:?}");
+                seen.1 += 1;
+            }
+            // A rigid body is exact wherever it is held back.
+            assert!(tr.error_m.is_some_and(|e| e < 1e-9), "{tr:?}");
+        }
+        assert!(seen.0 >= 2 && seen.1 >= 2, "{trials:?}");
+        let unweighted = FillConfig {
+            estimate_speed_width: 0.0,
+            ..config
+        };
+        let flat = trial_errors(&t, &stats, None, gap, FillMethod::RigidBody, &unweighted);
+        assert!(flat.iter().all(|tr| tr.weight == 1.0), "{flat:?}");
     }
 
     #[test]
