@@ -5,6 +5,9 @@
 //!
 //! `cargo test --release -p capture-solver --test fill_real -- --nocapture` prints the
 //! per-take table (the chosen method, then each method alone) and the pooled figures.
+//! With `FILL_REAL_DUMP=file.csv` it writes instead, per gap and method, the real error and
+//! up to 12 held-back stretches (error, weight, the marker's and its partners' speeds there
+//! and in the gap), to study the estimate.
 // Helpers outside #[test] fns build fixtures; a failure there is a broken fixture.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
@@ -493,7 +496,7 @@ fn fills_artificial_gaps_in_real_takes() {
     assert!(takes.len() >= 20, "only {} takes", takes.len());
     // The targets, where reached (RMSE ≤ 2 / 4 / 6 / 10 mm; ≥ 95 % filled up to
     // 0.5 s and ≥ 80 % at 1 s), and a regression guard at the figures measured where not
-    // (estimate within 2× of the real error: target 90 %, measured 72–82 %).
+    // (estimate within 2× of the real error: target 90 %, measured 75–82 %).
     for (li, (secs, target_mm)) in LENGTHS_SECS.iter().zip([2.0, 4.0, 6.0, 10.0]).enumerate() {
         let p = &pooled[li];
         let rmse = p.rmse_mm().expect("filled some");
@@ -502,6 +505,6 @@ fn fills_artificial_gaps_in_real_takes() {
         let least = if *secs <= 0.5 { 0.95 } else { 0.80 };
         assert!(filled >= least, "{secs} s: filled {filled}");
         let within = p.within2_share().expect("estimated");
-        assert!(within >= 0.70, "{secs} s: estimate within 2× for {within}");
+        assert!(within >= 0.73, "{secs} s: estimate within 2× for {within}");
     }
 }
