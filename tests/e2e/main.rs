@@ -9,4 +9,5 @@ mod live;
 mod osim;
 mod pipeline;
 mod props;
+mod sections;
 mod tour;

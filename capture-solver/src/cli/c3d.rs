@@ -31,7 +31,9 @@ pub enum C3dCommand {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Reads a file and writes it back (Intel, float), keeping every parameter.
+    /// Reads a file and writes it back (Intel, float), keeping every parameter, the header
+    /// events, the analog samples and the rotation section (a section that cannot be
+    /// written is named in a warning).
     #[command(
         after_help = "Example:\n  capture-solver c3d copy take.c3d --via-markers --out copy"
     )]
@@ -45,7 +47,8 @@ pub enum C3dCommand {
         #[arg(long)]
         via_markers: bool,
     },
-    /// Converts the points to OpenSim TRC (Y up).
+    /// Converts the points to OpenSim TRC (Y up); what else the file holds (analog samples,
+    /// rotations, events, force plates, other groups) is named in a warning.
     #[command(after_help = "Example:\n  capture-solver c3d to-trc take.c3d --units mm --out trc")]
     ToTrc {
         /// Input C3D file.
@@ -117,12 +120,17 @@ pub fn run(command: C3dCommand) -> Result<()> {
         } => {
             let path = stem_out(&out, &file, "c3d")?;
             let mut f = read(&file)?;
+            let mut dropped = Vec::new();
             if via_markers {
                 let up = UpAxis::from_parameters(&f.parameters).unwrap_or(UpAxis::Z);
                 let m = f.markers(up)?;
-                f.set_markers(&m, up)?;
+                dropped = f.set_markers(&m, up)?;
             }
+            dropped.extend(c3d::drop_rotations_that_do_not_fit(&mut f)?);
             c3d::write_c3d(&path, &f)?;
+            for d in &dropped {
+                eprintln!("{}", d.warning(&file, &path));
+            }
             println!("wrote {}", path.display());
             Ok(())
         }
@@ -142,6 +150,9 @@ pub fn run(command: C3dCommand) -> Result<()> {
             };
             let trc = f.markers(up)?.to_trc();
             write_text_atomic(&path, &trc::write_trc(&trc, units))?;
+            for d in c3d::beyond_points(&f, "a TRC file holds marker positions only") {
+                eprintln!("{}", d.warning(&file, &path));
+            }
             println!(
                 "{} markers, {} frames; wrote {}",
                 trc.num_markers(),

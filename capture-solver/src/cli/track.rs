@@ -1221,9 +1221,10 @@ fn anonymous_take(cloud: &PointCloudTake, tracks: &Trajectories, like: &MarkerTa
     out
 }
 
-/// A C3D source kept to write its parameters back.
+/// A C3D source kept to write its parameters and sections back.
 #[derive(Clone)]
 pub struct C3dSource {
+    path: PathBuf,
     file: C3dFile,
     up: UpAxis,
 }
@@ -1247,7 +1248,14 @@ pub fn load_take_at(path: &Path, csv_rate_hz: f64) -> Result<(MarkerTake, Option
             merge_duplicate_columns(path, &mut file, &mut m);
             let mut t = take_from_c3d(&m)?;
             apply_fill_table(path, &mut t, true)?;
-            Ok((t, Some(C3dSource { file, up })))
+            Ok((
+                t,
+                Some(C3dSource {
+                    path: path.to_owned(),
+                    file,
+                    up,
+                }),
+            ))
         }
         "trc" => {
             let text = cio::read_text(path)?;
@@ -1273,28 +1281,52 @@ pub fn load_take_at(path: &Path, csv_rate_hz: f64) -> Result<(MarkerTake, Option
     }
 }
 
-/// Writes a take (.c3d, .trc or .csv as points.csv); a C3D output keeps the parameters of
-/// a C3D `source`.
+/// Writes a take (.c3d, .trc or .csv as points.csv). A C3D output made from a C3D `source`
+/// carries its parameters, header events, analog samples and rotation section
+/// (frame-aligned, see [`C3dFile::set_markers`]); whatever of the source is not carried
+/// (sections that cannot be mapped onto the output's frames, everything beside the points
+/// in a TRC or points.csv output) is named in a warning on stderr.
 pub fn save_take(path: &Path, take: &MarkerTake, source: Option<&C3dSource>) -> Result<()> {
     let m = c3d_from_take(take);
-    match extension(path).as_str() {
+    let mut dropped = Vec::new();
+    let ext = extension(path);
+    match ext.as_str() {
         "c3d" => {
             let file = match source {
                 Some(s) => {
                     let mut f = s.file.clone();
-                    f.set_markers(&m, s.up)?;
+                    dropped = f.set_markers(&m, s.up)?;
+                    dropped.extend(c3d::drop_rotations_that_do_not_fit(&mut f)?);
                     f
                 }
                 None => C3dFile::from_markers(&m, UpAxis::Z)?,
             };
             c3d::write_c3d(path, &file)?;
         }
-        "trc" => write_text_atomic(path, &trc::write_trc(&m.to_trc(), TrcUnits::Mm))?,
-        "csv" => cio::write_atomic(path, |w| cio::points::write_take_csv(w, take))?,
+        "trc" | "csv" => {
+            if let Some(s) = source {
+                let why = if ext == "trc" {
+                    "a TRC file holds marker positions only"
+                } else {
+                    "points.csv holds marker positions only"
+                };
+                dropped = c3d::beyond_points(&s.file, why);
+            }
+            if ext == "trc" {
+                write_text_atomic(path, &trc::write_trc(&m.to_trc(), TrcUnits::Mm))?;
+            } else {
+                cio::write_atomic(path, |w| cio::points::write_take_csv(w, take))?;
+            }
+        }
         other => bail!(
             "{}: unknown take format {other:?} (expected .c3d, .trc or .csv)",
             path.display()
         ),
+    }
+    if let Some(s) = source {
+        for d in &dropped {
+            eprintln!("{}", d.warning(&s.path, path));
+        }
     }
     write_fill_table(path, take)
 }

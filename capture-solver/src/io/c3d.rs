@@ -862,6 +862,164 @@ pub fn describe_duplicates(pairs: &[(String, String)]) -> String {
         .join(", ")
 }
 
+/// A section or group of an input file that a written file does not carry, and why (for
+/// the warning the command prints and report.json's `warnings`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NotCarried {
+    /// What is dropped, with its size and where it lives in the file:
+    /// `21 rotations × 340 frames (ROTATION)`.
+    pub what: String,
+    /// Why it is not carried.
+    pub why: String,
+}
+
+impl NotCarried {
+    /// The warning line: `warning: IN: WHAT not carried into OUT: WHY`.
+    pub fn warning(&self, input: &Path, output: &Path) -> String {
+        format!(
+            "warning: {}: {} not carried into {}: {}",
+            input.display(),
+            self.what,
+            output.display(),
+            self.why
+        )
+    }
+}
+
+/// `16 analog channels × 450 frames (ANALOG, 2 samples per frame; the signals of
+/// FORCE_PLATFORM's 2 force plates)`.
+fn analog_what(parameters: &Parameters, a: &AnalogData, frames: usize) -> String {
+    let mut s = format!(
+        "{} analog channels × {frames} frames (ANALOG, {} sample{} per frame",
+        a.channels,
+        a.samples_per_frame,
+        if a.samples_per_frame == 1 { "" } else { "s" }
+    );
+    let plates = force_plates(parameters);
+    if plates > 0 {
+        let _ = write!(
+            s,
+            "; the signals of FORCE_PLATFORM's {plates} force plate{}",
+            if plates == 1 { "" } else { "s" }
+        );
+    }
+    s.push(')');
+    s
+}
+
+/// `21 rotations × 340 frames (ROTATION)`.
+fn rotation_what(rot: &RotationData) -> String {
+    format!(
+        "{} rotations × {} frames (ROTATION)",
+        rot.labels.len(),
+        rot.frames
+    )
+}
+
+/// `FORCE_PLATFORM:USED` (0 when absent or negative).
+fn force_plates(parameters: &Parameters) -> usize {
+    parameters
+        .number("FORCE_PLATFORM", "USED")
+        .map_or(0, |u| u.max(0.0) as usize)
+}
+
+/// Events of a file: the header's and `EVENT:USED` (0 when absent).
+fn event_counts(file: &C3dFile) -> (usize, usize) {
+    let group = file
+        .parameters
+        .number("EVENT", "USED")
+        .map_or(0, |u| u.max(0.0) as usize);
+    (file.header.events.len(), group)
+}
+
+/// Everything of `file` beside its points that a points-only format (TRC, points.csv)
+/// cannot hold: analog samples, rotations, events, force plates, and the parameter groups
+/// other than `POINT`, `ANALOG`, `TRIAL`, `ROTATION`, `EVENT`, `FORCE_PLATFORM` and
+/// [`TAKE_GROUP`]; `why` is given to each.
+pub fn beyond_points(file: &C3dFile, why: &str) -> Vec<NotCarried> {
+    let mut out = Vec::new();
+    let item = |what: String| NotCarried {
+        what,
+        why: why.to_owned(),
+    };
+    let a = &file.analog;
+    if a.channels > 0 && !a.values.is_empty() {
+        out.push(item(analog_what(&file.parameters, a, file.points.frames)));
+    }
+    if !file.rotations.is_empty() {
+        out.push(item(rotation_what(&file.rotations)));
+    }
+    let (header, group) = event_counts(file);
+    if header > 0 || group > 0 {
+        out.push(item(format!(
+            "{header} header event{} and {group} EVENT group event{}",
+            if header == 1 { "" } else { "s" },
+            if group == 1 { "" } else { "s" }
+        )));
+    }
+    let plates = force_plates(&file.parameters);
+    if plates > 0 {
+        out.push(item(format!(
+            "{plates} force plate{} (FORCE_PLATFORM)",
+            if plates == 1 { "" } else { "s" }
+        )));
+    }
+    let known = [
+        "POINT",
+        "ANALOG",
+        "TRIAL",
+        "ROTATION",
+        "EVENT",
+        "FORCE_PLATFORM",
+        TAKE_GROUP,
+    ];
+    let others: Vec<String> = file
+        .parameters
+        .groups
+        .iter()
+        .filter(|g| !g.name.is_empty() && !known.contains(&g.name.as_str()))
+        .map(|g| excerpt(&g.name))
+        .collect();
+    if !others.is_empty() {
+        let shown = others
+            .iter()
+            .take(8)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join(", ");
+        let more = others.len().saturating_sub(8);
+        out.push(item(format!(
+            "{} parameter group{} ({shown}{})",
+            others.len(),
+            if others.len() == 1 { "" } else { "s" },
+            if more > 0 {
+                format!(" and {more} more")
+            } else {
+                String::new()
+            }
+        )));
+    }
+    out
+}
+
+/// Drops `file`'s rotation section when it would start past the last block
+/// `ROTATION:DATA_START` can name ([`MAX_ROTATION_BLOCK`]; [`to_bytes`] refuses such a
+/// file), returning what was dropped.
+pub fn drop_rotations_that_do_not_fit(file: &mut C3dFile) -> Result<Option<NotCarried>, IoError> {
+    if rotations_fit(file)? {
+        return Ok(None);
+    }
+    let what = rotation_what(&file.rotations);
+    file.rotations = RotationData::default();
+    Ok(Some(NotCarried {
+        what,
+        why: format!(
+            "the section would start past block {MAX_ROTATION_BLOCK}, the last one \
+             ROTATION:DATA_START (a 16-bit word) can name"
+        ),
+    }))
+}
+
 impl C3dFile {
     /// A new file holding `points` and no analog data, with the standard groups.
     pub fn new(points: PointData) -> Self {
@@ -932,9 +1090,17 @@ impl C3dFile {
     }
 
     /// Replaces the points with `markers` (converted to the file's `POINT:UNITS` and `up`
-    /// axes), keeping every parameter. Analog data are kept when the frame count is
-    /// unchanged and dropped otherwise.
-    pub fn set_markers(&mut self, markers: &C3dMarkers, up: UpAxis) -> Result<(), IoError> {
+    /// axes), keeping every parameter, the header events and, frame-aligned, the analog
+    /// samples and the `ROTATION` section: kept as they are when the frame count and rate
+    /// are unchanged, sliced when `markers` covers a sub-range of the file's frame numbers
+    /// at its rate. Where they cannot be mapped (another rate, frames outside the file's
+    /// range) they are dropped, and each dropped section is returned as a [`NotCarried`]
+    /// for the caller to report.
+    pub fn set_markers(
+        &mut self,
+        markers: &C3dMarkers,
+        up: UpAxis,
+    ) -> Result<Vec<NotCarried>, IoError> {
         let k = metres_per_unit(&self.points.units).ok_or_else(|| IoError::Format {
             what: "C3D".to_owned(),
             offset: 0,
@@ -986,15 +1152,97 @@ impl C3dFile {
             pts.residuals[i] = residual;
             pts.camera_masks[i] = mask;
         }
-        if markers.frames != self.points.frames {
-            self.analog.values.clear();
-            self.analog.channels = 0;
-            self.analog.samples_per_frame = 0;
-            // The bodies' frames no longer line up with the points'.
-            self.rotations = RotationData::default();
-        }
+        let dropped = self.align_sections(&pts);
         self.points = pts;
-        Ok(())
+        Ok(dropped)
+    }
+
+    /// Slices (or, where they cannot be mapped, drops and lists) the analog samples and
+    /// the rotation section so that they line up with `new`'s frames.
+    fn align_sections(&mut self, new: &PointData) -> Vec<NotCarried> {
+        let old = &self.points;
+        let same_rate = (old.rate_hz - new.rate_hz).abs() <= 1e-9 * old.rate_hz.abs().max(1.0);
+        let offset = i64::from(new.first_frame) - i64::from(old.first_frame);
+        // The new frames as a range of the old ones (`None`: not mappable).
+        let range = if !same_rate {
+            None
+        } else if new.frames == old.frames {
+            // The same frames, whatever their numbering.
+            Some(0..old.frames)
+        } else {
+            usize::try_from(offset)
+                .ok()
+                .filter(|&o| o.checked_add(new.frames).is_some_and(|e| e <= old.frames))
+                .map(|o| o..o + new.frames)
+        };
+        let why = || {
+            let span = |p: &PointData| {
+                let first = u64::from(p.first_frame);
+                let last = (first + p.frames as u64).saturating_sub(1);
+                format!("{} frames ({first}–{last}) at {} Hz", p.frames, p.rate_hz)
+            };
+            format!(
+                "the output's {} are not frames of the input's {}",
+                span(new),
+                span(old)
+            )
+        };
+        let mut dropped = Vec::new();
+        let a = &mut self.analog;
+        let per_frame = a.channels * a.samples_per_frame;
+        if per_frame == 0 || a.values.is_empty() {
+            // No samples to align (channels declared over no frames, or none).
+            if new.frames > 0 {
+                a.values.clear();
+                a.channels = 0;
+                a.samples_per_frame = 0;
+            }
+        } else if let Some(r) = range.clone() {
+            if r != (0..old.frames) {
+                a.values = a
+                    .values
+                    .get(r.start * per_frame..r.end * per_frame)
+                    .map(<[f32]>::to_vec)
+                    .unwrap_or_default();
+            }
+        } else {
+            dropped.push(NotCarried {
+                what: analog_what(&self.parameters, a, old.frames),
+                why: why(),
+            });
+            a.values.clear();
+            a.channels = 0;
+            a.samples_per_frame = 0;
+        }
+        let rot = &mut self.rotations;
+        if !rot.is_empty() {
+            match range {
+                Some(r) if r == (0..old.frames) => {}
+                Some(r) => {
+                    let per = rot.ratio * rot.labels.len();
+                    let span = r.start * per..r.end * per;
+                    rot.matrices = rot
+                        .matrices
+                        .get(span.clone())
+                        .map(<[_]>::to_vec)
+                        .unwrap_or_default();
+                    rot.reliabilities = rot
+                        .reliabilities
+                        .get(span)
+                        .map(<[_]>::to_vec)
+                        .unwrap_or_default();
+                    rot.frames = r.len() * rot.ratio;
+                }
+                None => {
+                    dropped.push(NotCarried {
+                        what: rotation_what(rot),
+                        why: why(),
+                    });
+                    *rot = RotationData::default();
+                }
+            }
+        }
+        dropped
     }
 
     /// Whether the file records that a take loader merged its duplicate columns
@@ -1039,7 +1287,8 @@ impl C3dFile {
             "Y_SCREEN",
             if up == UpAxis::Z { "+Z" } else { "+Y" },
         ));
-        f.set_markers(markers, up)?;
+        // A new file has no sections beside its points: nothing to drop.
+        let _ = f.set_markers(markers, up)?;
         Ok(f)
     }
 }
@@ -2673,20 +2922,107 @@ mod tests {
     }
 
     #[test]
-    fn rotations_are_dropped_when_the_points_change_length() {
+    fn analogs_and_rotations_follow_the_points_frames_or_are_named_when_dropped() {
         // Read back, the file's parameters hold the ROTATION group.
         let mut f = reread(&with_rotations(synthetic(10, 3, 7), 8));
+        f.parameters
+            .group_mut("FORCE_PLATFORM")
+            .set(Parameter::int16("USED", 2));
+        let (analog, rotations) = (f.analog.clone(), f.rotations.clone());
         let m = f.markers(UpAxis::Z).unwrap();
-        f.set_markers(&m, UpAxis::Z).unwrap();
-        assert_eq!(f.rotations.labels.len(), 2, "same frames: kept");
-        let mut short = C3dMarkers::new(m.labels.clone(), 4, m.rate_hz);
-        short.first_frame = m.first_frame;
-        f.set_markers(&short, UpAxis::Z).unwrap();
-        assert!(f.rotations.is_empty());
-        // The stale group is not left pointing at a section that is not written.
+        assert!(f.set_markers(&m, UpAxis::Z).unwrap().is_empty());
+        assert_eq!(
+            (&f.analog, &f.rotations),
+            (&analog, &rotations),
+            "same frames"
+        );
+        // Frames 3..7 of the file (numbered from its first frame): sliced to them.
+        let mut part = C3dMarkers::new(m.labels.clone(), 4, m.rate_hz);
+        part.first_frame = m.first_frame + 3;
+        assert!(f.set_markers(&part, UpAxis::Z).unwrap().is_empty());
+        assert_eq!(f.analog.values, analog.values[3 * 6..7 * 6]);
+        assert_eq!(f.rotations.frames, 4);
+        assert_eq!(f.rotations.matrices, rotations.matrices[3 * 2..7 * 2]);
+        assert_eq!(f.rotations.reliabilities, rotations.reliabilities[6..14]);
         let back = reread(&f);
-        assert_eq!(back.parameters.number("ROTATION", "USED"), Some(0.0));
-        assert!(back.rotations.is_empty());
+        assert_eq!(back.analog, f.analog);
+        assert_eq!(back.rotations, f.rotations);
+        // Frames that are not the file's (past its end, or at another rate): dropped and
+        // named.
+        for (first, rate) in [
+            (m.first_frame + 2, m.rate_hz),
+            (m.first_frame, 2.0 * m.rate_hz),
+        ] {
+            let mut g = f.clone();
+            let mut other = C3dMarkers::new(m.labels.clone(), 3, rate);
+            other.first_frame = first;
+            let dropped = g.set_markers(&other, UpAxis::Z).unwrap();
+            let whats: Vec<&str> = dropped.iter().map(|d| d.what.as_str()).collect();
+            assert_eq!(
+                whats,
+                [
+                    "3 analog channels × 4 frames (ANALOG, 2 samples per frame; the signals \
+                     of FORCE_PLATFORM's 2 force plates)",
+                    "2 rotations × 4 frames (ROTATION)"
+                ]
+            );
+            assert!(
+                dropped[0].why.contains("are not frames of the input's"),
+                "{dropped:?}"
+            );
+            assert!(g.rotations.is_empty() && g.analog.channels == 0);
+            // The stale group is not left pointing at a section that is not written.
+            let back = reread(&g);
+            assert_eq!(back.parameters.number("ROTATION", "USED"), Some(0.0));
+            assert!(back.rotations.is_empty());
+        }
+    }
+
+    #[test]
+    fn rotations_past_the_last_nameable_block_are_dropped_and_named() {
+        let mut f = with_rotations(synthetic(10, 3, 9), 10);
+        assert_eq!(drop_rotations_that_do_not_fit(&mut f).unwrap(), None);
+        // The point data would end past block 65 535 (only the frame count matters here).
+        f.points.frames = 1_000_000;
+        let d = drop_rotations_that_do_not_fit(&mut f).unwrap().unwrap();
+        assert_eq!(d.what, "2 rotations × 10 frames (ROTATION)");
+        assert!(d.why.contains("65535"), "{d:?}");
+        assert!(f.rotations.is_empty());
+        assert_eq!(
+            d.warning(Path::new("in.c3d"), Path::new("out.c3d")),
+            format!(
+                "warning: in.c3d: {} not carried into out.c3d: {}",
+                d.what, d.why
+            )
+        );
+    }
+
+    #[test]
+    fn a_points_only_output_names_every_other_section() {
+        let mut f = with_rotations(synthetic(10, 3, 11), 12);
+        f.parameters
+            .group_mut("FORCE_PLATFORM")
+            .set(Parameter::int16("USED", 1));
+        f.parameters
+            .group_mut("EVENT")
+            .set(Parameter::int16("USED", 3));
+        f.parameters.group_mut("BAD\u{1b}NAME");
+        let whats: Vec<String> = beyond_points(&f, "points only")
+            .into_iter()
+            .map(|d| d.what)
+            .collect();
+        assert_eq!(
+            whats,
+            [
+                "3 analog channels × 10 frames (ANALOG, 2 samples per frame; the signals of \
+                 FORCE_PLATFORM's 1 force plate)",
+                "2 rotations × 10 frames (ROTATION)",
+                "1 header event and 3 EVENT group events",
+                "1 force plate (FORCE_PLATFORM)",
+                "2 parameter groups (\"VENDOR_X\", \"BAD\\u{1b}NAME\")",
+            ]
+        );
+        assert!(beyond_points(&C3dFile::new(PointData::new(Vec::new(), 0, 1.0)), "x").is_empty());
     }
 
     #[test]
