@@ -11,3 +11,4 @@ mod pipeline;
 mod props;
 mod sections;
 mod tour;
+mod wand_spec;

@@ -7,7 +7,9 @@
 //! fourth marker is the static blob whose triangulation is at the spec's distances from the
 //! arm's ends. The rigid transform `world_from_ba` minimises `Σ ‖R q_k + t − p_k‖²` (Kabsch)
 //! between the triangulated `q_k` and the spec's `p_k`; no scale (the wand fixed it), so the
-//! L-frame's measured size is a check of the scale.
+//! L-frame's measured size is a check of the scale: a long arm `k` times its spec means a
+//! wand `1/k` times its spec (measured against the L-frame), reported as such before the
+//! fourth marker is searched (at the spec's distances, which a wrong scale defeats).
 //!
 //! **Floor**: the wand lying on the floor (≥ 2 placements that are not parallel span the
 //! plane): a plane fitted to all its triangulated markers, lowered by `floor_height_m`,
@@ -233,7 +235,7 @@ pub fn world_from_ba(
             (Some(_), true) => g.failures.push("the L-frame take has no frames".into()),
             (Some(points), false) => match LFrame::from_spec(points)
                 .map_err(|e| format!("L-frame spec: {e}"))
-                .and_then(|l| lframe_gauge(cameras, &l, frames, config))
+                .and_then(|l| lframe_gauge(cameras, &l, spec, frames, config))
             {
                 Ok((t, warnings, rms)) => {
                     g.kind = "lframe".into();
@@ -267,9 +269,12 @@ pub fn world_from_ba(
     g
 }
 
+/// The L-frame gauge; the wand spec's length set the bundle's scale: an L-frame that
+/// measures `k` times its spec means a wand `1/k` times its spec.
 fn lframe_gauge(
     cameras: &[(usize, Projector)],
     l: &LFrame,
+    spec: &WandSpec,
     frames: &[BlobFrame],
     config: &WandConfig,
 ) -> Result<(RigidTransform, Vec<String>, f64), String> {
@@ -333,6 +338,26 @@ fn lframe_gauge(
         .map(|v| triangulate(v))
         .collect::<Option<_>>()
         .ok_or("L-frame: the long arm could not be triangulated")?;
+    // The scale first: the fourth marker is searched at the spec's distances, which a
+    // wand spec of the wrong length makes fail, blaming the L-frame for the wand.
+    let spec_len = l.arm_positions_m[2];
+    let len = (arm[2] - arm[0]).length();
+    let ratio = len / spec_len;
+    if (ratio - 1.0).abs() > 0.005 {
+        let wand_length_m = spec.length_m();
+        let name = spec.name();
+        return Err(format!(
+            "scale off: the wand's measured length is {:.3}× its spec ({:.1} mm in {name}, \
+             {:.1} mm measured against the L-frame, whose long arm measures {:.1} mm where \
+             lframe_markers_m says {:.1} mm): check markers_m in {name} (or, if the wand is \
+             right, its lframe_markers_m)",
+            1.0 / ratio,
+            wand_length_m * 1e3,
+            wand_length_m / ratio * 1e3,
+            len * 1e3,
+            spec_len * 1e3,
+        ));
+    }
     let d_corner = (l.short_m - l.arm_m[0]).length();
     let d_end = (l.short_m - l.arm_m[2]).length();
     let mut best: Option<(usize, DVec3)> = None;
@@ -384,18 +409,6 @@ fn lframe_gauge(
         .sum::<f64>()
         / 4.0)
         .sqrt();
-    let spec_len = (spec_points[2] - spec_points[0]).length();
-    let len = (measured[2] - measured[0]).length();
-    let scale_err = (len - spec_len) / spec_len;
-    if scale_err.abs() > 0.005 {
-        return Err(format!(
-            "scale off: the L-frame's long arm measures {:.1} mm, its spec says {:.1} mm \
-             ({:+.2} %); the wand spec's spacing may be wrong",
-            len * 1e3,
-            spec_len * 1e3,
-            scale_err * 100.0
-        ));
-    }
     if rms > 0.003 {
         warnings.push(format!(
             "the L-frame's markers fit its spec to {:.2} mm RMS only",

@@ -124,6 +124,10 @@ pub struct WandSpec {
     /// Height of the wand's marker centres above the floor when it lies on it, metres.
     #[serde(default)]
     pub floor_height_m: f64,
+    /// The file the spec was read from, named in the reasons that blame it (not a field of
+    /// the file; `None`: "the wand spec").
+    #[serde(skip)]
+    pub source: Option<String>,
 }
 
 impl WandSpec {
@@ -134,7 +138,16 @@ impl WandSpec {
             markers_m,
             lframe_markers_m: None,
             floor_height_m: 0.0,
+            source: None,
         }
+    }
+
+    /// How reasons name the spec: its file when known, else "the wand spec".
+    pub fn name(&self) -> String {
+        self.source.as_ref().map_or_else(
+            || "the wand spec".to_owned(),
+            |s| format!("the wand spec {s}"),
+        )
     }
 
     /// Distance between the first and the last marker, metres.

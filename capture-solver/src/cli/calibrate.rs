@@ -263,8 +263,9 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     let rig_path = super::out_file(&args.out, "rig.json", &inputs)?;
     let report_path = super::out_file(&args.out, "calibration-report.json", &inputs)?;
     let initial = super::load_rig(&args.intrinsics)?;
-    let spec = WandSpec::from_json(&io::read_text(&args.wand_spec)?)
+    let mut spec = WandSpec::from_json(&io::read_text(&args.wand_spec)?)
         .with_context(|| format!("{}", args.wand_spec.display()))?;
+    spec.source = Some(args.wand_spec.display().to_string());
     if !(args.sigma_px.is_finite() && args.sigma_px > 0.0) {
         bail!("--sigma-px must be positive, got {}", args.sigma_px);
     }
@@ -575,6 +576,59 @@ mod tests {
                     .any(|x| x.contains("does not match the blobs")),
                 "{:?}",
                 cal.report.reasons
+            );
+        }
+    }
+
+    #[test]
+    fn a_wand_spec_of_the_wrong_length_is_named_with_its_measured_length() {
+        let scene = generate_wand(&WandSceneConfig {
+            frames: 400,
+            ..WandSceneConfig::default()
+        })
+        .expect("generates");
+        assert!(scene.spec.lframe_markers_m.is_some(), "an L-frame scene");
+        for k in [1.1, 0.9, 1.0] {
+            let mut wrong = scene.clone();
+            wrong.spec.markers_m = scene.spec.markers_m.iter().map(|m| m * k).collect();
+            let cal = calibrate_scene(&wrong, &WandConfig::default()).expect("runs");
+            let r = &cal.report;
+            let reason = r
+                .reasons
+                .iter()
+                .find(|x| x.contains("the wand's measured length"));
+            eprintln!("spec × {k}: {:?}: {:?}", r.verdict, r.reasons);
+            if k == 1.0 {
+                assert!(reason.is_none(), "{:?}", r.reasons);
+                assert_ne!(r.verdict, Verdict::Failed, "{:?}", r.reasons);
+                continue;
+            }
+            let reason = reason.unwrap_or_else(|| panic!("spec × {k}: {:?}", r.reasons));
+            assert_eq!(r.verdict, Verdict::Failed);
+            let spec_mm = scene.spec.length_m() * k * 1e3;
+            let true_mm = scene.spec.length_m() * 1e3;
+            assert!(
+                reason.contains(&format!("{:.3}× its spec", 1.0 / k))
+                    && reason.contains(&format!("({spec_mm:.1} mm in the wand spec"))
+                    && reason.contains("check markers_m in the wand spec"),
+                "{reason}"
+            );
+            // The measured length is the true wand's, to a millimetre.
+            let measured: f64 = reason
+                .split(" mm measured against the L-frame")
+                .next()
+                .and_then(|head| head.rsplit(' ').next())
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("{reason}"));
+            assert!(
+                (measured - true_mm).abs() < 1.0,
+                "{measured} vs {true_mm}: {reason}"
+            );
+            // Not blamed on the L-frame.
+            assert!(
+                !r.reasons.iter().any(|x| x.contains("fourth marker")),
+                "{:?}",
+                r.reasons
             );
         }
     }
