@@ -185,10 +185,9 @@ fn a_points_only_output_names_every_section_it_drops() {
     c3d::write_c3d(&take, &input()).unwrap();
     let expected = |out: &Path, why: &str| {
         [
-            format!(
-                "4 analog channels × 340 frames (ANALOG, 2 samples per frame; the signals of \
-                 FORCE_PLATFORM's 1 force plate)"
-            ),
+            "4 analog channels × 340 frames (ANALOG, 2 samples per frame; the signals of \
+             FORCE_PLATFORM's 1 force plate)"
+                .to_owned(),
             "21 rotations × 340 frames (ROTATION)".to_owned(),
             "2 header events and 2 EVENT group events".to_owned(),
             "1 force plate (FORCE_PLATFORM)".to_owned(),
