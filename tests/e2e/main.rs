@@ -9,4 +9,6 @@ mod live;
 mod osim;
 mod pipeline;
 mod props;
+mod sections;
 mod tour;
+mod wand_spec;
