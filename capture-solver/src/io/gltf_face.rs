@@ -8,7 +8,6 @@
 //! Positions are the mesh's own frame (glTF, Y up, metres), as stored.
 
 use std::borrow::Cow;
-use std::collections::BTreeMap;
 
 use serde_json::{json, Value};
 
@@ -331,90 +330,27 @@ pub fn glb_with_weights_animation(
     times_s: &[f32],
     weights: &[f32],
 ) -> Result<Vec<u8>, IoError> {
-    use serde_json::value::RawValue;
     if times_s.is_empty() || nodes.is_empty() {
         return Err(err(what, "no keyframes or no node to animate"));
     }
     if weights.len() % times_s.len() != 0 || weights.is_empty() {
         return Err(err(what, "the weights are not a whole row per keyframe"));
     }
-    let glb = gltf::binary::Glb::from_slice(original)
-        .map_err(|e| err(what, format!("not a GLB: {e}")))?;
-    let mut doc: BTreeMap<String, Box<RawValue>> =
-        serde_json::from_slice(&glb.json).map_err(|e| err(what, format!("JSON chunk: {e}")))?;
-    let raw = |v: &Value| -> Result<Box<RawValue>, IoError> {
-        RawValue::from_string(v.to_string()).map_err(|e| err(what, e.to_string()))
-    };
-    let array =
-        |doc: &BTreeMap<String, Box<RawValue>>, key: &str| -> Result<Vec<Box<RawValue>>, IoError> {
-            doc.get(key).map_or(Ok(Vec::new()), |r| {
-                serde_json::from_str(r.get()).map_err(|e| err(what, format!("{key}: {e}")))
-            })
-        };
-    let mut buffers: Vec<Value> = doc.get("buffers").map_or(Ok(Vec::new()), |r| {
-        serde_json::from_str(r.get()).map_err(|e| err(what, format!("buffers: {e}")))
-    })?;
-    match buffers.first() {
-        Some(b) if b.get("uri").is_some() => {
-            return Err(err(
-                what,
-                "buffers[0] has a uri: the head must be a GLB whose buffer 0 is its binary chunk",
-            ));
-        }
-        Some(_) => {}
-        None => buffers.push(json!({ "byteLength": 0 })),
-    }
-    let mut bin: Vec<u8> = glb.bin.as_deref().map(<[u8]>::to_vec).unwrap_or_default();
-    let mut view_list = array(&doc, "bufferViews")?;
-    let mut accessor_list = array(&doc, "accessors")?;
-    let mut animation_list = array(&doc, "animations")?;
-    let input_view = view_list.len();
-    view_list.push(raw(&push_view(
-        &mut bin,
-        &f32_bytes(times_s.iter().copied()),
-        None,
-    ))?);
-    view_list.push(raw(&push_view(
-        &mut bin,
-        &f32_bytes(weights.iter().copied()),
-        None,
-    ))?);
-    let input = accessor_list.len();
+    let mut glb = super::gltf_append::GlbAppend::open(original, what, "the head")?;
     let t0 = times_s.first().copied().unwrap_or(0.0);
     let t1 = times_s.last().copied().unwrap_or(0.0);
-    accessor_list.push(raw(
-        &json!({ "bufferView": input_view, "componentType": 5126,
-                                    "count": times_s.len(), "type": "SCALAR",
-                                    "min": [t0], "max": [t1] }),
-    )?);
-    accessor_list.push(raw(
-        &json!({ "bufferView": input_view + 1, "componentType": 5126,
-                                    "count": weights.len(), "type": "SCALAR" }),
-    )?);
+    let input = glb.push_f32(times_s, "SCALAR", times_s.len(), Some((t0, t1)))?;
+    let output = glb.push_f32(weights, "SCALAR", weights.len(), None)?;
     let channels: Vec<Value> = nodes
         .iter()
         .map(|n| json!({ "sampler": 0, "target": { "node": n, "path": "weights" } }))
         .collect();
-    animation_list.push(raw(&json!({
+    glb.push_animation(&json!({
         "name": name,
         "channels": channels,
-        "samplers": [ { "input": input, "output": input + 1, "interpolation": "LINEAR" } ],
-    }))?);
-    while bin.len() % 4 != 0 {
-        bin.push(0);
-    }
-    if let Some(b) = buffers.get_mut(0) {
-        b["byteLength"] = json!(bin.len());
-    }
-    let to_raw = |v: &[Box<RawValue>]| -> Result<Box<RawValue>, IoError> {
-        serde_json::value::to_raw_value(v).map_err(|e| err(what, e.to_string()))
-    };
-    doc.insert("bufferViews".into(), to_raw(&view_list)?);
-    doc.insert("accessors".into(), to_raw(&accessor_list)?);
-    doc.insert("animations".into(), to_raw(&animation_list)?);
-    doc.insert("buffers".into(), raw(&Value::from(buffers))?);
-    let text = serde_json::to_vec(&doc).map_err(|e| err(what, e.to_string()))?;
-    glb_bytes(text, bin, what)
+        "samplers": [ { "input": input, "output": output, "interpolation": "LINEAR" } ],
+    }))?;
+    glb.finish()
 }
 
 #[cfg(test)]

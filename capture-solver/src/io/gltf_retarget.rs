@@ -6,7 +6,6 @@
 //! Axes: glTF and BVH are Y up; every transform is conjugated into our Z-up world by
 //! [`axes`] on reading and back on writing.
 
-use std::borrow::Cow;
 use std::collections::BTreeMap;
 
 use glam::{DAffine3, DMat3, DQuat, DVec3};
@@ -377,85 +376,17 @@ pub fn glb_with_animation(
     rate_hz: f64,
     tracks: &[NodeTrack],
 ) -> Result<Vec<u8>, IoError> {
-    use serde_json::value::RawValue;
-    use serde_json::{json, Value};
-    let glb = gltf::binary::Glb::from_slice(original)
-        .map_err(|e| err(what, format!("not a GLB: {e}")))?;
-    // Top-level entries stay raw text: what is not appended to is written back as it was.
-    let mut doc: BTreeMap<String, Box<RawValue>> =
-        serde_json::from_slice(&glb.json).map_err(|e| err(what, format!("JSON chunk: {e}")))?;
-    let raw = |v: &Value| -> Result<Box<RawValue>, IoError> {
-        RawValue::from_string(v.to_string()).map_err(|e| err(what, e.to_string()))
-    };
-    let array =
-        |doc: &BTreeMap<String, Box<RawValue>>, key: &str| -> Result<Vec<Box<RawValue>>, IoError> {
-            doc.get(key).map_or(Ok(Vec::new()), |r| {
-                serde_json::from_str(r.get()).map_err(|e| err(what, format!("{key}: {e}")))
-            })
-        };
-    let mut bin: Vec<u8> = glb.bin.as_deref().map(<[u8]>::to_vec).unwrap_or_default();
+    use serde_json::json;
     let frames = tracks
         .first()
         .map_or(0, |t| t.values.len() / if t.rotation { 4 } else { 3 });
+    let mut glb = super::gltf_append::GlbAppend::open(original, what, "the target")?;
     if frames == 0 {
         return Err(err(what, "the retargeted motion has no frames"));
     }
-    // Buffer 0 is the GLB's binary chunk (no uri); make it if the file has none.
-    let mut buffers: Vec<Value> = doc.get("buffers").map_or(Ok(Vec::new()), |r| {
-        serde_json::from_str(r.get()).map_err(|e| err(what, format!("buffers: {e}")))
-    })?;
-    match buffers.first() {
-        Some(b) if b.get("uri").is_some() => {
-            return Err(err(
-                what,
-                "buffers[0] has a uri: the target must be a GLB whose buffer 0 is its binary chunk",
-            ));
-        }
-        Some(_) => {}
-        None => buffers.push(json!({ "byteLength": 0 })),
-    }
-    while bin.len() % 4 != 0 {
-        bin.push(0);
-    }
-    let mut view_list = array(&doc, "bufferViews")?;
-    let mut accessor_list = array(&doc, "accessors")?;
-    let mut animation_list = array(&doc, "animations")?;
-    let mut views = Vec::new();
-    let mut accessors = Vec::new();
-    let view_base = view_list.len();
-    let accessor_base = accessor_list.len();
-    let mut push = |bin: &mut Vec<u8>,
-                    values: &[f32],
-                    type_: &str,
-                    count: usize,
-                    min_max: Option<(f32, f32)>|
-     -> usize {
-        let offset = bin.len();
-        for v in values {
-            bin.extend_from_slice(&v.to_le_bytes());
-        }
-        views.push(json!({ "buffer": 0, "byteOffset": offset, "byteLength": values.len() * 4 }));
-        let mut a = json!({
-            "bufferView": view_base + views.len() - 1,
-            "componentType": 5126,
-            "count": count,
-            "type": type_,
-        });
-        if let Some((lo, hi)) = min_max {
-            a["min"] = json!([lo]);
-            a["max"] = json!([hi]);
-        }
-        accessors.push(a);
-        accessor_base + accessors.len() - 1
-    };
     let times: Vec<f32> = (0..frames).map(|f| (f as f64 / rate_hz) as f32).collect();
-    let input = push(
-        &mut bin,
-        &times,
-        "SCALAR",
-        frames,
-        Some((0.0, times.last().copied().unwrap_or(0.0))),
-    );
+    let last = times.last().copied().unwrap_or(0.0);
+    let input = glb.push_f32(&times, "SCALAR", frames, Some((0.0, last)))?;
     let mut samplers = Vec::new();
     let mut channels = Vec::new();
     for t in tracks {
@@ -464,41 +395,13 @@ pub fn glb_with_animation(
         } else {
             ("VEC3", "translation")
         };
-        let output = push(&mut bin, &t.values, type_, frames, None);
+        let output = glb.push_f32(&t.values, type_, frames, None)?;
         channels
             .push(json!({ "sampler": samplers.len(), "target": { "node": t.node, "path": path } }));
         samplers.push(json!({ "input": input, "output": output, "interpolation": "LINEAR" }));
     }
-    for v in &views {
-        view_list.push(raw(v)?);
-    }
-    for a in &accessors {
-        accessor_list.push(raw(a)?);
-    }
-    animation_list.push(raw(
-        &json!({ "name": name, "channels": channels, "samplers": samplers }),
-    )?);
-    if let Some(b) = buffers.get_mut(0) {
-        b["byteLength"] = json!(bin.len());
-    }
-    let to_raw = |v: &[Box<RawValue>]| -> Result<Box<RawValue>, IoError> {
-        serde_json::value::to_raw_value(v).map_err(|e| err(what, e.to_string()))
-    };
-    doc.insert("bufferViews".into(), to_raw(&view_list)?);
-    doc.insert("accessors".into(), to_raw(&accessor_list)?);
-    doc.insert("animations".into(), to_raw(&animation_list)?);
-    doc.insert("buffers".into(), raw(&Value::from(buffers))?);
-    let text = serde_json::to_vec(&doc).map_err(|e| err(what, e.to_string()))?;
-    let out = gltf::binary::Glb {
-        header: gltf::binary::Header {
-            magic: *b"glTF",
-            version: 2,
-            length: 0,
-        },
-        json: Cow::Owned(text),
-        bin: Some(Cow::Owned(bin)),
-    };
-    out.to_vec().map_err(|e| err(what, e.to_string()))
+    glb.push_animation(&json!({ "name": name, "channels": channels, "samplers": samplers }))?;
+    glb.finish()
 }
 
 #[cfg(test)]
@@ -575,7 +478,7 @@ mod tests {
                 version: 2,
                 length: 0,
             },
-            json: Cow::Owned(text),
+            json: std::borrow::Cow::Owned(text),
             bin: None,
         }
         .to_vec()

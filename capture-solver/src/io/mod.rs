@@ -19,6 +19,7 @@ pub mod c3d;
 pub mod centroids;
 pub mod face;
 pub mod gltf;
+pub mod gltf_append;
 pub mod gltf_face;
 pub mod gltf_markers;
 pub mod gltf_props;
