@@ -16,6 +16,8 @@
 //! output with any thread count.
 pub mod cli;
 pub mod face;
+#[doc(hidden)]
+pub mod fuzzing;
 pub mod io;
 pub mod pipeline;
 pub mod progress;

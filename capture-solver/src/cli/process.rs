@@ -296,7 +296,27 @@ impl ProcessConfig {
     /// Reads a config file, naming it (and TOML's line and column) on error.
     pub fn load(path: &Path) -> Result<Self> {
         let text = io::read_text(path)?;
-        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses config text; `what` (the file's name) starts the message of an error, which
+    /// carries TOML's line and column.
+    pub fn parse(text: &str, what: &str) -> Result<Self> {
+        toml::from_str(text).map_err(|e| anyhow::anyhow!("{what}: {e}"))
+    }
+
+    /// Checks the stages' settings (tracking, labelling, gap filling, filtering, the face
+    /// solver), as `process` does before any work starts; `what` names the config file.
+    pub fn check(&self, what: &str) -> Result<()> {
+        self.track.config()?;
+        self.label.validate()?;
+        self.fill.config()?;
+        self.filter.config()?;
+        self.face
+            .solver
+            .validate()
+            .with_context(|| what.to_owned())?;
+        Ok(())
     }
 }
 
@@ -390,16 +410,13 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
         .map(track::load_skeleton)
         .transpose()?;
     // Settings are checked before any work starts.
-    config.track.config()?;
-    config.label.validate()?;
-    config.fill.config()?;
-    config.filter.config()?;
-    let ik = config.solve.ik.config();
-    config.face.solver.validate().with_context(|| {
-        args.config
+    config.check(
+        &args
+            .config
             .as_deref()
-            .map_or_else(String::new, |p| p.display().to_string())
-    })?;
+            .map_or_else(String::new, |p| p.display().to_string()),
+    )?;
+    let ik = config.solve.ik.config();
 
     let rig = super::load_rig(rig_path)?;
     let stages = CleanStages {

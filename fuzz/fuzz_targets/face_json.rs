@@ -1,0 +1,4 @@
+//! Fuzz target `face_json`: [`capture_solver::fuzzing::face_json`] on arbitrary bytes.
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| capture_solver::fuzzing::face_json(data));
