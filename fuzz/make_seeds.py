@@ -202,10 +202,10 @@ TINY_OSIM = """<?xml version="1.0"?>
 <Model name="m">
 <BodySet><objects><Body name="b0"><mass>1</mass></Body><Body name="b1"><mass>1</mass></Body></objects></BodySet>
 <JointSet><objects>
-<FreeJoint name="j0"><socket_parent_frame>ground_offset</socket_parent_frame><socket_child_frame>b0_offset</socket_child_frame>
+<PinJoint name="j0"><socket_parent_frame>ground_offset</socket_parent_frame><socket_child_frame>b0_offset</socket_child_frame>
 <coordinates><Coordinate name="tx"><default_value>0.1</default_value><range>-1 1</range></Coordinate></coordinates>
 <frames><PhysicalOffsetFrame name="ground_offset"><socket_parent>/ground</socket_parent><translation>0 0 0</translation><orientation>0 0 0</orientation></PhysicalOffsetFrame>
-<PhysicalOffsetFrame name="b0_offset"><socket_parent>/bodyset/b0</socket_parent><translation>0 0.05 0</translation><orientation>0 0.2 0</orientation></PhysicalOffsetFrame></frames></FreeJoint>
+<PhysicalOffsetFrame name="b0_offset"><socket_parent>/bodyset/b0</socket_parent><translation>0 0.05 0</translation><orientation>0 0.2 0</orientation></PhysicalOffsetFrame></frames></PinJoint>
 <PinJoint name="j1"><socket_parent_frame>b0_offset</socket_parent_frame><socket_child_frame>b1_offset</socket_child_frame>
 <coordinates><Coordinate name="knee"><default_value>0.3</default_value><range>-2 2</range></Coordinate></coordinates>
 <frames><PhysicalOffsetFrame name="b0_offset"><socket_parent>/bodyset/b0</socket_parent><translation>0.01 -0.2 0.03</translation><orientation>0.1 -0.2 0.3</orientation></PhysicalOffsetFrame>

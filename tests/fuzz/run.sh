@@ -46,14 +46,14 @@ echo "fuzz: building the targets (cargo +nightly fuzz build: release, address sa
 (cd "$root" && cargo +nightly fuzz build 2>&1 | tail -n 3) || { echo "fuzz: build failed" >&2; exit 2; }
 bin_dir="$CARGO_TARGET_DIR/x86_64-unknown-linux-gnu/release"
 
-# Shared-data files (< 100 KB) that seed each target, by file name pattern.
+# Shared-data files (< 100 KB; .osim < 500 KB) that seed each target, by file name pattern.
 shared_seeds() {
-  local pattern
+  local pattern size=100k
   case "$1" in
     c3d) pattern='*.c3d' ;;
     trc) pattern='*.trc' ;;
     bvh) pattern='*.bvh' ;;
-    osim) pattern='*.osim' ;;
+    osim) pattern='*.osim' size=500k ;; # the smallest real model is 388 KB
     ik_setup_xml) pattern='*Setup_IK*.xml' ;;
     scale_setup_xml) pattern='*.xml' ;;
     mot) pattern='*.mot' ;;
@@ -64,7 +64,7 @@ shared_seeds() {
   esac
   [ -d "$data" ] || return 0
   # A few per pattern (the smallest), so that startup stays short.
-  find "$data" -type f -iname "$pattern" -size -100k -printf '%s %p\n' | sort -n | head -n 12 | cut -d' ' -f2-
+  find "$data" -type f -iname "$pattern" -size "-$size" -printf '%s %p\n' | sort -n | head -n 12 | cut -d' ' -f2-
 }
 
 run_one() {

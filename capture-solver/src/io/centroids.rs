@@ -44,6 +44,9 @@ pub const MAX_TAKE_SECS: f64 = 24.0 * 3600.0;
 /// Longest run of frames without a centroid between two records, or after the last one up
 /// to `frame_count`, seconds (an hour): a longer one is taken for a corrupt frame number.
 pub const MAX_EMPTY_SECS: f64 = 3600.0;
+/// Most frames a CSV import ([`parse_csv`]) makes per row of the file: a take with fewer
+/// than one centroid in this many frames is taken for corrupt frame numbers.
+pub const MAX_CSV_FRAMES_PER_ROW: u64 = 1000;
 /// Largest label id of a take whose header names no labels.
 pub const MAX_UNNAMED_LABEL: u32 = u16::MAX as u32;
 
@@ -367,14 +370,40 @@ impl<R: Read> CentroidReader<R> {
 }
 
 /// Reads a whole take into memory (small takes, tests).
+///
+/// Empty frames cost memory (a list per camera) but no bytes of the file, so a take whose
+/// frames × cameras exceed [`MAX_READ_ALL_CELLS_PER_BYTE`] per byte read (beyond the first
+/// [`READ_ALL_FREE_CELLS`]) is refused at the frame where it does, naming its byte: a few
+/// records an hour apart, or a `frame_count` at an implausible rate, would otherwise be
+/// gigabytes of empty frames.
 pub fn read_all<R: Read>(input: R, what: &str) -> Result<(TakeInfo, Vec<CentroidFrame>), IoError> {
     let mut reader = CentroidReader::new(input, what)?;
+    let per_frame = reader.info.cameras.len() as u64 + 1;
     let mut frames = Vec::new();
+    let mut records = 0_u64;
     while let Some(f) = reader.next_frame()? {
+        records += f.centroids.len() as u64;
         frames.push(f);
+        let cells = frames.len() as u64 * per_frame;
+        let bytes = reader.offset as u64;
+        if cells > READ_ALL_FREE_CELLS + MAX_READ_ALL_CELLS_PER_BYTE * bytes {
+            return Err(reader.err(format!(
+                "frame {}: {} frames of {} cameras from {records} records, mostly empty: \
+                 taken for corrupt frame numbers (or frame_count) rather than read into memory",
+                frames.len() - 1,
+                frames.len(),
+                per_frame - 1
+            )));
+        }
     }
     Ok((reader.info.clone(), frames))
 }
+
+/// Frames × cameras [`read_all`] holds before [`MAX_READ_ALL_CELLS_PER_BYTE`] applies
+/// (about 10 minutes of empty frames of 12 cameras at 120 Hz).
+pub const READ_ALL_FREE_CELLS: u64 = 1 << 20;
+/// Most frames × cameras [`read_all`] holds per byte of the file read.
+pub const MAX_READ_ALL_CELLS_PER_BYTE: u64 = 64;
 
 /// Parses a hand-made CSV take: header `frame,camera,x_px,y_px` optionally followed by
 /// `radius_px` and `label` columns (empty cells allowed). `camera` is a camera name from
@@ -508,6 +537,22 @@ pub fn parse_csv<R: BufRead>(
             ));
         }
         before = f + 1;
+    }
+    // The take is dense in frames (each with a list per camera): rows far apart would make
+    // a few hundred bytes of CSV millions of empty frames.
+    if let Some(&last) = order.last() {
+        let frames = u64::from(rows[last].0) + 1;
+        if frames > MAX_CSV_FRAMES_PER_ROW * rows.len() as u64 {
+            return Err(line_err(
+                line_of[last],
+                format!(
+                    "frame {}: {} rows make {frames} frames, fewer than one centroid in \
+                     {MAX_CSV_FRAMES_PER_ROW} frames: taken for corrupt frame numbers",
+                    rows[last].0,
+                    rows.len()
+                ),
+            ));
+        }
     }
     // Stable sort keeps each camera's centroids in file order.
     rows.sort_by_key(|(f, c, _)| (*f, *c));
@@ -650,6 +695,15 @@ mod tests {
         .expect_err("sparse")
         .to_string();
         assert!(e.contains("frame 4000000000 after frame 0"), "{e}");
+        // Records each less than an hour apart, 10 hours of frames from 6 records.
+        let records: Vec<(u32, Option<u32>)> = (0..6).map(|i| (i * 400_000, None)).collect();
+        let e = read_all(take_with(&open, &records).as_slice(), "t.cst")
+            .expect_err("mostly empty")
+            .to_string();
+        assert!(
+            e.contains("t.cst") && e.contains("from 1 records, mostly empty"),
+            "{e}"
+        );
         // A label id far beyond any marker set, in a take that names no labels.
         let unnamed = TakeInfo {
             labels: Vec::new(),
@@ -666,6 +720,17 @@ mod tests {
         assert!(read_all(take_with(&unnamed, &[(0, Some(7))]).as_slice(), "t.cst").is_ok());
         // CSV: a frame beyond a day, and one an hour of empty frames after the others.
         let cams = vec!["a".to_owned(), "b".to_owned()];
+        let mut sparse = String::from("frame,camera,x_px,y_px\n");
+        for i in 0..24 {
+            sparse += &format!("{},a,1,2\n", i * 432_000);
+        }
+        let e = parse_csv(sparse.as_bytes(), "t.csv", &cams, 120.0)
+            .expect_err("rows an hour apart")
+            .to_string();
+        assert!(
+            e.contains("t.csv: line 25") && e.contains("24 rows make 9936001 frames"),
+            "{e}"
+        );
         for (text, want) in [
             (
                 "frame,camera,x_px,y_px\n0,a,1,2\n4000000000,a,1,2\n",

@@ -148,12 +148,19 @@ pub fn check_frame_span(
     Ok(())
 }
 
+/// Most samples (markers × frames) of the take [`read_points_take`] makes, per row of the
+/// file: a take in which fewer than one sample in this many is present is taken for corrupt
+/// frame numbers rather than allocated.
+pub const MAX_CELLS_PER_ROW: u64 = 1000;
+
 /// Reads a `points.csv` (as `reconstruct` or a take writer makes it) as a take at
 /// `rate_hz` (the file carries no rate). Columns are found by name; `frame,label,x_m,y_m,
 /// z_m` are required, `residual_3d_mm`, `cameras` and `residuals_px` kept when present.
 /// A named row goes to its marker (first appearance order); the k-th unnamed row of a
 /// frame goes to slot `*k` (numbered after any `*N` the file names). Cameras written as
-/// `#i` set bit `i` of the camera mask; named cameras are counted (mask unknown).
+/// `#i` set bit `i` of the camera mask; named cameras are counted (mask unknown). Besides
+/// [`check_frame_span`]'s bounds, a take with fewer than one present sample in
+/// [`MAX_CELLS_PER_ROW`] is refused, naming the line of its last frame.
 pub fn read_points_take(
     text: &str,
     what: &str,
@@ -252,15 +259,18 @@ pub fn read_points_take(
         });
     }
     check_frame_span(&frame_lines, what, rate_hz)?;
-    drop(frame_lines);
     let mut names: Vec<String> = Vec::new();
     let mut index = std::collections::HashMap::new();
+    let mut unnamed_per_frame: std::collections::HashMap<u32, usize> =
+        std::collections::HashMap::new();
     for r in &rows {
         if let Some(l) = &r.label {
             if !index.contains_key(l) {
                 index.insert(l.clone(), names.len());
                 names.push(l.clone());
             }
+        } else {
+            *unnamed_per_frame.entry(r.frame).or_default() += 1;
         }
     }
     let first = rows.iter().map(|r| r.frame).min().unwrap_or(0);
@@ -269,6 +279,23 @@ pub fn read_points_take(
         .map(|r| (r.frame - first) as usize + 1)
         .max()
         .unwrap_or(0);
+    // The take is dense (markers × frames samples); rows far apart in frame numbers would
+    // otherwise make a few hundred bytes of text a take of gigabytes.
+    let markers = names.len() + unnamed_per_frame.values().copied().max().unwrap_or(0);
+    let cells = frames as u64 * markers as u64;
+    let most_cells = MAX_CELLS_PER_ROW * rows.len() as u64;
+    if cells > most_cells {
+        let (last, line) = frame_lines.iter().copied().max().unwrap_or((0, 1));
+        return Err(err(
+            line,
+            format!(
+                "{} rows make a take of {markers} markers × {frames} frames (to frame {last}): \
+                 fewer than one sample in {MAX_CELLS_PER_ROW} present, taken for corrupt frame numbers",
+                rows.len()
+            ),
+        ));
+    }
+    drop(frame_lines);
     let mut next_star = names
         .iter()
         .filter_map(|n| n.strip_prefix('*')?.parse::<usize>().ok())
@@ -382,6 +409,33 @@ mod tests {
         assert_eq!(a.names, ["A", "*0", "*1"]);
         assert_eq!(a.present(), 4);
         assert_eq!(a.position(1, 1), Some(DVec3::new(3.0, 0.0, 0.0)));
+    }
+
+    #[test]
+    fn rows_an_hour_apart_are_not_a_take_of_millions_of_frames() {
+        // 48 rows, each gap under the hour check_frame_span allows, spanning 23 hours: read
+        // as it stands, 2 markers × 9 936 001 frames (a 776-byte file, gigabytes in memory).
+        let mut text = String::from("frame,label,x_m,y_m,z_m\n");
+        for i in 0..24 {
+            text += &format!("{},a,0,0,0\n{},b,0,0,0\n", i * 432_000, i * 432_000);
+        }
+        let e = read_points_take(&text, "p.csv", 120.0).expect_err("sparse");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("p.csv: line 49") && msg.contains("9936001 frames"),
+            "{msg}"
+        );
+        // The same rows a frame apart read.
+        let mut dense = String::from("frame,label,x_m,y_m,z_m\n");
+        for i in 0..24 {
+            dense += &format!("{i},a,0,0,0\n{i},b,0,0,0\n");
+        }
+        assert_eq!(
+            read_points_take(&dense, "p.csv", 120.0)
+                .map(|t| t.frames)
+                .ok(),
+            Some(24)
+        );
     }
 
     #[test]
