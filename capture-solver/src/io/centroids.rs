@@ -720,10 +720,10 @@ mod tests {
         assert!(read_all(take_with(&unnamed, &[(0, Some(7))]).as_slice(), "t.cst").is_ok());
         // CSV: a frame beyond a day, and one an hour of empty frames after the others.
         let cams = vec!["a".to_owned(), "b".to_owned()];
-        let mut sparse = String::from("frame,camera,x_px,y_px\n");
-        for i in 0..24 {
-            sparse += &format!("{},a,1,2\n", i * 432_000);
-        }
+        let rows: String = (0..24)
+            .map(|i| format!("{},a,1,2\n", i * 432_000))
+            .collect();
+        let sparse = format!("frame,camera,x_px,y_px\n{rows}");
         let e = parse_csv(sparse.as_bytes(), "t.csv", &cams, 120.0)
             .expect_err("rows an hour apart")
             .to_string();
