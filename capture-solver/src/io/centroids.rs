@@ -663,6 +663,7 @@ mod tests {
 
     #[test]
     fn sizes_beyond_what_a_take_can_hold_are_refused_before_reading_on() {
+        use std::fmt::Write as _;
         let huge = TakeInfo {
             frame_count: Some(4_000_000_000),
             ..info()
@@ -720,10 +721,10 @@ mod tests {
         assert!(read_all(take_with(&unnamed, &[(0, Some(7))]).as_slice(), "t.cst").is_ok());
         // CSV: a frame beyond a day, and one an hour of empty frames after the others.
         let cams = vec!["a".to_owned(), "b".to_owned()];
-        let rows: String = (0..24)
-            .map(|i| format!("{},a,1,2\n", i * 432_000))
-            .collect();
-        let sparse = format!("frame,camera,x_px,y_px\n{rows}");
+        let mut sparse = String::from("frame,camera,x_px,y_px\n");
+        for i in 0..24 {
+            let _ = writeln!(sparse, "{},a,1,2", i * 432_000);
+        }
         let e = parse_csv(sparse.as_bytes(), "t.csv", &cams, 120.0)
             .expect_err("rows an hour apart")
             .to_string();

@@ -413,12 +413,13 @@ mod tests {
 
     #[test]
     fn rows_an_hour_apart_are_not_a_take_of_millions_of_frames() {
+        use std::fmt::Write as _;
         // 48 rows, each gap under the hour check_frame_span allows, spanning 23 hours: read
         // as it stands, 2 markers × 9 936 001 frames (a 776-byte file, gigabytes in memory).
-        let rows: String = (0..24)
-            .map(|i| format!("{},a,0,0,0\n{},b,0,0,0\n", i * 432_000, i * 432_000))
-            .collect();
-        let text = format!("frame,label,x_m,y_m,z_m\n{rows}");
+        let mut text = String::from("frame,label,x_m,y_m,z_m\n");
+        for i in 0..24 {
+            let _ = write!(text, "{},a,0,0,0\n{},b,0,0,0\n", i * 432_000, i * 432_000);
+        }
         let e = read_points_take(&text, "p.csv", 120.0).expect_err("sparse");
         let msg = e.to_string();
         assert!(
@@ -426,10 +427,10 @@ mod tests {
             "{msg}"
         );
         // The same rows a frame apart read.
-        let rows: String = (0..24)
-            .map(|i| format!("{i},a,0,0,0\n{i},b,0,0,0\n"))
-            .collect();
-        let dense = format!("frame,label,x_m,y_m,z_m\n{rows}");
+        let mut dense = String::from("frame,label,x_m,y_m,z_m\n");
+        for i in 0..24 {
+            let _ = write!(dense, "{i},a,0,0,0\n{i},b,0,0,0\n");
+        }
         assert_eq!(
             read_points_take(&dense, "p.csv", 120.0)
                 .map(|t| t.frames)
