@@ -9,7 +9,8 @@
 #
 # Needs the nightly toolchain and cargo-fuzz (`cargo install cargo-fuzz --locked`).
 # Environment: FUZZ_JOBS (targets run at once, default 1), CARGO_TARGET_DIR (build folder,
-# default fuzz/target), FUZZ_WORK (corpora, default $TMPDIR/capture-solver-fuzz).
+# default fuzz/target), FUZZ_WORK (corpora, default $TMPDIR/capture-solver-fuzz),
+# FUZZ_SKIP_BUILD (set: run the targets as last built).
 #
 # The corpus of a target starts from its committed seeds (fuzz/seeds/TARGET/), its
 # committed crash inputs (fuzz/artifacts-replay/TARGET/) and the small files of the shared
@@ -43,7 +44,11 @@ data="$root/../shared/data"
 
 echo "fuzz: building the targets (cargo +nightly fuzz build: release, address sanitizer)"
 # One build of the library for every target.
-(cd "$root" && cargo +nightly fuzz build 2>&1 | tail -n 3) || { echo "fuzz: build failed" >&2; exit 2; }
+# FUZZ_SKIP_BUILD=1 runs the binaries already built (an instrumented build of the library
+# takes long on a small machine).
+if [ -z "${FUZZ_SKIP_BUILD:-}" ]; then
+  (cd "$root" && cargo +nightly fuzz build 2>&1 | tail -n 3) || { echo "fuzz: build failed" >&2; exit 2; }
+fi
 bin_dir="$CARGO_TARGET_DIR/x86_64-unknown-linux-gnu/release"
 
 # Shared-data files (< 100 KB; .osim < 500 KB) that seed each target, by file name pattern.

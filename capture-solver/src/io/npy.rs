@@ -70,17 +70,16 @@ pub fn read_f64<R: Read>(mut r: R, what: &str) -> Result<(Vec<usize>, Vec<f64>),
         .iter()
         .try_fold(1_usize, |a, &b| a.checked_mul(b))
         .ok_or_else(|| bad(10, "npy shape overflows"))?;
+    let needed = count
+        .checked_mul(8)
+        .ok_or_else(|| bad(10, "npy shape overflows"))?;
     let mut bytes = Vec::new();
     r.read_to_end(&mut bytes)
         .map_err(|e| bad(10 + len, &format!("read failed: {e}")))?;
-    if bytes.len() != count.saturating_mul(8) {
+    if bytes.len() != needed {
         return Err(bad(
             10 + len,
-            &format!(
-                "npy data has {} bytes, shape needs {}",
-                bytes.len(),
-                count * 8
-            ),
+            &format!("npy data has {} bytes, shape needs {needed}", bytes.len()),
         ));
     }
     let data = bytes
@@ -93,6 +92,18 @@ pub fn read_f64<R: Read>(mut r: R, what: &str) -> Result<(Vec<usize>, Vec<f64>),
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shape_of_more_bytes_than_usize_holds_is_refused() {
+        // 2 × 2^61 elements: the count fits in usize, its 8 bytes each do not.
+        let header =
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (2, 2305843009213693952), }";
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend((header.len() as u16).to_le_bytes());
+        b.extend(header.as_bytes());
+        let e = read_f64(b.as_slice(), "t.npy").expect_err("overflow");
+        assert!(e.to_string().contains("npy shape overflows"), "{e}");
+    }
 
     #[test]
     fn round_trip_and_header_alignment() {
