@@ -23,7 +23,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::camera::{Distortion, Intrinsics, Projector};
-use crate::wand::{centred_markers, tangent_basis, WandSpec};
+use crate::triangulate::triangulate;
 
 /// Parameters per camera: pose 6, intrinsics 4, distortion 5.
 const P: usize = 15;
@@ -468,13 +468,13 @@ fn total_cost(
 pub fn solve(
     cameras: &mut [Projector],
     active: &[bool],
-    spec: &WandSpec,
+    markers_m: &[f64],
     obs: &[WandObservation],
     points_px: &[DVec2],
     wand: &mut [Option<WandPose>],
     config: &BundleConfig,
 ) -> BundleReport {
-    let d = centred_markers(spec);
+    let d = centred_markers(markers_m);
     let delta = config.huber_px.max(1e-9);
     let active_obs: Vec<WandObservation> = obs
         .iter()
@@ -577,11 +577,11 @@ pub fn solve(
 /// centre and direction; `None` for other frames. Indexed by take frame.
 pub fn initial_wand_poses(
     cameras: &[Projector],
-    spec: &WandSpec,
+    markers_m: &[f64],
     obs: &[WandObservation],
     points_px: &[DVec2],
 ) -> Vec<Option<WandPose>> {
-    let d = centred_markers(spec);
+    let d = centred_markers(markers_m);
     let frames = obs.iter().map(|o| o.frame as usize + 1).max().unwrap_or(0);
     let mut out = vec![None; frames];
     let mut i = 0;
@@ -603,7 +603,7 @@ pub fn initial_wand_poses(
                         ))
                     })
                     .collect();
-                pts.push(crate::wand::gauge::triangulate(&views));
+                pts.push(triangulate(&views));
             }
             if let Some(pts) = pts.into_iter().collect::<Option<Vec<DVec3>>>() {
                 out[f as usize] = fit_wand(&d, &pts);
@@ -651,12 +651,12 @@ pub fn observation_residuals(
 /// residual, or `None` with fewer than 3 observations or a singular system.
 pub fn resect(
     camera: &Projector,
-    spec: &WandSpec,
+    markers_m: &[f64],
     obs: &[WandObservation],
     points_px: &[DVec2],
     wand: &[Option<WandPose>],
 ) -> Option<(Projector, SMatrix<f64, 6, 6>, f64)> {
-    let d = centred_markers(spec);
+    let d = centred_markers(markers_m);
     if obs.len() < 3 {
         return None;
     }
@@ -701,6 +701,23 @@ pub fn resect(
         }
     }
     Some((cam, info, rms))
+}
+
+/// The wand's marker positions along its axis (`markers_m`, as in the wand spec) centred on
+/// their mean: the `d_k` of the module doc.
+pub(crate) fn centred_markers(markers_m: &[f64]) -> Vec<f64> {
+    let n = markers_m.len().max(1) as f64;
+    let mean = markers_m.iter().sum::<f64>() / n;
+    markers_m.iter().map(|m| m - mean).collect()
+}
+
+/// A unit vector's two tangent directions (a fixed construction, so updates are
+/// deterministic).
+pub(crate) fn tangent_basis(u: DVec3) -> (DVec3, DVec3) {
+    let a = if u.x.abs() < 0.6 { DVec3::X } else { DVec3::Y };
+    let e1 = u.cross(a).normalize_or_zero();
+    let e2 = u.cross(e1);
+    (e1, e2)
 }
 
 #[cfg(test)]
@@ -804,8 +821,8 @@ mod tests {
             DVec3::new(0.3, -4.0, 2.3),
         ];
         let truth: Vec<Projector> = centers.iter().map(|c| camera_at(*c)).collect();
-        let spec = WandSpec::new(vec![0.0, 0.15, 0.5]);
-        let d = centred_markers(&spec);
+        let markers_m = [0.0, 0.15, 0.5];
+        let d = centred_markers(&markers_m);
         let mut obs = Vec::new();
         let mut pts = Vec::new();
         let mut true_wand = Vec::new();
@@ -842,7 +859,7 @@ mod tests {
             );
         }
         let active = vec![true; 4];
-        let mut wand = initial_wand_poses(&cams, &spec, &obs, &pts);
+        let mut wand = initial_wand_poses(&cams, &markers_m, &obs, &pts);
         let config = BundleConfig {
             huber_px: 1.0,
             refine_intrinsics: false,
@@ -850,7 +867,9 @@ mod tests {
             max_iterations: 50,
             fixed_camera: Some(0),
         };
-        let rep = solve(&mut cams, &active, &spec, &obs, &pts, &mut wand, &config);
+        let rep = solve(
+            &mut cams, &active, &markers_m, &obs, &pts, &mut wand, &config,
+        );
         assert_eq!(rep.termination, Termination::Converged, "{rep:?}");
         assert!(rep.final_cost < 1e-12, "{rep:?}");
         for (a, b) in cams.iter().zip(&truth) {

@@ -7,6 +7,10 @@
 //! versioned file `rig.json`; [`pose2sim`] for Pose2Sim's calibration TOML; [`wand`] for
 //! calibration from a wand wave and an L-frame, with [`bundle`] adjustment.
 //!
+//! Layers, each using only those before it: [`camera`] and [`rig`]; [`triangulate`];
+//! [`bundle`] (which knows the wand only as its markers' positions along its axis); [`wand`],
+//! which identifies the wand, initialises the rig and feeds the bundle adjustment.
+//!
 //! ## Conventions
 //! - Units: metres and radians inside; pixels for image quantities.
 //! - Frames: `world` is right-handed, Z up. `camera` is OpenCV's optical frame (x right,
@@ -24,6 +28,7 @@ pub mod convert;
 pub mod error;
 pub mod pose2sim;
 pub mod rig;
+pub mod triangulate;
 pub mod wand;
 
 pub use camera::{Camera, Distortion, Intrinsics, NotVisible, Projector, RigidTransform};

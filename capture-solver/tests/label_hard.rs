@@ -38,7 +38,8 @@ fn cmu(name: &str) -> Motion {
         .join("cmu-bvh")
         .join(name);
     let bvh = read_bvh(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    Motion::from_bvh(&bvh, 0.056_444, 0, usize::MAX, true).expect("converts")
+    capture_solver::io::bvh::motion_from_bvh(&bvh, 0.056_444, 0, usize::MAX, true)
+        .expect("converts")
 }
 
 /// Both subjects' true markers at `rate_hz` (linearly resampled from the BVH's frames):

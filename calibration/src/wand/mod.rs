@@ -59,7 +59,7 @@ pub mod identify;
 pub mod init;
 mod report;
 
-use glam::{DQuat, DVec2, DVec3};
+use glam::{DQuat, DVec2};
 use serde::{Deserialize, Serialize};
 
 use crate::bundle::{self, BundleConfig, WandObservation};
@@ -432,11 +432,11 @@ pub fn calibrate(
             .copied()
             .filter(|o| ba_active[o.camera as usize])
             .collect();
-        wand = bundle::initial_wand_poses(&cameras, spec, &ba_obs, &ident.points_px);
+        wand = bundle::initial_wand_poses(&cameras, &spec.markers_m, &ba_obs, &ident.points_px);
         let solved = bundle::solve(
             &mut cameras,
             &ba_active,
-            spec,
+            &spec.markers_m,
             &ba_obs,
             &ident.points_px,
             &mut wand,
@@ -542,22 +542,6 @@ pub fn compose(a_from_b: RigidTransform, b_from_c: RigidTransform) -> RigidTrans
         rotation_xyzw: (a_from_b.rotation_xyzw * b_from_c.rotation_xyzw).normalize(),
         translation_m: a_from_b.rotation_xyzw * b_from_c.translation_m + a_from_b.translation_m,
     }
-}
-
-/// Wand marker positions centred on their mean (the bundle's parametrization).
-pub(crate) fn centred_markers(spec: &WandSpec) -> Vec<f64> {
-    let n = spec.markers_m.len().max(1) as f64;
-    let mean = spec.markers_m.iter().sum::<f64>() / n;
-    spec.markers_m.iter().map(|m| m - mean).collect()
-}
-
-/// A unit vector's two tangent directions (a fixed construction, so updates are
-/// deterministic).
-pub(crate) fn tangent_basis(u: DVec3) -> (DVec3, DVec3) {
-    let a = if u.x.abs() < 0.6 { DVec3::X } else { DVec3::Y };
-    let e1 = u.cross(a).normalize_or_zero();
-    let e2 = u.cross(e1);
-    (e1, e2)
 }
 
 #[cfg(test)]

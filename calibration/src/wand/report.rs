@@ -6,10 +6,11 @@ use std::fmt::Write as _;
 use glam::{DQuat, DVec2, DVec3};
 use serde::Serialize;
 
-use super::{centred_markers, gauge, WandConfig, WandSpec};
+use super::{gauge, WandConfig, WandSpec};
 use crate::bundle::{self, BundleReport, Termination, WandObservation, WandPose};
 use crate::camera::Projector;
 use crate::rig::CameraRig;
+use crate::triangulate::triangulate;
 
 /// Schema tag of the report.
 pub const REPORT_SCHEMA: &str = "capture-solver/calibration-report/v1";
@@ -375,8 +376,8 @@ pub(crate) fn bump_check(
         return None;
     }
     let (first, second) = cam_obs.split_at(cam_obs.len() / 2);
-    let (pa, ia, _) = bundle::resect(camera, spec, first, points_px, wand)?;
-    let (pb, ib, _) = bundle::resect(camera, spec, second, points_px, wand)?;
+    let (pa, ia, _) = bundle::resect(camera, &spec.markers_m, first, points_px, wand)?;
+    let (pb, ib, _) = bundle::resect(camera, &spec.markers_m, second, points_px, wand)?;
     let ra = DQuat::from_mat3(&pa.rotation);
     let rb = DQuat::from_mat3(&pb.rotation);
     let mut d = (rb * ra.conjugate()).normalize();
@@ -419,7 +420,7 @@ pub(crate) fn camera_statistics(
     wand: &[Option<WandPose>],
     config: &WandConfig,
 ) {
-    let d = centred_markers(spec);
+    let d = bundle::centred_markers(&spec.markers_m);
     let sigma = config.expected_sigma_px.max(1e-6);
     let (mut all2, mut alln) = (0.0, 0usize);
     for (c, camera) in cameras.iter().enumerate() {
@@ -548,10 +549,7 @@ pub(crate) fn check_rig_geometry(
                 })
                 .collect()
         };
-        if let (Some(a), Some(b)) = (
-            gauge::triangulate(&views_of(0)),
-            gauge::triangulate(&views_of(k - 1)),
-        ) {
+        if let (Some(a), Some(b)) = (triangulate(&views_of(0)), triangulate(&views_of(k - 1))) {
             lengths.push((b - a).length());
         }
     }

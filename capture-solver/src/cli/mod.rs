@@ -389,7 +389,7 @@ pub fn write_scene(out: &Path, scene: &synthetic::Scene) -> Result<()> {
         }
         writer.finish().map(|_| ())
     })?;
-    io::truth::write_truth(out, scene)?;
+    synthetic::truth::write_truth(out, scene)?;
     Ok(())
 }
 
@@ -435,9 +435,9 @@ fn synth(config: &Path, out: &Path) -> Result<()> {
         .and_then(io::temp::Pending::commit)
         .map_err(os(&centroids_path))?;
     truth.commit().map_err(os(&markers_path))?;
-    io::truth::write_truth_of_motion(
+    synthetic::truth::write_truth_of_motion(
         out,
-        &io::truth::TruthOf {
+        &synthetic::truth::TruthOf {
             config: &source.config,
             markers: &source.markers,
             motion: &source.motion,

@@ -1978,7 +1978,8 @@ mod tests {
         let anim = animation_from_motion(&motion);
         let text = io::bvh::write_bvh(&io::bvh_export::bvh_from_animation(&anim));
         let bvh = io::bvh::parse_bvh(&text).expect("parses");
-        let back = Motion::from_bvh(&bvh, 1.0, 0, usize::MAX, false).expect("converts");
+        let back =
+            crate::io::bvh::motion_from_bvh(&bvh, 1.0, 0, usize::MAX, false).expect("converts");
         assert_eq!(back.frame_count(), motion.frame_count());
         assert!((back.rate_hz - motion.rate_hz).abs() < 1e-9);
         for f in 0..motion.frame_count() {

@@ -79,6 +79,8 @@ use std::path::Path;
 
 use glam::{DAffine3, DMat3, DQuat, DVec3};
 
+use crate::skeleton::body::{BodyJoint, Motion};
+
 /// One channel of a BVH joint, in file order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BvhChannel {
@@ -1224,6 +1226,100 @@ impl Bvh {
         }
         true
     }
+}
+
+// A BVH file as a body motion (the hierarchy of `skeleton::body`).
+
+/// Why a motion could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum MotionError {
+    /// The BVH file uses what we do not model.
+    #[error("BVH joint {joint}: {what}")]
+    Unsupported {
+        /// Joint name.
+        joint: String,
+        /// What is not supported.
+        what: String,
+    },
+    /// The motion has no frames in the requested range.
+    #[error("the motion has no frames (start frame {start}, {available} available)")]
+    Empty {
+        /// First frame asked for.
+        start: usize,
+        /// Frames in the file.
+        available: usize,
+    },
+}
+
+/// Converts a BVH motion (Y up, file units) to a Z-up motion in metres, keeping frames
+/// `start..start + max_frames`. Position channels are honoured on the root only.
+/// With `center`, the root path is shifted so that its horizontal extent is centred on
+/// the origin (and its first frame's height is kept).
+pub fn motion_from_bvh(
+    bvh: &Bvh,
+    scale_m_per_unit: f64,
+    start: usize,
+    max_frames: usize,
+    center: bool,
+) -> Result<Motion, MotionError> {
+    let is_position = |c: &BvhChannel| {
+        matches!(
+            c,
+            BvhChannel::Xposition | BvhChannel::Yposition | BvhChannel::Zposition
+        )
+    };
+    let joints: Vec<BodyJoint> = bvh
+        .joints
+        .iter()
+        .map(|j| BodyJoint {
+            name: j.name.clone(),
+            parent: j.parent,
+            offset_m: super::axes::vec_zup_from_yup(j.offset) * scale_m_per_unit,
+            end_site_m: j
+                .end_site
+                .map(|e| super::axes::vec_zup_from_yup(e) * scale_m_per_unit),
+        })
+        .collect();
+    for j in bvh.joints.iter().filter(|j| j.parent.is_some()) {
+        if j.channels.iter().any(is_position) {
+            return Err(MotionError::Unsupported {
+                joint: j.name.clone(),
+                what: "position channels on a non-root joint".into(),
+            });
+        }
+    }
+    let end = bvh.frame_count.min(start.saturating_add(max_frames));
+    if start >= end {
+        return Err(MotionError::Empty {
+            start,
+            available: bvh.frame_count,
+        });
+    }
+    let mut root_translation_m = Vec::with_capacity(end - start);
+    let mut local_rotations = Vec::with_capacity((end - start) * joints.len());
+    for frame in start..end {
+        for (j, joint) in bvh.joints.iter().enumerate() {
+            let local = bvh
+                .parent_from_joint(frame, j)
+                .unwrap_or(DAffine3::IDENTITY);
+            let (_, rotation, translation) = local.to_scale_rotation_translation();
+            local_rotations.push(super::axes::rot_zup_from_yup(rotation.normalize()));
+            if joint.parent.is_none() {
+                root_translation_m
+                    .push(super::axes::vec_zup_from_yup(translation) * scale_m_per_unit);
+            }
+        }
+    }
+    let mut motion = Motion {
+        joints,
+        rate_hz: 1.0 / bvh.frame_time_secs,
+        root_translation_m,
+        local_rotations,
+    };
+    if center {
+        motion.center_horizontally();
+    }
+    Ok(motion)
 }
 
 #[cfg(test)]

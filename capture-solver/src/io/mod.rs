@@ -36,7 +36,6 @@ pub mod report;
 pub mod rigid;
 pub mod temp;
 pub mod trc;
-pub mod truth;
 
 use std::io::Write;
 use std::path::Path;

@@ -1,5 +1,5 @@
 //! The default full-body skeleton, built from a body hierarchy (CMU joint names, rest frames
-//! aligned with the world, as in [`crate::synthetic::body`]) and a marker set placed on it.
+//! aligned with the world, as in [`super::body`]) and a marker set placed on it.
 //!
 //! Which coordinates it has follows from what the Plug-in-Gait-like markers observe:
 //!
@@ -21,13 +21,13 @@
 
 use glam::{DAffine3, DQuat, DVec3};
 
+use super::body::Motion;
+use super::markers::MarkerDef;
 use super::model::{
     Joint, JointKind, Limit, MarkerSpec, SegmentSpec, SkeletonFile, MIN_SEGMENT_LENGTH_M,
     SKELETON_SCHEMA,
 };
 use super::{Skeleton, SkeletonError};
-use crate::synthetic::body::Motion;
-use crate::synthetic::MarkerDef;
 
 /// The default skeleton and, per segment, the body joint it stands for.
 #[derive(Debug, Clone, PartialEq)]

@@ -1273,7 +1273,8 @@ mod tests {
         ];
         for file in ["131_01.bvh", "131_02.bvh", "131_03.bvh"] {
             let bvh = crate::io::bvh::read_bvh(&dir.join(file)).expect("reads");
-            let motion = Motion::from_bvh(&bvh, 0.056444, 0, usize::MAX, true).expect("converts");
+            let motion = crate::io::bvh::motion_from_bvh(&bvh, 0.056444, 0, usize::MAX, true)
+                .expect("converts");
             let markers = plug_in_gait(&motion).expect("places");
             let body = from_motion(&motion, &markers).expect("builds");
             let sk = &body.skeleton;

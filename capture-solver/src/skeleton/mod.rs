@@ -1,5 +1,6 @@
-//! Skeleton solving: the skeleton model and `skeleton.json` ([`model`]), a default
-//! full-body skeleton for the Plug-in-Gait-like marker set ([`default`]), per-frame inverse
+//! Skeleton solving: the skeleton model and `skeleton.json` ([`model`]), the body a default
+//! skeleton is built from ([`body`]), the Plug-in-Gait-like marker set ([`markers`]), the
+//! default full-body skeleton built from the two ([`default`]), per-frame inverse
 //! kinematics ([`ik`]) and subject calibration ([`calibrate`]).
 //!
 //! Entry points: [`Skeleton::from_json`] / [`default::from_motion`] build a skeleton,
@@ -10,9 +11,11 @@
 //! free joints are rotation vectors (exponential map) in the parent frame; `b_from_a` names.
 
 pub mod animation;
+pub mod body;
 pub mod calibrate;
 pub mod default;
 pub mod ik;
+pub mod markers;
 pub mod model;
 pub mod spatial;
 

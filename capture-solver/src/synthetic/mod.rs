@@ -5,12 +5,17 @@
 //! Everything is a pure function of the [`SceneConfig`] (and the BVH motion, when the scene
 //! names one): the same config gives bitwise the same capture with any number of threads,
 //! because each frame draws from its own random stream (`seed`, stream = frame index).
+//!
+//! The body and its marker set are the skeleton layer's ([`crate::skeleton::body`],
+//! [`crate::skeleton::markers`]; re-exported here): the generator animates and occludes
+//! them. The ground-truth files written beside a take are [`truth`]'s.
 
 pub mod body;
 pub mod face;
 pub mod markers;
 pub mod prop;
 pub mod rig;
+pub mod truth;
 pub mod wand;
 
 use calibration::{CameraRig, NotVisible};
@@ -411,7 +416,13 @@ pub fn prepare(config: &SceneConfig, bvh: Option<&Bvh>) -> Result<SceneSource, S
             },
             Some(bvh),
         ) => {
-            let m = Motion::from_bvh(bvh, *scale_m_per_unit, *start_frame, usize::MAX, true)?;
+            let m = crate::io::bvh::motion_from_bvh(
+                bvh,
+                *scale_m_per_unit,
+                *start_frame,
+                usize::MAX,
+                true,
+            )?;
             resample(&m, frames, config.rate_hz)
         }
         (MotionConfig::Bvh { .. }, None) => {

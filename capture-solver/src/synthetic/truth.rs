@@ -8,14 +8,14 @@
 //! - `truth_joints.npy`: f64 `(frames, joints, 4)`, local joint rotations
 //!   (`parent_from_joint`) as unit quaternions `x, y, z, w`; rest frames are world-aligned.
 //! - `truth_prop.csv` (scenes with a prop): `world_from_prop` per frame
-//!   ([`super::rigid::write_truth_csv`]).
+//!   ([`crate::io::rigid::write_truth_csv`]).
 
 use std::path::Path;
 
 use serde::Serialize;
 
-use super::{npy, write_atomic, write_text_atomic, IoError};
-use crate::synthetic::{body::BodyJoint, prop::PropTruth, MarkerDef, Motion, Scene, SceneConfig};
+use super::{body::BodyJoint, prop::PropTruth, MarkerDef, Motion, Scene, SceneConfig};
+use crate::io::{npy, write_atomic, write_text_atomic, IoError};
 
 /// Schema tag of `truth.json`.
 pub const TRUTH_SCHEMA: &str = "capture-solver/truth/v1";
@@ -106,7 +106,7 @@ pub fn write_truth_of_motion(dir: &Path, t: &TruthOf) -> Result<(), IoError> {
     if let Some(prop) = t.prop {
         write_text_atomic(
             &dir.join("truth_prop.csv"),
-            &super::rigid::write_truth_csv(&prop.world_from_prop, t.config.rate_hz),
+            &crate::io::rigid::write_truth_csv(&prop.world_from_prop, t.config.rate_hz),
         )?;
     }
     Ok(())
