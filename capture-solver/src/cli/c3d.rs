@@ -101,7 +101,9 @@ fn up_axis(arg: &str, file: &C3dFile) -> Result<UpAxis> {
 pub fn run(command: C3dCommand) -> Result<()> {
     match command {
         C3dCommand::Info { file } => {
-            print!("{}", c3d::summary(&read(&file)?));
+            // The head, then the frames in runs: constant memory at any length.
+            let mut reader = c3d::C3dReader::open(&file)?;
+            print!("{}", c3d::summary_streamed(&mut reader)?);
             Ok(())
         }
         C3dCommand::Dump { file, out } => {
@@ -119,15 +121,18 @@ pub fn run(command: C3dCommand) -> Result<()> {
             via_markers,
         } => {
             let path = stem_out(&out, &file, "c3d")?;
-            let mut f = read(&file)?;
-            let mut dropped = Vec::new();
-            if via_markers {
+            let dropped = if via_markers {
+                let mut f = read(&file)?;
                 let up = UpAxis::from_parameters(&f.parameters).unwrap_or(UpAxis::Z);
                 let m = f.markers(up)?;
-                dropped = f.set_markers(&m, up)?;
-            }
-            dropped.extend(c3d::drop_rotations_that_do_not_fit(&mut f)?);
-            c3d::write_c3d(&path, &f)?;
+                let mut dropped = f.set_markers(&m, up)?;
+                dropped.extend(c3d::drop_rotations_that_do_not_fit(&mut f)?);
+                c3d::write_c3d(&path, &f)?;
+                dropped
+            } else {
+                // Frame runs from the reader to the writer: constant memory.
+                c3d::copy_c3d(c3d::C3dReader::open(&file)?, &path)?
+            };
             for d in &dropped {
                 eprintln!("{}", d.warning(&file, &path));
             }

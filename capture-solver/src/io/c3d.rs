@@ -1297,10 +1297,17 @@ impl C3dFile {
 // Reading
 
 /// Bounds-checked reads in a processor format; every failure names the byte offset.
+///
+/// `data` is the whole file or its first bytes (the head, see [`C3dReader`]); `len` is the
+/// file's length. A read past `data` but inside the file sets `short` (and fails), so that
+/// the caller reads more of the file and parses again; errors name `len`, as a read of the
+/// whole file would.
 struct Reader<'a> {
     data: &'a [u8],
+    len: usize,
     what: &'a str,
     processor: Processor,
+    short: std::cell::Cell<bool>,
 }
 
 impl Reader<'_> {
@@ -1312,19 +1319,33 @@ impl Reader<'_> {
         }
     }
 
+    fn past_end(&self, offset: usize, n: usize, field: &str) -> IoError {
+        self.err(
+            offset,
+            format!(
+                "{field}: needs {n} bytes, the file ends at byte {}",
+                self.len
+            ),
+        )
+    }
+
     fn bytes(&self, offset: usize, n: usize, field: &str) -> Result<&[u8], IoError> {
-        offset
-            .checked_add(n)
-            .and_then(|end| self.data.get(offset..end))
-            .ok_or_else(|| {
-                self.err(
-                    offset,
-                    format!(
-                        "{field}: needs {n} bytes, the file ends at byte {}",
-                        self.data.len()
-                    ),
-                )
-            })
+        let end = offset.checked_add(n);
+        if let Some(b) = end.and_then(|end| self.data.get(offset..end)) {
+            return Ok(b);
+        }
+        if end.is_some_and(|end| end <= self.len) {
+            self.short.set(true);
+        }
+        Err(self.past_end(offset, n, field))
+    }
+
+    /// Checks that `n` bytes from `offset` lie inside the file, without reading them.
+    fn within(&self, offset: usize, n: usize, field: &str) -> Result<(), IoError> {
+        match offset.checked_add(n) {
+            Some(end) if end <= self.len => Ok(()),
+            _ => Err(self.past_end(offset, n, field)),
+        }
     }
 
     fn u8(&self, offset: usize, field: &str) -> Result<u8, IoError> {
@@ -1406,19 +1427,447 @@ fn trim_label(bytes: &[u8]) -> String {
     s.trim_end_matches([' ', '\0']).to_owned()
 }
 
-/// Reads a C3D file (see the module docs).
+/// Reads a C3D file (see the module docs): a [`C3dReader`] drained into a [`C3dFile`].
 pub fn read_c3d(path: &Path) -> Result<C3dFile, IoError> {
-    let data = std::fs::read(path).map_err(|e| IoError::os(path, e))?;
-    parse_c3d(&data, &path.display().to_string())
+    C3dReader::open(path)?.into_file()
 }
 
 /// Parses the bytes of a C3D file. `what` names the file in errors.
 pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
-    let mut r = Reader {
-        data,
-        what,
-        processor: Processor::Intel,
+    C3dReader::new(std::io::Cursor::new(data), data.len() as u64, what)?.into_file()
+}
+
+/// Bytes of a file's beginning read first for the header and parameters (a parameter
+/// section is at most 255 blocks); more is read when the parameters run past them.
+const HEAD_BYTES: usize = 256 * 1024;
+
+/// File bytes a [`C3dReader::read_block`] reads at most (one frame when a frame is larger).
+const CHUNK_BYTES: usize = 1 << 20;
+
+/// Bytes of one rotation record (16 matrix floats and a reliability).
+const ROTATION_RECORD: usize = 68;
+
+/// Where the frames of a file lie and how they are stored (from the header and
+/// parameters; every size already checked against the file's length).
+#[derive(Debug, Clone)]
+struct Layout {
+    n_points: usize,
+    /// Analog values per frame (channels × samples per frame).
+    analog_per_frame: usize,
+    float_points: bool,
+    analog_unsigned: bool,
+    scale_abs: f64,
+    data_start: usize,
+    /// Point and analog bytes per frame.
+    frame_bytes: usize,
+    frames: usize,
+    /// Byte where the rotation section starts.
+    rotation_start: usize,
+    /// Rotation records per point frame (ratio × bodies; 0 without a section).
+    rotation_records: usize,
+}
+
+/// A run of consecutive frames decoded by [`C3dReader`], in the layout of [`PointData`],
+/// [`AnalogData`] and [`RotationData`] (frame-major): appending the runs of a whole file
+/// gives those arrays.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct C3dFrames {
+    /// Frames held.
+    pub frames: usize,
+    /// Positions, frame-major then point (see [`PointData::positions`]).
+    pub positions: Vec<Option<DVec3>>,
+    /// Residuals (see [`PointData::residuals`]).
+    pub residuals: Vec<f64>,
+    /// Camera masks (see [`PointData::camera_masks`]).
+    pub camera_masks: Vec<u8>,
+    /// Analog values: frame-major, then sample, then channel (see [`AnalogData::values`]).
+    pub analog: Vec<f32>,
+    /// Rotation matrices, `ratio × bodies` per frame (see [`RotationData::matrices`]);
+    /// empty when the reader skips the section.
+    pub rotation_matrices: Vec<Option<[f64; 16]>>,
+    /// Rotation reliabilities (see [`RotationData::reliabilities`]).
+    pub rotation_reliabilities: Vec<f64>,
+    /// Byte offsets of samples read as missing for a non-finite coordinate
+    /// (see [`PointData::non_finite_offsets`]).
+    pub non_finite_offsets: Vec<usize>,
+    /// Float samples read as missing for a word with the int16 sign bit set
+    /// (see [`PointData::sign_bit_missing`]).
+    pub sign_bit_missing: usize,
+}
+
+impl C3dFrames {
+    /// Empties the run, keeping its allocations.
+    pub fn clear(&mut self) {
+        self.frames = 0;
+        self.positions.clear();
+        self.residuals.clear();
+        self.camera_masks.clear();
+        self.analog.clear();
+        self.rotation_matrices.clear();
+        self.rotation_reliabilities.clear();
+        self.non_finite_offsets.clear();
+        self.sign_bit_missing = 0;
+    }
+}
+
+/// A C3D file read frame by frame: [`C3dReader::open`] reads the header and the parameter
+/// section (and checks that the data sections the header describes fit in the file), then
+/// [`C3dReader::read_block`] / [`C3dReader::read_frames`] decode frames in file order, in
+/// runs of about [`CHUNK_BYTES`] of the file, into [`C3dFrames`]. Memory is the head plus
+/// one run, whatever the file's length. The frame decoder is the only one: [`read_c3d`] is
+/// this reader drained, so both give the same samples and the same errors.
+///
+/// The rotation section lies after the point data; each run reads its frames' rotation
+/// records from there too (a second position in the same source), unless
+/// [`C3dReader::skip_rotations`] was called.
+pub struct C3dReader<R> {
+    source: R,
+    /// The path, for operating-system errors (none for bytes in memory).
+    path: Option<std::path::PathBuf>,
+    what: String,
+    meta: C3dFile,
+    layout: Layout,
+    next: usize,
+    rotations: bool,
+    buf: Vec<u8>,
+}
+
+impl C3dReader<std::fs::File> {
+    /// Opens `path` and reads its header and parameters.
+    pub fn open(path: &Path) -> Result<Self, IoError> {
+        let file = std::fs::File::open(path).map_err(|e| IoError::os(path, e))?;
+        let len = file.metadata().map_err(|e| IoError::os(path, e))?.len();
+        let mut reader = Self::start(
+            file,
+            len,
+            &path.display().to_string(),
+            Some(path),
+            HEAD_BYTES,
+        )?;
+        reader.path = Some(path.to_owned());
+        Ok(reader)
+    }
+}
+
+impl<R: std::io::Read + std::io::Seek> C3dReader<R> {
+    /// Reads the header and parameters from `source`, a C3D file of `len` bytes; `what`
+    /// names it in errors.
+    pub fn new(source: R, len: u64, what: &str) -> Result<Self, IoError> {
+        Self::start(source, len, what, None, HEAD_BYTES)
+    }
+
+    /// [`Self::new`] reading first `head` bytes of the file's beginning.
+    #[cfg(test)]
+    fn start_with(source: R, len: u64, what: &str, head: usize) -> Result<Self, IoError> {
+        Self::start(source, len, what, None, head)
+    }
+
+    fn start(
+        mut source: R,
+        len: u64,
+        what: &str,
+        path: Option<&Path>,
+        head_bytes: usize,
+    ) -> Result<Self, IoError> {
+        let len = usize::try_from(len).map_err(|_| IoError::Format {
+            what: what.to_owned(),
+            offset: 0,
+            msg: format!("{len} bytes do not fit this machine's address space"),
+        })?;
+        let mut want = len.min(head_bytes);
+        let mut head = Vec::new();
+        let (meta, layout) = loop {
+            head.resize(want, 0);
+            read_at(&mut source, 0, &mut head, path, what)?;
+            let mut r = Reader {
+                data: &head,
+                len,
+                what,
+                processor: Processor::Intel,
+                short: std::cell::Cell::new(false),
+            };
+            match parse_head(&mut r) {
+                Ok(parsed) => break parsed,
+                Err(_) if r.short.get() && want < len => {
+                    want = len.min(want.saturating_mul(4));
+                }
+                Err(e) => return Err(e),
+            }
+        };
+        Ok(Self {
+            source,
+            path: None,
+            what: what.to_owned(),
+            meta,
+            layout,
+            next: 0,
+            rotations: true,
+            buf: Vec::new(),
+        })
+    }
+
+    /// The file without its samples: header, parameters, and every field of the points,
+    /// analog and rotation data except the per-sample arrays (positions, residuals, camera
+    /// masks, analog values, rotation matrices and reliabilities, non-finite offsets and
+    /// the sign-bit count), which are empty.
+    pub fn metadata(&self) -> &C3dFile {
+        &self.meta
+    }
+
+    /// Frames in the file.
+    pub fn frames(&self) -> usize {
+        self.layout.frames
+    }
+
+    /// Frames read so far (the index of the next frame).
+    pub fn position(&self) -> usize {
+        self.next
+    }
+
+    /// Reads no rotation records from now on (runs then hold none).
+    pub fn skip_rotations(&mut self) {
+        self.rotations = false;
+    }
+
+    fn rotation_bytes_per_frame(&self) -> usize {
+        if self.rotations {
+            self.layout.rotation_records * ROTATION_RECORD
+        } else {
+            0
+        }
+    }
+
+    /// Frames per run of [`Self::read_block`]: about [`CHUNK_BYTES`] of the file, at least
+    /// one.
+    pub fn block_frames(&self) -> usize {
+        let per_frame = self.layout.frame_bytes + self.rotation_bytes_per_frame();
+        (CHUNK_BYTES / per_frame.max(1)).max(1)
+    }
+
+    /// Clears `out` and reads the next run of [`Self::block_frames`] frames (fewer at the
+    /// end) into it; returns the frames read, 0 at the end of the file.
+    pub fn read_block(&mut self, out: &mut C3dFrames) -> Result<usize, IoError> {
+        out.clear();
+        let n = self.block_frames();
+        self.read_frames(n, out)
+    }
+
+    /// Appends up to `max` further frames to `out` (reading the file in runs of
+    /// [`Self::block_frames`]); returns the frames appended, 0 at the end of the file.
+    pub fn read_frames(&mut self, max: usize, out: &mut C3dFrames) -> Result<usize, IoError> {
+        let n = max.min(self.layout.frames - self.next);
+        let rot_bytes = self.rotation_bytes_per_frame();
+        let lay = self.layout.clone();
+        if lay.frame_bytes == 0 && rot_bytes == 0 {
+            // Nothing is stored per frame (and the TRIAL fields may claim many frames).
+            self.next += n;
+            out.frames += n;
+            return Ok(n);
+        }
+        let chunk = self.block_frames();
+        let processor = self.meta.header.processor;
+        let mut buf = std::mem::take(&mut self.buf);
+        let mut done = 0;
+        while done < n {
+            let k = chunk.min(n - done);
+            let f0 = self.next;
+            if lay.frame_bytes > 0 {
+                let start = lay.data_start + f0 * lay.frame_bytes;
+                buf.resize(k * lay.frame_bytes, 0);
+                read_at(
+                    &mut self.source,
+                    start,
+                    &mut buf,
+                    self.path.as_deref(),
+                    &self.what,
+                )?;
+                for (j, frame) in buf.chunks_exact(lay.frame_bytes).enumerate() {
+                    decode_frame(&lay, processor, frame, start + j * lay.frame_bytes, out);
+                }
+            }
+            if rot_bytes > 0 {
+                buf.resize(k * rot_bytes, 0);
+                read_at(
+                    &mut self.source,
+                    lay.rotation_start + f0 * rot_bytes,
+                    &mut buf,
+                    self.path.as_deref(),
+                    &self.what,
+                )?;
+                for rec in buf.chunks_exact(ROTATION_RECORD) {
+                    decode_rotation(processor, rec, out);
+                }
+            }
+            self.next += k;
+            out.frames += k;
+            done += k;
+        }
+        self.buf = buf;
+        Ok(n)
+    }
+
+    /// Reads every frame (from the first, whatever was read before) into the whole-file
+    /// structure; after [`Self::skip_rotations`] the file has no rotation data.
+    pub fn into_file(mut self) -> Result<C3dFile, IoError> {
+        self.next = 0;
+        let lay = &self.layout;
+        let rest = lay.frames;
+        let n = if lay.frame_bytes == 0 {
+            0
+        } else {
+            lay.n_points * rest
+        };
+        let records = if self.rotations {
+            lay.rotation_records * rest
+        } else {
+            0
+        };
+        // Every size was checked against the file's length when the head was read.
+        let mut run = C3dFrames {
+            positions: Vec::with_capacity(n),
+            residuals: Vec::with_capacity(n),
+            camera_masks: Vec::with_capacity(n),
+            analog: Vec::with_capacity(if lay.frame_bytes == 0 {
+                0
+            } else {
+                lay.analog_per_frame * rest
+            }),
+            rotation_matrices: Vec::with_capacity(records),
+            rotation_reliabilities: Vec::with_capacity(records),
+            ..C3dFrames::default()
+        };
+        self.read_frames(rest, &mut run)?;
+        let mut file = self.meta;
+        file.points.positions = run.positions;
+        file.points.residuals = run.residuals;
+        file.points.camera_masks = run.camera_masks;
+        file.points.non_finite_offsets = run.non_finite_offsets;
+        file.points.sign_bit_missing = run.sign_bit_missing;
+        file.analog.values = run.analog;
+        if self.rotations {
+            file.rotations.matrices = run.rotation_matrices;
+            file.rotations.reliabilities = run.rotation_reliabilities;
+        } else {
+            file.rotations = RotationData::default();
+        }
+        Ok(file)
+    }
+}
+
+/// Fills `buf` from byte `offset` of `source`.
+fn read_at(
+    source: &mut (impl std::io::Read + std::io::Seek),
+    offset: usize,
+    buf: &mut [u8],
+    path: Option<&Path>,
+    what: &str,
+) -> Result<(), IoError> {
+    let result = source
+        .seek(std::io::SeekFrom::Start(offset as u64))
+        .and_then(|_| source.read_exact(buf));
+    result.map_err(|e| match path {
+        Some(path) => IoError::os(path, e),
+        None => IoError::Format {
+            what: what.to_owned(),
+            offset,
+            msg: format!("reading {} bytes: {e}", buf.len()),
+        },
+    })
+}
+
+/// Decodes one frame's point samples and analog values (`frame`: its bytes, which start
+/// at byte `base` of the file).
+fn decode_frame(lay: &Layout, p: Processor, frame: &[u8], base: usize, out: &mut C3dFrames) {
+    let word = if lay.float_points { 4 } else { 2 };
+    let scale_abs = lay.scale_abs;
+    for pt in 0..lay.n_points {
+        let off = pt * 4 * word;
+        let (xyz, w_word, missing) = if lay.float_points {
+            let v = |k: usize| {
+                let o = off + 4 * k;
+                decode_f32(p, [frame[o], frame[o + 1], frame[o + 2], frame[o + 3]])
+            };
+            let w = v(3);
+            // The fourth float's integer part is the 16-bit word. A negative value is a
+            // missing sample whatever its integer part, and so is a word with the
+            // int16 sign bit set (≥ 32768: Vicon writes 65535.0, i.e. −1 as an int16,
+            // at the origin for a missing sample). A value outside 16 bits carries no
+            // mask or residual (ezc3d reads it as mask 0, residual 0, and so do we).
+            let word = if w.abs() < 65536.0 { w as i32 } else { 0 };
+            let sign_bit = word >= 32768;
+            if sign_bit {
+                out.sign_bit_missing += 1;
+            }
+            ([v(0), v(1), v(2)].map(f64::from), word, w < 0.0 || sign_bit)
+        } else {
+            let v = |k: usize| {
+                let o = off + 2 * k;
+                decode_i16(p, [frame[o], frame[o + 1]])
+            };
+            let s = scale_abs;
+            (
+                [
+                    f64::from(v(0)) * s,
+                    f64::from(v(1)) * s,
+                    f64::from(v(2)) * s,
+                ],
+                i32::from(v(3)),
+                v(3) < 0,
+            )
+        };
+        out.camera_masks.push(((w_word >> 8) & 0x7f) as u8);
+        if missing {
+            out.positions.push(None);
+            out.residuals.push(-1.0);
+        } else if xyz.iter().all(|c| c.is_finite()) {
+            out.positions.push(Some(DVec3::from_array(xyz)));
+            out.residuals.push(f64::from(w_word & 0xff) * scale_abs);
+        } else {
+            // NaN or infinite coordinates with a valid residual (model outputs in some
+            // Vicon files): a missing sample, counted.
+            out.positions.push(None);
+            out.residuals.push(-1.0);
+            out.non_finite_offsets.push(base + off);
+        }
+    }
+    let a0 = lay.n_points * 4 * word;
+    for k in 0..lay.analog_per_frame {
+        let o = a0 + k * word;
+        let v = if lay.float_points {
+            decode_f32(p, [frame[o], frame[o + 1], frame[o + 2], frame[o + 3]])
+        } else if lay.analog_unsigned {
+            f32::from(decode_i16(p, [frame[o], frame[o + 1]]) as u16)
+        } else {
+            f32::from(decode_i16(p, [frame[o], frame[o + 1]]))
+        };
+        out.analog.push(v);
+    }
+}
+
+/// Decodes one rotation record (see the module docs).
+fn decode_rotation(p: Processor, rec: &[u8], out: &mut C3dFrames) {
+    let v = |k: usize| {
+        let o = 4 * k;
+        f64::from(decode_f32(p, [rec[o], rec[o + 1], rec[o + 2], rec[o + 3]]))
     };
+    let reliability = v(16);
+    let mut m = [0.0; 16];
+    for (k, x) in m.iter_mut().enumerate() {
+        *x = v(k);
+    }
+    if reliability >= 0.0 && m.iter().all(|x| x.is_finite()) {
+        out.rotation_matrices.push(Some(m));
+        out.rotation_reliabilities.push(reliability);
+    } else {
+        out.rotation_matrices.push(None);
+        out.rotation_reliabilities.push(-1.0);
+    }
+}
+
+/// The header and parameters: the file without its samples (see
+/// [`C3dReader::metadata`]) and where its frames lie, every size checked against the
+/// file's length.
+fn parse_head(r: &mut Reader<'_>) -> Result<(C3dFile, Layout), IoError> {
     let param_block = r.u8(0, "header: parameter block number")? as usize;
     let key = r.u8(1, "header: key")?;
     if key != 0x50 {
@@ -1440,13 +1889,10 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
             ),
         )
     })?;
-    if data.len() < BLOCK {
+    if r.len < BLOCK {
         return Err(r.err(
-            data.len(),
-            format!(
-                "the header needs {BLOCK} bytes, the file has {}",
-                data.len()
-            ),
+            r.len,
+            format!("the header needs {BLOCK} bytes, the file has {}", r.len),
         ));
     }
 
@@ -1474,7 +1920,7 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
         });
     }
 
-    let parameters = parse_parameters(&r, param_start)?;
+    let parameters = parse_parameters(r, param_start)?;
 
     // Point layout.
     let scale = parameters
@@ -1521,7 +1967,7 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
     }
     let data_start = data_block.saturating_sub(1) * BLOCK;
     let word = if float_points { 4 } else { 2 };
-    let analog_format_unsigned = parameters
+    let analog_unsigned = parameters
         .string("ANALOG", "FORMAT")
         .is_some_and(|s| s.trim().eq_ignore_ascii_case("UNSIGNED"));
     let frame_bytes = (n_points * 4 + channels * analog_per_frame) * word;
@@ -1540,13 +1986,13 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
         .checked_mul(frames)
         .and_then(|b| b.checked_add(data_start))
         .ok_or_else(|| r.err(16, "data section size overflows"))?;
-    if needed > data.len() {
+    if needed > r.len {
         return Err(r.err(
-            data.len(),
+            r.len,
             format!(
                 "data section truncated: {frames} frames of {frame_bytes} bytes from byte \
                  {data_start} need {needed} bytes, the file has {}",
-                data.len()
+                r.len
             ),
         ));
     }
@@ -1559,89 +2005,14 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
         .string("POINT", "UNITS")
         .unwrap_or_else(|| "mm".to_owned());
 
-    let n = n_points * frames;
-    let mut positions = Vec::with_capacity(n);
-    let mut residuals = Vec::with_capacity(n);
-    let mut camera_masks = Vec::with_capacity(n);
-    let mut analog_values = Vec::with_capacity(channels * analog_per_frame * frames);
-    let mut non_finite = Vec::new();
-    let mut sign_bit_missing = 0usize;
-    let p = r.processor;
-    // With nothing stored per frame there is nothing to read (and the TRIAL fields may
-    // claim billions of frames).
-    let frames_to_read = if frame_bytes == 0 { 0 } else { frames };
-    for f in 0..frames_to_read {
-        let base = data_start + f * frame_bytes;
-        let frame = data
-            .get(base..base + frame_bytes)
-            .ok_or_else(|| r.err(base, "data section truncated"))?;
-        for pt in 0..n_points {
-            let off = pt * 4 * word;
-            let (xyz, w_word, missing) = if float_points {
-                let v = |k: usize| {
-                    let o = off + 4 * k;
-                    decode_f32(p, [frame[o], frame[o + 1], frame[o + 2], frame[o + 3]])
-                };
-                let w = v(3);
-                // The fourth float's integer part is the 16-bit word. A negative value is a
-                // missing sample whatever its integer part, and so is a word with the
-                // int16 sign bit set (≥ 32768: Vicon writes 65535.0, i.e. −1 as an int16,
-                // at the origin for a missing sample). A value outside 16 bits carries no
-                // mask or residual (ezc3d reads it as mask 0, residual 0, and so do we).
-                let word = if w.abs() < 65536.0 { w as i32 } else { 0 };
-                let sign_bit = word >= 32768;
-                if sign_bit {
-                    sign_bit_missing += 1;
-                }
-                ([v(0), v(1), v(2)].map(f64::from), word, w < 0.0 || sign_bit)
-            } else {
-                let v = |k: usize| {
-                    let o = off + 2 * k;
-                    decode_i16(p, [frame[o], frame[o + 1]])
-                };
-                let s = scale_abs;
-                (
-                    [
-                        f64::from(v(0)) * s,
-                        f64::from(v(1)) * s,
-                        f64::from(v(2)) * s,
-                    ],
-                    i32::from(v(3)),
-                    v(3) < 0,
-                )
-            };
-            camera_masks.push(((w_word >> 8) & 0x7f) as u8);
-            if missing {
-                positions.push(None);
-                residuals.push(-1.0);
-            } else if xyz.iter().all(|c| c.is_finite()) {
-                positions.push(Some(DVec3::from_array(xyz)));
-                residuals.push(f64::from(w_word & 0xff) * scale_abs);
-            } else {
-                // NaN or infinite coordinates with a valid residual (model outputs in some
-                // Vicon files): a missing sample, counted.
-                positions.push(None);
-                residuals.push(-1.0);
-                non_finite.push(base + off);
-            }
-        }
-        let a0 = n_points * 4 * word;
-        for k in 0..channels * analog_per_frame {
-            let o = a0 + k * word;
-            let v = if float_points {
-                decode_f32(p, [frame[o], frame[o + 1], frame[o + 2], frame[o + 3]])
-            } else if analog_format_unsigned {
-                f32::from(decode_i16(p, [frame[o], frame[o + 1]]) as u16)
-            } else {
-                f32::from(decode_i16(p, [frame[o], frame[o + 1]]))
-            };
-            analog_values.push(v);
-        }
-    }
+    let (rotations, rotation_start) = rotation_layout(r, &parameters, frames, f64::from(rate))?;
+    let rotation_records = if rotations.frames == 0 {
+        0
+    } else {
+        rotations.ratio * rotations.labels.len()
+    };
 
-    let rotations = read_rotations(&r, &parameters, frames, f64::from(rate))?;
-
-    Ok(C3dFile {
+    let file = C3dFile {
         header: Header {
             processor: r.processor,
             integer_points: !float_points,
@@ -1658,20 +2029,33 @@ pub fn parse_c3d(data: &[u8], what: &str) -> Result<C3dFile, IoError> {
             first_frame: first,
             frames,
             scale: scale_abs,
-            non_finite_offsets: non_finite,
-            sign_bit_missing,
+            non_finite_offsets: Vec::new(),
+            sign_bit_missing: 0,
             data_end: needed,
-            positions,
-            residuals,
-            camera_masks,
+            positions: Vec::new(),
+            residuals: Vec::new(),
+            camera_masks: Vec::new(),
         },
         analog: AnalogData {
             channels,
             samples_per_frame: analog_per_frame,
-            values: analog_values,
+            values: Vec::new(),
         },
         rotations,
-    })
+    };
+    let layout = Layout {
+        n_points,
+        analog_per_frame: channels * analog_per_frame,
+        float_points,
+        analog_unsigned,
+        scale_abs,
+        data_start,
+        frame_bytes,
+        frames,
+        rotation_start,
+        rotation_records,
+    };
+    Ok((file, layout))
 }
 
 /// A block pointer stored as a 16-bit word (read unsigned: files past block 32 767 store
@@ -1685,18 +2069,20 @@ fn block_word(p: &Parameters, group: &str, name: &str) -> Option<usize> {
     }
 }
 
-/// The `ROTATION` section, when `ROTATION:USED` is positive (see the module docs).
-fn read_rotations(
+/// The `ROTATION` section's description when `ROTATION:USED` is positive (see the module
+/// docs), with empty sample arrays, and the byte where the section starts; the section's
+/// size is checked against the file's length.
+fn rotation_layout(
     r: &Reader<'_>,
     parameters: &Parameters,
     frames: usize,
     point_rate: f64,
-) -> Result<RotationData, IoError> {
+) -> Result<(RotationData, usize), IoError> {
     let used = parameters
         .number("ROTATION", "USED")
         .map_or(0, |u| u.max(0.0) as usize);
     if used == 0 {
-        return Ok(RotationData::default());
+        return Ok((RotationData::default(), 0));
     }
     let field = |name: &str| {
         r.err(
@@ -1728,45 +2114,25 @@ fn read_rotations(
     let start = (start_block - 1) * BLOCK;
     let rot_frames = frames.checked_mul(ratio).ok_or_else(|| field("RATIO"))?;
     let n = rot_frames.checked_mul(used).ok_or_else(|| field("USED"))?;
-    let bytes = r.bytes(
+    r.within(
         start,
-        n.saturating_mul(68),
+        n.saturating_mul(ROTATION_RECORD),
         &format!(
             "ROTATION section ({rot_frames} frames × {used} bodies × 17 floats from block \
              {start_block}, ROTATION:DATA_START)"
         ),
     )?;
-    let mut matrices = Vec::with_capacity(n);
-    let mut reliabilities = Vec::with_capacity(n);
-    for rec in bytes.chunks_exact(68) {
-        let v = |k: usize| {
-            let o = 4 * k;
-            f64::from(decode_f32(
-                r.processor,
-                [rec[o], rec[o + 1], rec[o + 2], rec[o + 3]],
-            ))
-        };
-        let reliability = v(16);
-        let mut m = [0.0; 16];
-        for (k, x) in m.iter_mut().enumerate() {
-            *x = v(k);
-        }
-        if reliability >= 0.0 && m.iter().all(|x| x.is_finite()) {
-            matrices.push(Some(m));
-            reliabilities.push(reliability);
-        } else {
-            matrices.push(None);
-            reliabilities.push(-1.0);
-        }
-    }
-    Ok(RotationData {
-        labels,
-        descriptions,
-        ratio,
-        frames: rot_frames,
-        matrices,
-        reliabilities,
-    })
+    Ok((
+        RotationData {
+            labels,
+            descriptions,
+            ratio,
+            frames: rot_frames,
+            matrices: Vec::new(),
+            reliabilities: Vec::new(),
+        },
+        start,
+    ))
 }
 
 /// `TRIAL:<name>` as a 32-bit frame number (two unsigned 16-bit words, low first).
@@ -1787,7 +2153,7 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
     let section_end = start + blocks.max(1) * BLOCK;
     let mut pos = start + 4;
     loop {
-        if pos >= r.data.len() {
+        if pos >= r.len {
             // A section that ends exactly at the end of the file without a terminator.
             break;
         }
@@ -1937,14 +2303,20 @@ fn parse_parameters(r: &Reader<'_>, start: usize) -> Result<Parameters, IoError>
 
 /// Checks the shapes of `file` and returns the error message of the first mismatch.
 fn check_shapes(file: &C3dFile) -> Result<(), String> {
+    check_layout(file, true)?;
+    check_positions(&file.points.positions, file.points.labels.len(), 0)
+}
+
+/// The checks of [`check_shapes`] before the positions; `arrays`: whether the sample
+/// arrays' lengths are checked too (not for a [`C3dReader::metadata`]).
+fn check_layout(file: &C3dFile, arrays: bool) -> Result<(), String> {
     let p = &file.points;
     let rot = &file.rotations;
     if !rot.is_empty() {
         let n = rot.labels.len() * rot.frames;
         if rot.ratio == 0
             || rot.frames != p.frames * rot.ratio
-            || rot.matrices.len() != n
-            || rot.reliabilities.len() != n
+            || (arrays && (rot.matrices.len() != n || rot.reliabilities.len() != n))
             || rot.descriptions.len() != rot.labels.len()
             || rot.labels.len() > 32767
             || rot.ratio > 32767
@@ -1963,7 +2335,7 @@ fn check_shapes(file: &C3dFile) -> Result<(), String> {
         }
     }
     let n = p.labels.len() * p.frames;
-    if p.positions.len() != n || p.residuals.len() != n || p.camera_masks.len() != n {
+    if arrays && (p.positions.len() != n || p.residuals.len() != n || p.camera_masks.len() != n) {
         return Err(format!(
             "points: {} positions, {} residuals, {} masks for {} frames × {} points",
             p.positions.len(),
@@ -1984,7 +2356,7 @@ fn check_shapes(file: &C3dFile) -> Result<(), String> {
             a.channels, a.samples_per_frame
         ));
     }
-    if a.values.len() != an * p.frames {
+    if arrays && a.values.len() != an * p.frames {
         return Err(format!(
             "analog: {} values for {} frames × {} channels × {} samples",
             a.values.len(),
@@ -1996,13 +2368,23 @@ fn check_shapes(file: &C3dFile) -> Result<(), String> {
     if !(p.rate_hz.is_finite() && p.rate_hz >= 0.0) {
         return Err(format!("frame rate {} Hz", p.rate_hz));
     }
-    for (i, pos) in p.positions.iter().enumerate() {
+    Ok(())
+}
+
+/// Checks that every position (frame-major, `points` per frame, the first frame being
+/// frame `first_frame` of the file) fits a float.
+fn check_positions(
+    positions: &[Option<DVec3>],
+    points: usize,
+    first_frame: usize,
+) -> Result<(), String> {
+    for (i, pos) in positions.iter().enumerate() {
         if let Some(v) = pos {
             if !v.is_finite() || v.abs().max_element() > f64::from(f32::MAX) {
-                let m = p.labels.len().max(1);
+                let m = points.max(1);
                 return Err(format!(
                     "frame {}, point {}: position {v} is not a finite float",
-                    i / m,
+                    first_frame + i / m,
                     i % m
                 ));
             }
@@ -2306,21 +2688,14 @@ pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
     } else {
         p.frames
     };
-    for f in 0..frames_to_write {
-        for pt in 0..n_points {
-            let i = f * n_points + pt;
-            encode_sample(
-                &mut out,
-                p.positions[i],
-                p.residuals[i],
-                p.camera_masks[i],
-                scale,
-            );
-        }
-        for v in &a.values[f * per_frame..(f + 1) * per_frame] {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-    }
+    encode_frames(
+        &mut out,
+        frames_to_write,
+        (n_points, per_frame),
+        (&p.positions, &p.residuals, &p.camera_masks),
+        &a.values,
+        scale,
+    );
     let padded = out.len().div_ceil(BLOCK) * BLOCK;
     out.resize(padded, 0);
     let rot = &file.rotations;
@@ -2337,23 +2712,193 @@ pub fn to_bytes(file: &C3dFile) -> Result<Vec<u8>, IoError> {
             });
         }
         out.reserve(rot.byte_len() + BLOCK);
-        for (m, &rel) in rot.matrices.iter().zip(&rot.reliabilities) {
-            if let Some(m) = m {
-                for x in m {
-                    out.extend_from_slice(&(*x as f32).to_le_bytes());
-                }
-                out.extend_from_slice(&(rel.max(0.0) as f32).to_le_bytes());
-            } else {
-                for _ in 0..16 {
-                    out.extend_from_slice(&f32::NAN.to_le_bytes());
-                }
-                out.extend_from_slice(&(-1.0f32).to_le_bytes());
-            }
-        }
+        encode_rotations(&mut out, &rot.matrices, &rot.reliabilities);
         let padded = out.len().div_ceil(BLOCK) * BLOCK;
         out.resize(padded, 0);
     }
     Ok(out)
+}
+
+/// Appends `frames` frames of float point samples (`points` per frame) and analog values
+/// (`analog_per_frame` per frame), as the data section stores them.
+fn encode_frames(
+    out: &mut Vec<u8>,
+    frames: usize,
+    (points, analog_per_frame): (usize, usize),
+    (positions, residuals, masks): (&[Option<DVec3>], &[f64], &[u8]),
+    analog: &[f32],
+    scale: f64,
+) {
+    for f in 0..frames {
+        for pt in 0..points {
+            let i = f * points + pt;
+            encode_sample(out, positions[i], residuals[i], masks[i], scale);
+        }
+        for v in &analog[f * analog_per_frame..(f + 1) * analog_per_frame] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+}
+
+/// Appends rotation records (16 matrix floats and a reliability each; see the module docs).
+fn encode_rotations(out: &mut Vec<u8>, matrices: &[Option<[f64; 16]>], reliabilities: &[f64]) {
+    for (m, &rel) in matrices.iter().zip(reliabilities) {
+        if let Some(m) = m {
+            for x in m {
+                out.extend_from_slice(&(*x as f32).to_le_bytes());
+            }
+            out.extend_from_slice(&(rel.max(0.0) as f32).to_le_bytes());
+        } else {
+            for _ in 0..16 {
+                out.extend_from_slice(&f32::NAN.to_le_bytes());
+            }
+            out.extend_from_slice(&(-1.0f32).to_le_bytes());
+        }
+    }
+}
+
+/// Copies the file `reader` reads to `path` as [`write_c3d`] writes it once read whole
+/// (the same bytes, and the same error for a file it refuses), frame run by frame run in
+/// constant memory. A rotation section that would start past [`MAX_ROTATION_BLOCK`] is
+/// dropped ([`drop_rotations_that_do_not_fit`]) and returned. Reads every frame that is
+/// left, so `reader` should be fresh.
+pub fn copy_c3d<R: std::io::Read + std::io::Seek>(
+    mut reader: C3dReader<R>,
+    path: &Path,
+) -> Result<Vec<NotCarried>, IoError> {
+    let mut file = reader.metadata().clone();
+    let dropped: Vec<NotCarried> = drop_rotations_that_do_not_fit(&mut file)?
+        .into_iter()
+        .collect();
+    if file.rotations.is_empty() {
+        reader.skip_rotations();
+    }
+    write_c3d_streamed(&file, &mut reader, path)?;
+    Ok(dropped)
+}
+
+/// The first position of the frames left in `reader` that [`check_positions`] refuses.
+fn first_bad_position<R: std::io::Read + std::io::Seek>(
+    reader: &mut C3dReader<R>,
+) -> Result<Option<String>, IoError> {
+    let points = reader.metadata().points.labels.len();
+    let mut run = C3dFrames::default();
+    loop {
+        let first = reader.position();
+        if reader.read_block(&mut run)? == 0 {
+            return Ok(None);
+        }
+        if let Err(msg) = check_positions(&run.positions, points, first) {
+            return Ok(Some(msg));
+        }
+    }
+}
+
+/// Writes `file` (a [`C3dReader::metadata`], possibly changed) with the frames `reader`
+/// reads, as [`write_c3d`] writes the whole file. The point and analog frames are written
+/// in order; the rotation section, which follows them, is written at its offset as the
+/// same runs come (the output is a file, so the writer seeks between the two sections).
+fn write_c3d_streamed<R: std::io::Read + std::io::Seek>(
+    file: &C3dFile,
+    reader: &mut C3dReader<R>,
+    path: &Path,
+) -> Result<(), IoError> {
+    use std::io::{Seek as _, SeekFrom, Write as _};
+    let fail = |offset: usize, msg: String| IoError::Format {
+        what: "C3D writer".to_owned(),
+        offset,
+        msg,
+    };
+    check_layout(file, false).map_err(|m| fail(0, m))?;
+    // `to_bytes` checks every position before it builds the head or places the rotation
+    // section: a file refused for both is refused for its position here too.
+    let head = match head_bytes(file) {
+        Ok(head) => head,
+        Err(e) => {
+            return Err(first_bad_position(reader)?.map_or(e, |m| fail(0, m)));
+        }
+    };
+    let p = &file.points;
+    let n_points = p.labels.len();
+    let per_frame = file.analog.channels * file.analog.samples_per_frame;
+    let rotations = !file.rotations.is_empty();
+    let points_end = head.len() + data_section_bytes(file);
+    let rotation_start = points_end.div_ceil(BLOCK) * BLOCK;
+    let block = rotation_start / BLOCK + 1;
+    if rotations && block > MAX_ROTATION_BLOCK {
+        let e = fail(
+            rotation_start,
+            format!(
+                "ROTATION:DATA_START: the rotation section would start at block {block} \
+                 (at most {MAX_ROTATION_BLOCK})"
+            ),
+        );
+        return Err(first_bad_position(reader)?.map_or(e, |m| fail(0, m)));
+    }
+    let scale = p.scale.abs();
+    let mut failure: Option<IoError> = None;
+    let written = write_atomic(path, |w| {
+        let stop = || std::io::Error::other("the input could not be copied");
+        w.write_all(&head)?;
+        let mut run = C3dFrames::default();
+        let mut out = Vec::new();
+        let mut points_at = head.len() as u64;
+        let mut rotations_at = rotation_start as u64;
+        loop {
+            let first = reader.position();
+            let frames = match reader.read_block(&mut run) {
+                Ok(0) => break,
+                Ok(k) => k,
+                Err(e) => {
+                    failure = Some(e);
+                    return Err(stop());
+                }
+            };
+            if let Err(msg) = check_positions(&run.positions, n_points, first) {
+                failure = Some(fail(0, msg));
+                return Err(stop());
+            }
+            out.clear();
+            encode_frames(
+                &mut out,
+                frames,
+                (n_points, per_frame),
+                (&run.positions, &run.residuals, &run.camera_masks),
+                &run.analog,
+                scale,
+            );
+            if rotations {
+                w.seek(SeekFrom::Start(points_at))?;
+            }
+            w.write_all(&out)?;
+            points_at += out.len() as u64;
+            if rotations {
+                out.clear();
+                encode_rotations(
+                    &mut out,
+                    &run.rotation_matrices,
+                    &run.rotation_reliabilities,
+                );
+                w.seek(SeekFrom::Start(rotations_at))?;
+                w.write_all(&out)?;
+                rotations_at += out.len() as u64;
+            }
+        }
+        if rotations {
+            w.seek(SeekFrom::Start(points_at))?;
+        }
+        w.write_all(&vec![0; rotation_start - points_at as usize])?;
+        if rotations {
+            w.seek(SeekFrom::Start(rotations_at))?;
+            let end = (rotations_at as usize).div_ceil(BLOCK) * BLOCK;
+            w.write_all(&vec![0; end - rotations_at as usize])?;
+        }
+        Ok(())
+    });
+    match failure {
+        Some(e) => Err(e),
+        None => written,
+    }
 }
 
 /// Appends one float point sample (x, y, z and the residual word) in file units.
@@ -2558,10 +3103,137 @@ pub fn write_c3d(path: &Path, file: &C3dFile) -> Result<(), IoError> {
     write_atomic(path, |w| std::io::Write::write_all(w, &bytes))
 }
 
+/// The per-sample figures of a file's points that [`summary`] prints, gathered frame by
+/// frame in O(points) memory: sample counts, residual-0 counts and the duplicate columns
+/// of [`duplicate_columns`] (found by refining classes of columns equal in every frame
+/// so far, rather than by hashing whole columns).
+#[derive(Debug, Clone)]
+pub struct PointTally {
+    points: usize,
+    samples: usize,
+    present: usize,
+    /// Present samples with residual 0.
+    zero_residual: usize,
+    sign_bit_missing: usize,
+    any_present: Vec<bool>,
+    /// Named columns equal in every frame so far, ascending; singletons are dropped.
+    classes: Vec<Vec<usize>>,
+}
+
+impl PointTally {
+    /// An empty tally for points labelled `labels`.
+    pub fn new(labels: &[String]) -> Self {
+        let named: Vec<usize> = labels
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| !l.is_empty() && !is_unnamed(l))
+            .map(|(i, _)| i)
+            .collect();
+        Self {
+            points: labels.len(),
+            samples: 0,
+            present: 0,
+            zero_residual: 0,
+            sign_bit_missing: 0,
+            any_present: vec![false; labels.len()],
+            classes: if labels.len() >= 2 && named.len() >= 2 {
+                vec![named]
+            } else {
+                Vec::new()
+            },
+        }
+    }
+
+    /// Adds the frames of `run` (consecutive, after those added before).
+    pub fn push(&mut self, run: &C3dFrames) {
+        self.add(&run.positions, &run.residuals, run.sign_bit_missing);
+    }
+
+    fn add(&mut self, positions: &[Option<DVec3>], residuals: &[f64], sign_bit_missing: usize) {
+        self.sign_bit_missing += sign_bit_missing;
+        self.samples += positions.len();
+        for (i, (p, &r)) in positions.iter().zip(residuals).enumerate() {
+            if p.is_some() {
+                self.present += 1;
+                if r == 0.0 {
+                    self.zero_residual += 1;
+                }
+                if let Some(seen) = self.any_present.get_mut(i % self.points.max(1)) {
+                    *seen = true;
+                }
+            }
+        }
+        if self.classes.is_empty() || self.points == 0 {
+            return;
+        }
+        // +0.0 for −0.0: columns are compared with `==`, which equates them (positions
+        // are never NaN: a non-finite sample reads as missing).
+        let key = |p: &Option<DVec3>| p.map(|v| v.to_array().map(|x| (x + 0.0).to_bits()));
+        for row in positions.chunks_exact(self.points) {
+            let mut refined = Vec::with_capacity(self.classes.len());
+            for class in self.classes.drain(..) {
+                let first = key(&row[class[0]]);
+                if class.iter().all(|&c| key(&row[c]) == first) {
+                    refined.push(class);
+                    continue;
+                }
+                let mut keyed: Vec<_> = class.iter().map(|&c| (key(&row[c]), c)).collect();
+                // Stable: each part keeps its columns ascending.
+                keyed.sort_by(|a, b| a.0.cmp(&b.0));
+                for part in keyed.chunk_by(|a, b| a.0 == b.0) {
+                    if part.len() > 1 {
+                        refined.push(part.iter().map(|&(_, c)| c).collect());
+                    }
+                }
+            }
+            self.classes = refined;
+            if self.classes.is_empty() {
+                break;
+            }
+        }
+    }
+
+    /// The duplicate columns so far, as [`duplicate_columns`] gives them: `(kept,
+    /// dropped)`, in the order of the dropped column.
+    pub fn duplicates(&self) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        for class in &self.classes {
+            let mut present = class.iter().filter(|&&c| self.any_present[c]);
+            if let Some(&kept) = present.next() {
+                out.extend(present.map(|&c| (kept, c)));
+            }
+        }
+        out.sort_by_key(|&(_, dropped)| dropped);
+        out
+    }
+}
+
 /// A one-line-per-field summary of a file (for `capture-solver c3d info`).
 pub fn summary(file: &C3dFile) -> String {
     let p = &file.points;
-    let present = p.positions.iter().filter(|x| x.is_some()).count();
+    let mut tally = PointTally::new(&p.labels);
+    tally.add(&p.positions, &p.residuals, p.sign_bit_missing);
+    summary_text(file, &tally)
+}
+
+/// [`summary`] of the file `reader` reads, from its head and its frames streamed in runs
+/// (memory: the head and one run); reads every frame that is left.
+pub fn summary_streamed<R: std::io::Read + std::io::Seek>(
+    reader: &mut C3dReader<R>,
+) -> Result<String, IoError> {
+    reader.skip_rotations();
+    let mut tally = PointTally::new(&reader.metadata().points.labels);
+    let mut run = C3dFrames::default();
+    while reader.read_block(&mut run)? > 0 {
+        tally.push(&run);
+    }
+    Ok(summary_text(reader.metadata(), &tally))
+}
+
+/// The summary of `file`'s head (its sample arrays are not read) and `tally`.
+fn summary_text(file: &C3dFile, tally: &PointTally) -> String {
+    let p = &file.points;
+    let present = tally.present;
     let mut s = String::new();
     let _ = writeln!(s, "processor      {:?}", file.header.processor);
     let _ = writeln!(
@@ -2577,28 +3249,19 @@ pub fn summary(file: &C3dFile) -> String {
     let _ = writeln!(s, "frames         {} (first {})", p.frames, p.first_frame);
     let _ = writeln!(s, "rate           {} Hz", p.rate_hz);
     let _ = writeln!(s, "units          {}", p.units);
-    let _ = writeln!(
-        s,
-        "present        {present} of {} samples",
-        p.positions.len()
-    );
-    if p.sign_bit_missing > 0 {
+    let _ = writeln!(s, "present        {present} of {} samples", tally.samples);
+    if tally.sign_bit_missing > 0 {
         let _ = writeln!(
             s,
             "missing word   {} float samples with a residual word ≥ 32768 (int16 sign bit \
              set): read as missing",
-            p.sign_bit_missing
+            tally.sign_bit_missing
         );
     }
-    let filled = p
-        .positions
-        .iter()
-        .zip(&p.residuals)
-        .filter(|(x, &r)| x.is_some() && r == 0.0)
-        .count();
+    let filled = tally.zero_residual;
     let _ = if present == 0 {
         writeln!(s, "residuals      no present sample")
-    } else if residuals_all_zero(p) {
+    } else if filled == present {
         writeln!(
             s,
             "residuals      none stored (every sample residual 0): read as measured, \
@@ -2610,7 +3273,7 @@ pub fn summary(file: &C3dFile) -> String {
             "residuals      stored; {filled} samples with residual 0 read as filled"
         )
     };
-    let dups = duplicate_columns(p);
+    let dups = tally.duplicates();
     let _ = if file.duplicates_merged() {
         let merged = file
             .parameters
@@ -3893,6 +4556,253 @@ mod stream_tests {
             .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
             .collect();
         assert!(leftovers.is_empty(), "spool left behind: {leftovers:?}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
+
+#[cfg(test)]
+#[path = "c3d_reference.rs"]
+mod reference;
+
+#[cfg(test)]
+mod reader_tests {
+    use super::*;
+
+    /// Every `.c3d` file under the shared data, sorted.
+    fn sample_files() -> Vec<std::path::PathBuf> {
+        fn walk(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+            let mut entries: Vec<_> = std::fs::read_dir(dir)
+                .expect("read dir")
+                .map(|e| e.expect("entry").path())
+                .collect();
+            entries.sort();
+            for p in entries {
+                if p.is_dir() {
+                    walk(&p, out);
+                } else if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("c3d")) {
+                    out.push(p);
+                }
+            }
+        }
+        let mut out = Vec::new();
+        walk(&crate::test_support::shared_data(""), &mut out);
+        assert!(out.len() > 60, "{} sample files", out.len());
+        out
+    }
+
+    fn outcome(r: &Result<C3dFile, IoError>) -> Result<&C3dFile, String> {
+        r.as_ref().map_err(ToString::to_string)
+    }
+
+    /// A file with every section over several runs of the reader: 60 points and an analog
+    /// channel over 3000 frames (2.9 MB of samples), two rotation bodies, samples missing.
+    fn long_file() -> C3dFile {
+        let labels: Vec<String> = (0..60).map(|i| format!("M{i:02}")).collect();
+        let frames = 3000;
+        let mut pts = PointData::new(labels, frames, 240.0);
+        for i in 0..pts.positions.len() {
+            if i % 11 != 3 {
+                let x = i as f64 * 0.25;
+                pts.positions[i] = Some(DVec3::new(x, -x, 1000.0 + (i % 7) as f64));
+                pts.residuals[i] = if i % 13 == 0 {
+                    0.0
+                } else {
+                    0.1 * (i % 200) as f64
+                };
+                pts.camera_masks[i] = (i % 128) as u8;
+            }
+        }
+        let mut f = C3dFile::new(pts);
+        f.analog = AnalogData {
+            channels: 1,
+            samples_per_frame: 2,
+            values: (0..frames * 2).map(|k| k as f32).collect(),
+        };
+        let mut rot = RotationData::new(vec!["body".to_owned(), "prop".to_owned()], frames);
+        for fr in (0..frames).filter(|f| f % 5 != 0) {
+            let t = [fr as f64, 2.0, 3.0];
+            rot.set(
+                fr,
+                fr % 2,
+                [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+                t,
+                0.5,
+            );
+        }
+        f.rotations = rot;
+        f
+    }
+
+    #[test]
+    fn every_sample_file_reads_as_the_whole_file_reader_read_it() {
+        for path in sample_files() {
+            let data = std::fs::read(&path).expect("read");
+            let what = path.display().to_string();
+            let whole = reference::parse_c3d(&data, &what);
+            let streamed = read_c3d(&path);
+            assert_eq!(outcome(&streamed), outcome(&whole), "{what}");
+            // A head read in the smallest piece, grown as the parameters need.
+            let small = C3dReader::start_with(
+                std::io::Cursor::new(&data[..]),
+                data.len() as u64,
+                &what,
+                BLOCK,
+            )
+            .and_then(C3dReader::into_file);
+            assert_eq!(outcome(&small), outcome(&whole), "{what}: 512-byte head");
+        }
+    }
+
+    #[test]
+    fn frames_read_in_short_runs_are_the_frames_read_at_once() {
+        let mut checked = 0;
+        for path in sample_files() {
+            let Ok(whole) = read_c3d(&path) else {
+                continue;
+            };
+            let mut reader = C3dReader::open(&path).expect("opens");
+            let mut all = C3dFrames::default();
+            while reader.read_frames(7, &mut all).expect("reads") > 0 {}
+            assert_eq!(all.frames, whole.points.frames, "{}", path.display());
+            assert_eq!(all.positions, whole.points.positions);
+            assert_eq!(all.residuals, whole.points.residuals);
+            assert_eq!(all.camera_masks, whole.points.camera_masks);
+            assert_eq!(all.analog, whole.analog.values);
+            assert_eq!(all.rotation_matrices, whole.rotations.matrices);
+            assert_eq!(all.rotation_reliabilities, whole.rotations.reliabilities);
+            assert_eq!(all.non_finite_offsets, whole.points.non_finite_offsets);
+            assert_eq!(all.sign_bit_missing, whole.points.sign_bit_missing);
+            checked += 1;
+        }
+        assert!(checked > 60, "{checked} files read");
+    }
+
+    #[test]
+    fn a_long_file_reads_the_same_in_runs_and_at_once() {
+        let f = long_file();
+        let bytes = to_bytes(&f).expect("writes");
+        let whole = reference::parse_c3d(&bytes, "long").expect("reads");
+        let mut reader =
+            C3dReader::new(std::io::Cursor::new(&bytes[..]), bytes.len() as u64, "long")
+                .expect("opens");
+        assert!(
+            reader.block_frames() < 3000 / 2,
+            "{}",
+            reader.block_frames()
+        );
+        let mut run = C3dFrames::default();
+        let mut positions = Vec::new();
+        let mut matrices = Vec::new();
+        let mut runs = 0;
+        while reader.read_block(&mut run).expect("reads") > 0 {
+            positions.extend_from_slice(&run.positions);
+            matrices.extend_from_slice(&run.rotation_matrices);
+            runs += 1;
+        }
+        assert!(runs >= 3, "{runs} runs");
+        assert_eq!(positions, whole.points.positions);
+        assert_eq!(matrices, whole.rotations.matrices);
+        assert_eq!(parse_c3d(&bytes, "long").expect("reads"), whole);
+    }
+
+    #[test]
+    fn the_streamed_summary_is_the_summary_of_the_whole_file() {
+        for path in sample_files() {
+            let Ok(whole) = read_c3d(&path) else {
+                continue;
+            };
+            let mut reader = C3dReader::open(&path).expect("opens");
+            assert_eq!(
+                summary_streamed(&mut reader).expect("reads"),
+                summary(&whole),
+                "{}",
+                path.display()
+            );
+            let mut tally = PointTally::new(&whole.points.labels);
+            tally.add(&whole.points.positions, &whole.points.residuals, 0);
+            assert_eq!(
+                tally.duplicates(),
+                duplicate_columns(&whole.points),
+                "{}",
+                path.display()
+            );
+        }
+    }
+
+    #[test]
+    fn tally_finds_duplicates_as_hashing_whole_columns_does() {
+        let labels: Vec<String> = ["A", "B", "C", "*1", "*2", "D", "E"]
+            .map(String::from)
+            .to_vec();
+        let mut p = PointData::new(labels, 4, 100.0);
+        for f in 0..4 {
+            let v = Some(DVec3::new(f as f64, 1.0, 2.0));
+            for c in [0, 2, 3, 4] {
+                p.positions[f * 7 + c] = v;
+            }
+            // B equals A but in frame 2; D is −0.0 where E is +0.0 (equal).
+            p.positions[f * 7 + 1] = if f == 2 { None } else { v };
+            p.positions[f * 7 + 5] = Some(DVec3::new(-0.0, 5.0, f as f64));
+            p.positions[f * 7 + 6] = Some(DVec3::new(0.0, 5.0, f as f64));
+        }
+        let expected = vec![(0, 2), (5, 6)];
+        assert_eq!(duplicate_columns(&p), expected);
+        let mut tally = PointTally::new(&p.labels);
+        // Frame by frame, as a stream.
+        for f in 0..4 {
+            let r = f * 7..(f + 1) * 7;
+            tally.add(&p.positions[r.clone()], &p.residuals[r], 0);
+        }
+        assert_eq!(tally.duplicates(), expected);
+    }
+
+    /// `copy_c3d` of `bytes` against `write_c3d` of the whole file: same bytes or error.
+    fn assert_copies_as_written_whole(bytes: &[u8], what: &str, dir: &Path) {
+        let once = dir.join("once.c3d");
+        let streamed = dir.join("streamed.c3d");
+        let _ = std::fs::remove_file(&once);
+        let _ = std::fs::remove_file(&streamed);
+        let Ok(mut f) = parse_c3d(bytes, what) else {
+            return;
+        };
+        let whole = drop_rotations_that_do_not_fit(&mut f).and_then(|d| {
+            write_c3d(&once, &f)?;
+            Ok(d)
+        });
+        let reader =
+            C3dReader::new(std::io::Cursor::new(bytes), bytes.len() as u64, what).expect("opens");
+        let copied = copy_c3d(reader, &streamed);
+        match (whole, copied) {
+            (Ok(a), Ok(b)) => {
+                assert_eq!(a.into_iter().collect::<Vec<_>>(), b, "{what}: dropped");
+                let a = std::fs::read(&once).expect("once");
+                let b = std::fs::read(&streamed).expect("streamed");
+                assert!(a == b, "{what}: {} vs {} bytes differ", a.len(), b.len());
+            }
+            (Err(a), Err(b)) => {
+                assert_eq!(a.to_string(), b.to_string(), "{what}");
+                assert!(!streamed.exists(), "{what}: nothing written on error");
+            }
+            (a, b) => panic!("{what}: whole {a:?}, streamed {b:?}"),
+        }
+    }
+
+    #[test]
+    fn copy_writes_the_bytes_write_c3d_writes() {
+        let dir = std::env::temp_dir().join(format!("c3d-copy-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        for path in sample_files() {
+            let data = std::fs::read(&path).expect("read");
+            assert_copies_as_written_whole(&data, &path.display().to_string(), &dir);
+        }
+        let long = to_bytes(&long_file()).expect("writes");
+        assert_copies_as_written_whole(&long, "long file with rotations", &dir);
+        // A frame rate the writer refuses (NaN in the header): the same error, no file.
+        let mut bad = long.clone();
+        bad[20..24].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(parse_c3d(&bad, "nan rate").is_ok());
+        assert_copies_as_written_whole(&bad, "nan rate", &dir);
+        assert!(!dir.join("streamed.c3d").exists());
         std::fs::remove_dir_all(&dir).ok();
     }
 }
