@@ -8,7 +8,8 @@
 //! file's units and axes, with residual and camera mask per sample) and the analog samples
 //! ([`AnalogData`], as stored, before scale and offset).
 //!
-//! Entry points: [`read_c3d`] / [`parse_c3d`] read; [`write_c3d`] / [`to_bytes`] write.
+//! Entry points: [`read_c3d`] / [`parse_c3d`] read; [`write_c3d`] / [`to_bytes`] write;
+//! [`C3dReader`] reads a file frame by frame (see *Streaming* below).
 //! [`C3dFile::markers`] converts the points to [`C3dMarkers`] (metres, our Z-up world,
 //! per-sample provenance) for tracking and labelling, and [`C3dFile::set_markers`] /
 //! [`C3dFile::from_markers`] go back. [`C3dMarkers::to_trc`] and [`C3dMarkers::from_trc`]
@@ -73,6 +74,22 @@
 //! word 2, `ANALOG:USED` vs word 3, `POINT:FRAMES` vs the frame range) the header is used,
 //! as the data section's size confirms on every sample file; the one exception is a word 3
 //! that is not a multiple of word 10, taken to be a channel count.
+//!
+//! # Streaming
+//!
+//! The frames of a C3D file are sequential on disk (point samples and analog values per
+//! frame, then the rotation section), so a file of any length is read in constant memory:
+//! [`C3dReader::open`] reads the header and the parameter section (the first 256 KiB of
+//! the file, more only when the parameter records run past them), checks that the data
+//! sections the header describes fit in the file, and [`C3dReader::metadata`] gives the
+//! file without its samples; [`C3dReader::read_block`] then decodes the next run of frames
+//! (about 1 MiB of the file) into [`C3dFrames`], whose arrays are the whole-file arrays'
+//! slices for those frames. [`read_c3d`] and [`parse_c3d`] are the same reader drained
+//! into a [`C3dFile`]: there is one frame decoder, so both ways give the same samples and
+//! the same errors. [`summary_streamed`] (`c3d info`) gathers its per-sample figures with
+//! a [`PointTally`] run by run, and [`copy_c3d`] (`c3d copy`) writes each run as it is
+//! read, with the bytes [`write_c3d`] writes for the whole file. Memory: the parameters,
+//! one run, and O(points) for the tally.
 //!
 //! # Writing
 //!
@@ -4651,6 +4668,49 @@ mod reader_tests {
             .and_then(C3dReader::into_file);
             assert_eq!(outcome(&small), outcome(&whole), "{what}: 512-byte head");
         }
+    }
+
+    #[test]
+    fn damaged_files_read_as_the_whole_file_reader_read_them() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
+        let files = sample_files();
+        let mut refused = 0;
+        for path in files.iter().step_by(3) {
+            let data = std::fs::read(path).expect("read");
+            for k in 0..40 {
+                let mut bad = data.clone();
+                if k % 4 == 0 {
+                    // Truncated anywhere.
+                    bad.truncate(rng.gen_range(0..data.len()));
+                } else {
+                    // Bytes changed, mostly in the header and parameters.
+                    let span = if k % 4 == 1 {
+                        data.len()
+                    } else {
+                        data.len().min(8192)
+                    };
+                    for _ in 0..rng.gen_range(1..4) {
+                        let at = rng.gen_range(0..span);
+                        bad[at] = rng.gen();
+                    }
+                }
+                let what = format!("{} damaged {k}", path.display());
+                let whole = reference::parse_c3d(&bad, &what);
+                refused += usize::from(whole.is_err());
+                let streamed = parse_c3d(&bad, &what);
+                if outcome(&streamed) != outcome(&whole) {
+                    // Equal up to NaN (a changed byte can make a float NaN, which `==`
+                    // never equates): the same values print the same.
+                    assert_eq!(
+                        format!("{:?}", outcome(&streamed)),
+                        format!("{:?}", outcome(&whole)),
+                        "{what}"
+                    );
+                }
+            }
+        }
+        assert!(refused > 100, "{refused} damaged files refused");
     }
 
     #[test]
