@@ -3196,7 +3196,7 @@ impl PointTally {
                 }
                 let mut keyed: Vec<_> = class.iter().map(|&c| (key(&row[c]), c)).collect();
                 // Stable: each part keeps its columns ascending.
-                keyed.sort_by(|a, b| a.0.cmp(&b.0));
+                keyed.sort_by_key(|a| a.0);
                 for part in keyed.chunk_by(|a, b| a.0 == b.0) {
                     if part.len() > 1 {
                         refined.push(part.iter().map(|&(_, c)| c).collect());
