@@ -1903,6 +1903,233 @@ pub fn bench_track_label(
     Ok((best, scene.markers.len(), p.cloud.len()))
 }
 
+/// The whole pipeline of tracking mode on one synthetic take, for `bench`: unlabelled
+/// reconstruction, linking and labelling with the distance model (seeds found from the
+/// model, as `process` does on an unlabelled take), and IK of the default skeleton on the
+/// labelled markers. Made once ([`PipelineBench::new`]), timed with any thread count.
+pub struct PipelineBench {
+    scene: Scene,
+    model: LabelModel,
+    skeleton: Skeleton,
+    reconstruct: ReconstructConfig,
+    link: LinkConfig,
+}
+
+/// Best wall times of the parts of [`PipelineBench::time`], seconds.
+#[derive(Debug, Clone, Copy)]
+pub struct PipelineTimes {
+    /// Unlabelled reconstruction of every frame.
+    pub reconstruct_secs: f64,
+    /// Linking and labelling the reconstructed points.
+    pub track_label_secs: f64,
+    /// IK of the labelled take.
+    pub ik_secs: f64,
+    /// The three in one run (the best run's sum, not the sum of the bests).
+    pub total_secs: f64,
+    /// Points reconstructed over the take.
+    pub points: usize,
+}
+
+/// One frame through the pipeline with no state from earlier frames, microseconds.
+#[derive(Debug, Clone, Copy)]
+pub struct ColdFrame {
+    /// Reconstruction by a new reconstructor (made before the clock starts).
+    pub reconstruct_us: f64,
+    /// Seeds found from the model on the frame alone, linked and labelled.
+    pub track_label_us: f64,
+    /// IK from the skeleton's rest pose.
+    pub ik_us: f64,
+    /// Whether the labelling named any point (a frame the model cannot seed on is timed
+    /// up to the refusal).
+    pub labelled: bool,
+}
+
+impl PipelineBench {
+    /// The take (default scene: 39 markers, ghosts, occlusion) at `cameras` and `frames`,
+    /// the distance model trained on another seed, and the default skeleton of its motion.
+    pub fn new(cameras: usize, frames: usize) -> Result<Self> {
+        let mut cfg = synthetic::SceneConfig {
+            duration_secs: frames as f64 / 120.0,
+            ..synthetic::SceneConfig::default()
+        };
+        cfg.rig.cameras = cameras;
+        let scene = synthetic::generate(&cfg, None)?;
+        let model = training_model(&scene)?;
+        let skeleton =
+            crate::skeleton::default::from_motion(&scene.motion, &scene.markers)?.skeleton;
+        let reconstruct = ReconstructConfig {
+            mode: Mode::Unlabelled,
+            ..ReconstructConfig::default()
+        }
+        .with_sigma(cfg.noise.centroid_sigma_px);
+        Ok(Self {
+            scene,
+            model,
+            skeleton,
+            reconstruct,
+            link: TrackArgs::default().config()?,
+        })
+    }
+
+    /// Frames of the take.
+    pub fn frames(&self) -> usize {
+        self.scene.frames.len()
+    }
+
+    /// Markers of the take's marker set.
+    pub fn markers(&self) -> usize {
+        self.scene.markers.len()
+    }
+
+    /// The labelled markers of `take` in the skeleton's marker order, for IK (a filled
+    /// sample flagged as such).
+    fn ik_take(&self, take: &MarkerTake) -> crate::skeleton::ik::MarkerTake {
+        let count = self.skeleton.markers.len();
+        let frames = take.frames;
+        let mut out = crate::skeleton::ik::MarkerTake {
+            marker_count: count,
+            rate_hz: take.rate_hz,
+            positions_m: vec![None; frames * count],
+            filled: vec![false; frames * count],
+        };
+        for (m, name) in take.names.iter().enumerate() {
+            let Some(k) = self.skeleton.marker(strip_subject(name)) else {
+                continue;
+            };
+            for f in 0..frames {
+                if let (Some(p), Some(slot)) =
+                    (take.position(m, f), out.positions_m.get_mut(f * count + k))
+                {
+                    *slot = Some(p);
+                    if let Some(x) = out.filled.get_mut(f * count + k) {
+                        *x = take.provenance(m, f).fill_method().is_some();
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Best wall times of `repeats` runs of the pipeline on a pool of `threads`.
+    pub fn time(&self, threads: usize, repeats: usize) -> Result<PipelineTimes> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .context("building the thread pool")?;
+        let ik_config = IkConfig {
+            chunk_frames: self.frames().div_ceil(threads.max(1)).max(1),
+            ..IkConfig::default()
+        };
+        let mut best: Option<PipelineTimes> = None;
+        for _ in 0..repeats.max(1) {
+            let r = pool.install(|| -> Result<PipelineTimes> {
+                // As in the reconstruct figures, copying the input frames is the reader's
+                // work and is done before the clock starts.
+                let mut input = self.scene.frames.clone().into_iter();
+                let swaps = RefCell::default();
+                let t0 = Instant::now();
+                let mut pts = Vec::with_capacity(self.frames());
+                crate::reconstruct::pipeline::reconstruct_stream(
+                    &self.scene.rig,
+                    &self.scene.info,
+                    || Ok::<_, std::convert::Infallible>(input.next()),
+                    &self.reconstruct,
+                    |_, p| {
+                        pts.push(p);
+                        Ok(())
+                    },
+                )
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                let t1 = Instant::now();
+                let points = pts.iter().map(PointFrame::len).sum();
+                let take = crate::track::cloud::take_from_point_frames(
+                    &pts,
+                    Vec::new(),
+                    self.scene.config.rate_hz,
+                );
+                drop(pts);
+                let labelled = relabel(
+                    &take,
+                    &self.model,
+                    &LabelArgs::default(),
+                    &self.link,
+                    &swaps,
+                )?;
+                let t2 = Instant::now();
+                let solved = crate::skeleton::ik::solve_take(
+                    &self.skeleton,
+                    &self.ik_take(&labelled),
+                    &ik_config,
+                );
+                let t3 = Instant::now();
+                std::hint::black_box(solved);
+                Ok(PipelineTimes {
+                    reconstruct_secs: (t1 - t0).as_secs_f64(),
+                    track_label_secs: (t2 - t1).as_secs_f64(),
+                    ik_secs: (t3 - t2).as_secs_f64(),
+                    total_secs: (t3 - t0).as_secs_f64(),
+                    points,
+                })
+            })?;
+            best = Some(match best {
+                Some(b) if b.total_secs <= r.total_secs => b,
+                _ => r,
+            });
+        }
+        best.context("no run")
+    }
+
+    /// `samples` frames spread over the take, each put through the pipeline with no state
+    /// from the frames before it (a new reconstructor, seeds found on the frame alone, IK
+    /// from the rest pose): the cost of a first frame, or of a frame after the track was
+    /// lost. One thread.
+    pub fn cold_frames(&self, samples: usize) -> Result<Vec<ColdFrame>> {
+        let n = self.frames();
+        let samples = samples.clamp(1, n.max(1));
+        let ik_config = IkConfig::default();
+        let rate_hz = self.scene.config.rate_hz;
+        let swaps = RefCell::default();
+        let mut out = Vec::with_capacity(samples);
+        for s in 0..samples {
+            let Some(frame) = self.scene.frames.get(s * n / samples) else {
+                continue;
+            };
+            let mut r = crate::reconstruct::pipeline::FrameReconstructor::new(
+                &self.scene.rig,
+                &self.scene.info,
+                &self.reconstruct,
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut solver = crate::skeleton::ik::Solver::new(&self.skeleton, &ik_config);
+            let t0 = Instant::now();
+            let points = r.push(frame);
+            let t1 = Instant::now();
+            let take = crate::track::cloud::take_from_point_frames(&[points], Vec::new(), rate_hz);
+            let labelled = relabel(
+                &take,
+                &self.model,
+                &LabelArgs::default(),
+                &self.link,
+                &swaps,
+            );
+            let t2 = Instant::now();
+            let named = labelled.as_ref().ok().map(|t| self.ik_take(t));
+            if let Some(t) = &named {
+                let (positions, filled) = t.frame(0);
+                std::hint::black_box(solver.solve_frame(0, positions, filled, None));
+            }
+            let t3 = Instant::now();
+            out.push(ColdFrame {
+                reconstruct_us: (t1 - t0).as_secs_f64() * 1e6,
+                track_label_us: (t2 - t1).as_secs_f64() * 1e6,
+                ik_us: (t3 - t2).as_secs_f64() * 1e6,
+                labelled: named.is_some_and(|t| t.positions_m.iter().any(Option::is_some)),
+            });
+        }
+        Ok(out)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
