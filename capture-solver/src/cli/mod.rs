@@ -378,19 +378,109 @@ pub fn load_scene(path: &Path) -> Result<(SceneConfig, Option<io::bvh::Bvh>)> {
     Ok((config, bvh))
 }
 
-/// Writes a scene's rig, centroids and truth into `out`.
+/// Writes a scene's rig, centroids and truth into `out`: the frames of a scene in memory
+/// through the writer `synth` streams its frames into ([`SceneWriter`]).
 pub fn write_scene(out: &Path, scene: &synthetic::Scene) -> Result<()> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    write_text_atomic(&out.join("rig.json"), &scene.rig.to_json())?;
-    write_atomic(&out.join("centroids.cst"), |w| {
-        let mut writer = centroids::CentroidWriter::new(w, &scene.info)?;
-        for f in &scene.frames {
-            writer.write_frame(f)?;
-        }
-        writer.finish().map(|_| ())
+    let frames = scene.frames.len();
+    let markers = scene.markers.len();
+    let mut writer = SceneWriter::new(out, &scene.rig, &scene.info, frames, markers)?;
+    for (f, frame) in scene.frames.iter().enumerate() {
+        let points = scene
+            .truth_markers_m
+            .get(f * markers..(f + 1) * markers)
+            .with_context(|| format!("the scene's true markers end before frame {f}"))?;
+        writer.write_frame(frame, points)?;
+    }
+    writer.finish(&io::truth::TruthOf {
+        config: &scene.config,
+        markers: &scene.markers,
+        motion: &scene.motion,
+        prop: scene.prop.as_ref(),
+        frames,
     })?;
-    io::truth::write_truth(out, scene)?;
     Ok(())
+}
+
+/// A synthetic take's files written as its frames come: `rig.json` at once, then each
+/// frame's centroids into `centroids.cst` and its true markers into `truth_markers.npy`
+/// (both temporaries until [`SceneWriter::finish`], which renames them and writes the other
+/// truth files). What it holds is the two open files, not the take.
+pub struct SceneWriter {
+    out: PathBuf,
+    centroids_path: PathBuf,
+    markers_path: PathBuf,
+    cst: centroids::CentroidWriter<io::temp::Pending>,
+    truth: io::temp::Pending,
+    centroids: usize,
+}
+
+impl SceneWriter {
+    /// Creates `out`, writes `rig.json` and opens the take of `frames` frames of `markers`
+    /// true markers described by `info`.
+    pub fn new(
+        out: &Path,
+        rig: &CameraRig,
+        info: &crate::take::TakeInfo,
+        frames: usize,
+        markers: usize,
+    ) -> Result<Self> {
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        write_text_atomic(&out.join("rig.json"), &rig.to_json())?;
+        let (centroids_path, markers_path) =
+            (out.join("centroids.cst"), out.join("truth_markers.npy"));
+        let cst =
+            io::temp::Pending::create(&centroids_path, "tmp").map_err(os_error(&centroids_path))?;
+        let cst = centroids::CentroidWriter::new(cst, info).map_err(os_error(&centroids_path))?;
+        let mut truth =
+            io::temp::Pending::create(&markers_path, "tmp").map_err(os_error(&markers_path))?;
+        io::npy::write_f64_header(&mut truth.w, &[frames, markers, 3])
+            .map_err(os_error(&markers_path))?;
+        Ok(Self {
+            out: out.to_owned(),
+            centroids_path,
+            markers_path,
+            cst,
+            truth,
+            centroids: 0,
+        })
+    }
+
+    /// Writes the next frame: its centroids and its true marker positions (metres).
+    pub fn write_frame(
+        &mut self,
+        frame: &crate::take::CentroidFrame,
+        points: &[DVec3],
+    ) -> Result<()> {
+        self.centroids += frame.centroids.len();
+        self.cst
+            .write_frame(frame)
+            .map_err(os_error(&self.centroids_path))?;
+        for v in points.iter().flat_map(DVec3::to_array) {
+            self.truth
+                .w
+                .write_all(&v.to_le_bytes())
+                .map_err(os_error(&self.markers_path))?;
+        }
+        Ok(())
+    }
+
+    /// Renames the take into place and writes the other truth files of `truth`; returns the
+    /// centroids written.
+    pub fn finish(self, truth: &io::truth::TruthOf) -> Result<usize> {
+        self.cst
+            .finish()
+            .and_then(io::temp::Pending::commit)
+            .map_err(os_error(&self.centroids_path))?;
+        self.truth.commit().map_err(os_error(&self.markers_path))?;
+        io::truth::write_truth_of_motion(&self.out, truth)?;
+        Ok(self.centroids)
+    }
+}
+
+/// An I/O error on `p` as an error naming it.
+fn os_error(p: &Path) -> impl Fn(std::io::Error) -> anyhow::Error {
+    let p = p.to_owned();
+    move |e: std::io::Error| anyhow::anyhow!("{}: {e}", p.display())
 }
 
 /// Frames `synth` makes (in parallel) and writes at a time.
@@ -402,49 +492,26 @@ fn synth(config: &Path, out: &Path) -> Result<()> {
     let (cfg, bvh) = load_scene(config)?;
     let source = synthetic::prepare(&cfg, bvh.as_ref())
         .with_context(|| format!("scene {}", config.display()))?;
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    write_text_atomic(&out.join("rig.json"), &source.rig.to_json())?;
     let frames = source.frame_count();
-    let (centroids_path, markers_path) = (out.join("centroids.cst"), out.join("truth_markers.npy"));
-    let os = |p: &Path| {
-        let p = p.to_owned();
-        move |e: std::io::Error| anyhow::anyhow!("{}: {e}", p.display())
-    };
-    let cst = io::temp::Pending::create(&centroids_path, "tmp").map_err(os(&centroids_path))?;
-    let mut cst = centroids::CentroidWriter::new(cst, &source.info).map_err(os(&centroids_path))?;
-    let mut truth = io::temp::Pending::create(&markers_path, "tmp").map_err(os(&markers_path))?;
-    io::npy::write_f64_header(&mut truth.w, &[frames, source.markers.len(), 3])
-        .map_err(os(&markers_path))?;
+    let mut writer =
+        SceneWriter::new(out, &source.rig, &source.info, frames, source.markers.len())?;
     let bar = progress::CliProgress::new();
     crate::progress::Progress::start(&bar, "synthesising capture", "frames", frames as u64);
-    let mut count = 0usize;
     for start in (0..frames).step_by(SYNTH_RUN_FRAMES) {
         let run = source.frames(start..(start + SYNTH_RUN_FRAMES).min(frames));
         for (frame, points) in &run {
-            count += frame.centroids.len();
-            cst.write_frame(frame).map_err(os(&centroids_path))?;
-            for v in points.iter().flat_map(glam::DVec3::to_array) {
-                std::io::Write::write_all(&mut truth.w, &v.to_le_bytes())
-                    .map_err(os(&markers_path))?;
-            }
+            writer.write_frame(frame, points)?;
         }
         crate::progress::Progress::advance(&bar, run.len() as u64);
     }
     crate::progress::Progress::finish(&bar);
-    cst.finish()
-        .and_then(io::temp::Pending::commit)
-        .map_err(os(&centroids_path))?;
-    truth.commit().map_err(os(&markers_path))?;
-    io::truth::write_truth_of_motion(
-        out,
-        &io::truth::TruthOf {
-            config: &source.config,
-            markers: &source.markers,
-            motion: &source.motion,
-            prop: source.prop.as_ref(),
-            frames,
-        },
-    )?;
+    let count = writer.finish(&io::truth::TruthOf {
+        config: &source.config,
+        markers: &source.markers,
+        motion: &source.motion,
+        prop: source.prop.as_ref(),
+        frames,
+    })?;
     for p in rigid::write_synthetic_prop(out, &source)? {
         println!("wrote {}", p.display());
     }

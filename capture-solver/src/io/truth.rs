@@ -15,7 +15,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::{npy, write_atomic, write_text_atomic, IoError};
-use crate::synthetic::{body::BodyJoint, prop::PropTruth, MarkerDef, Motion, Scene, SceneConfig};
+use crate::synthetic::{body::BodyJoint, prop::PropTruth, MarkerDef, Motion, SceneConfig};
 
 /// Schema tag of `truth.json`.
 pub const TRUTH_SCHEMA: &str = "capture-solver/truth/v1";
@@ -29,29 +29,6 @@ struct TruthFile<'a> {
     markers: &'a [MarkerDef],
     joints: &'a [BodyJoint],
     scene: &'a SceneConfig,
-}
-
-/// Writes the truth files of a scene into `dir`.
-pub fn write_truth(dir: &Path, scene: &Scene) -> Result<(), IoError> {
-    let frames = scene.frames.len();
-    let markers: Vec<f64> = scene
-        .truth_markers_m
-        .iter()
-        .flat_map(glam::DVec3::to_array)
-        .collect();
-    write_atomic(&dir.join("truth_markers.npy"), |w| {
-        npy::write_f64(w, &[frames, scene.markers.len(), 3], &markers)
-    })?;
-    write_truth_of_motion(
-        dir,
-        &TruthOf {
-            config: &scene.config,
-            markers: &scene.markers,
-            motion: &scene.motion,
-            prop: scene.prop.as_ref(),
-            frames,
-        },
-    )
 }
 
 /// What the truth files other than `truth_markers.npy` are made of.
