@@ -315,14 +315,7 @@ impl SolveWriter {
                 .chunks_exact(dof.max(1))
                 .take(count)
                 .enumerate()
-                .map(|(f, q)| {
-                    let row = q
-                        .iter()
-                        .zip(&rotation)
-                        .map(|(&v, &rot)| if rot { v.to_degrees() } else { v })
-                        .collect();
-                    ((f0 + f) as f64 / rate_hz, row)
-                })
+                .map(|(f, q)| ((f0 + f) as f64 / rate_hz, mot::mot_row(q, &rotation)))
                 .collect();
             mot_file.text(|w| {
                 rows.iter()

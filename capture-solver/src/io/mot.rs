@@ -148,16 +148,20 @@ pub fn mot_from_solution(
         columns: coordinate_names(skeleton),
         time_s: (0..frames).map(|f| f as f64 / rate_hz).collect(),
         rows: (0..frames)
-            .map(|f| {
-                solved
-                    .frame(f)
-                    .iter()
-                    .zip(&rotation)
-                    .map(|(&q, &rot)| if rot { q.to_degrees() } else { q })
-                    .collect()
-            })
+            .map(|f| mot_row(solved.frame(f), &rotation))
             .collect(),
     }
+}
+
+/// One frame's coordinates (radians, metres) as a row of [`mot_from_solution`] and of
+/// `joint_angles.csv`: the coordinates `rotation` marks (see [`coordinate_is_rotation`]) in
+/// degrees, the others as they are.
+pub fn mot_row(coordinates: &[f64], rotation: &[bool]) -> Vec<f64> {
+    coordinates
+        .iter()
+        .zip(rotation)
+        .map(|(&q, &rot)| if rot { q.to_degrees() } else { q })
+        .collect()
 }
 
 /// The skeleton's coordinates (radians, metres), frames × `skeleton.dof_count()`, from a
