@@ -16,7 +16,7 @@ use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use glam::DAffine3;
+use glam::{DAffine3, DVec3};
 
 use crate::io::gltf_markers::MarkerPoints;
 use crate::io::temp;
@@ -133,20 +133,12 @@ impl SolveWriter {
             self.report(r)?;
         }
         let anim = Animation::from_coordinates(&self.skeleton, coordinates, self.rate_hz);
-        let n = self.joints.len();
         if self.frames == 0 && frames > 0 {
             self.first = anim.locals(0);
         }
-        for f in 0..anim.frame_count() {
-            for (j, moved) in self.varies.iter_mut().enumerate() {
-                let (Some(t), Some(first)) =
-                    (anim.local_translations_m.get(f * n + j), self.first.get(j))
-                else {
-                    continue;
-                };
-                *moved |= (*t - first.translation).length() > 1e-12;
-            }
-        }
+        let first_m: Vec<DVec3> = self.first.iter().map(|a| a.translation).collect();
+        anim.block()
+            .mark_varying_translations(&first_m, &mut self.varies);
         let bytes: Vec<u8> = coordinates.iter().flat_map(|v| v.to_le_bytes()).collect();
         self.spool
             .0

@@ -77,15 +77,26 @@ impl Animation {
 
     /// Whether joint `j`'s local translation changes over the take.
     pub fn translation_varies(&self, j: usize) -> bool {
+        self.translations_varying().get(j).copied().unwrap_or(false)
+    }
+
+    /// Per joint, whether its local translation changes over the take
+    /// ([`AnimationBlock::mark_varying_translations`] over the whole animation).
+    pub fn translations_varying(&self) -> Vec<bool> {
         let n = self.joints.len();
-        let Some(first) = self.local_translations_m.get(j) else {
-            return false;
-        };
-        (0..self.frame_count()).any(|f| {
-            self.local_translations_m
-                .get(f * n + j)
-                .is_some_and(|t| (*t - *first).length() > 1e-12)
-        })
+        let mut varies = vec![false; n];
+        if let Some(first) = self.local_translations_m.get(..n) {
+            self.block().mark_varying_translations(first, &mut varies);
+        }
+        varies
+    }
+
+    /// Every frame of the animation as one block.
+    pub fn block(&self) -> AnimationBlock<'_> {
+        AnimationBlock {
+            rotations: &self.local_rotations,
+            translations_m: &self.local_translations_m,
+        }
     }
 
     /// The animation of a solved take.
@@ -160,9 +171,7 @@ impl<'a> AnimationLayout<'a> {
             rate_hz: anim.rate_hz,
             frames: anim.frame_count(),
             first: anim.locals(0),
-            translation_varies: (0..anim.joints.len())
-                .map(|j| anim.translation_varies(j))
-                .collect(),
+            translation_varies: anim.translations_varying(),
         }
     }
 }
@@ -175,4 +184,27 @@ pub struct AnimationBlock<'b> {
     pub rotations: &'b [DQuat],
     /// Local translations, frames × joints.
     pub translations_m: &'b [DVec3],
+}
+
+/// A local translation further than this from the first frame's moves, metres: the joint
+/// gets a translation channel ([`AnimationLayout::translation_varies`]).
+pub const TRANSLATION_MOVES_M: f64 = 1e-12;
+
+impl AnimationBlock<'_> {
+    /// Sets `varies[j]` for every joint `j` (one entry per joint) whose local translation in
+    /// a frame of this block is more than [`TRANSLATION_MOVES_M`] from `first_m[j]` (its
+    /// translation in the animation's first frame); the others are left as they are. Over
+    /// the blocks of an animation in turn, from all `false`, this is
+    /// [`Animation::translations_varying`].
+    pub fn mark_varying_translations(&self, first_m: &[DVec3], varies: &mut [bool]) {
+        let n = varies.len();
+        if n == 0 {
+            return;
+        }
+        for frame in self.translations_m.chunks_exact(n) {
+            for ((moved, t), first) in varies.iter_mut().zip(frame).zip(first_m) {
+                *moved |= (*t - *first).length() > TRANSLATION_MOVES_M;
+            }
+        }
+    }
 }
