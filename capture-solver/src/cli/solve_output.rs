@@ -2,13 +2,15 @@
 //! `solved.glb`, `ik_frames.csv`, `solved_joints.csv`, `solved.mot` and `joint_angles.csv`.
 //!
 //! Each block of solved frames goes at once into `ik_frames.csv` (its rows need nothing
-//! else) and into a spool of coordinates beside the outputs (`.solved.coordinates.spool-PID`,
-//! 8 bytes per coordinate and frame); the per-joint facts the other files' headers need (the
-//! first frame's pose, which joints' translations move) are kept as the blocks pass. At the
-//! end the spool is read back a block at a time: once for the GLB, whose samples go straight
-//! to their places in the file, and once for the text files. What is held is one block and
-//! the skeleton, not the solution, and the files are byte-identical to writing the whole
-//! solution at once (tested with several block sizes). Every file is a temporary until
+//! else); its local transforms are computed from the coordinates (once: the only forward
+//! kinematics the writer does), and the coordinates and local transforms go into a spool
+//! beside the outputs (`.solved.coordinates.spool-PID`, 8 bytes per coordinate and 56 per
+//! joint and frame); the per-joint facts the files' headers need (the first frame's pose,
+//! which joints' translations move) are kept as the blocks pass. At the end the spool is read
+//! back once, a block at a time, into the GLB (whose samples go straight to their places in
+//! the file) and the text files together. What is held is one block and the skeleton, not
+//! the solution, and the files are byte-identical to writing the whole solution at once
+//! (tested with several block sizes). Every file is a temporary until
 //! [`SolveWriter::finish`] renames it into place; an error or a dropped writer leaves none.
 
 use std::fs::File;
@@ -16,12 +18,12 @@ use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use glam::{DAffine3, DVec3};
+use glam::{DAffine3, DQuat, DVec3};
 
 use crate::io::gltf_markers::MarkerPoints;
 use crate::io::temp;
 use crate::io::{self, bvh_export, mot};
-use crate::skeleton::animation::{AnimJoint, Animation, AnimationBlock, AnimationLayout};
+use crate::skeleton::animation::{AnimJoint, Animation, AnimationLayout};
 use crate::skeleton::ik::{FrameReport, SkeletonTake, Termination};
 use crate::skeleton::Skeleton;
 
@@ -139,7 +141,27 @@ impl SolveWriter {
         let first_m: Vec<DVec3> = self.first.iter().map(|a| a.translation).collect();
         anim.block()
             .mark_varying_translations(&first_m, &mut self.varies);
-        let bytes: Vec<u8> = coordinates.iter().flat_map(|v| v.to_le_bytes()).collect();
+        // One record per frame: the coordinates, then every joint's local rotation and
+        // translation (what the read-back pass would otherwise compute again).
+        let n = self.joints.len();
+        let mut bytes = Vec::with_capacity(frames * (dof + 7 * n) * 8);
+        for f in 0..anim.frame_count() {
+            let (Some(q), Some(r), Some(t)) = (
+                coordinates.get(f * dof..(f + 1) * dof),
+                anim.local_rotations.get(f * n..(f + 1) * n),
+                anim.local_translations_m.get(f * n..(f + 1) * n),
+            ) else {
+                anyhow::bail!("frame {f} of a solved block has no local transforms");
+            };
+            let values = q
+                .iter()
+                .copied()
+                .chain(r.iter().flat_map(DQuat::to_array))
+                .chain(t.iter().flat_map(DVec3::to_array));
+            for v in values {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+        }
         self.spool
             .0
             .w
@@ -213,150 +235,229 @@ impl SolveWriter {
             translation_varies: varies,
         };
         let dof = skeleton.dof_count();
-        let blocks = || -> Result<SpoolBlocks> {
-            let file = File::open(&spool_path)
-                .with_context(|| format!("reading {}", spool_path.display()))?;
-            Ok(SpoolBlocks {
-                r: BufReader::new(file),
-                left: frames,
-                dof,
-                path: spool_path.clone(),
-            })
+        let file =
+            File::open(&spool_path).with_context(|| format!("reading {}", spool_path.display()))?;
+        let mut source = SpoolBlocks {
+            r: BufReader::new(file),
+            left: frames,
+            dof,
+            joints: joints.len(),
+            path: spool_path.clone(),
+        };
+        let mut text = TextFiles::create(&out, &skeleton, &layout)?;
+        let mut anim = Animation {
+            joints: joints.clone(),
+            rate_hz,
+            local_rotations: Vec::new(),
+            local_translations_m: Vec::new(),
         };
 
-        // solved.glb: its samples go to their places in the file as the blocks pass.
+        // One pass over the spool: each block's samples go to their places in solved.glb
+        // and its rows to the text files.
         let mut glb = Pending::create(&out.join("solved.glb"), "tmp")?;
         {
-            let mut source = blocks()?;
             let mut failed = None;
             let what = glb.0.target.display().to_string();
-            io::gltf::write_glb(&mut glb.0.w, &what, &layout, "solved", markers, |visit| {
-                match source.next() {
-                    Ok(Some(coordinates)) => {
-                        let anim = Animation::from_coordinates(&skeleton, &coordinates, rate_hz);
-                        visit(AnimationBlock {
-                            rotations: &anim.local_rotations,
-                            translations_m: &anim.local_translations_m,
-                        })?;
-                        Ok(false)
-                    }
-                    Ok(None) => Ok(true),
-                    Err(e) => {
+            let written =
+                io::gltf::write_glb(&mut glb.0.w, &what, &layout, "solved", markers, |visit| {
+                    let block = match source.next() {
+                        Ok(Some(block)) => block,
+                        Ok(None) => return Ok(true),
+                        Err(e) => {
+                            failed = Some(e);
+                            return Ok(true);
+                        }
+                    };
+                    anim.local_rotations = block.rotations;
+                    anim.local_translations_m = block.translations_m;
+                    visit(anim.block())?;
+                    if let Err(e) = text.write_block(&anim, &block.coordinates) {
                         failed = Some(e);
-                        Ok(true)
+                        return Ok(true);
                     }
-                }
-            })?;
+                    Ok(false)
+                });
             if let Some(e) = failed {
                 return Err(e);
             }
+            written?;
         }
+        drop(spool_guard);
+        let [bvh, joints_csv, mot_file, angles] = text.commit()?;
+        Ok(vec![
+            bvh,
+            glb.commit()?,
+            ik_frames.commit()?,
+            joints_csv,
+            mot_file,
+            angles,
+        ])
+    }
+}
 
-        // The text files, row by row from one more pass.
+/// The text outputs (`solved.bvh`, `solved_joints.csv`, `solved.mot`, `joint_angles.csv`)
+/// being written a block of frames at a time.
+struct TextFiles {
+    bvh: Pending,
+    joints_csv: Pending,
+    mot_file: Pending,
+    angles: Pending,
+    hierarchy: crate::io::bvh::Bvh,
+    order: Vec<(usize, usize)>,
+    rotation: Vec<bool>,
+    dof: usize,
+    rate_hz: f64,
+    /// Frames written so far.
+    f0: usize,
+}
+
+impl TextFiles {
+    /// Creates the four files in `out` and writes their heads.
+    fn create(out: &Path, skeleton: &Skeleton, layout: &AnimationLayout) -> Result<Self> {
+        let frames = layout.frames;
         let mut bvh = Pending::create(&out.join("solved.bvh"), "tmp")?;
         let mut joints_csv = Pending::create(&out.join("solved_joints.csv"), "tmp")?;
         let mut mot_file = Pending::create(&out.join("solved.mot"), "tmp")?;
         let mut angles = Pending::create(&out.join("joint_angles.csv"), "tmp")?;
-        let mut hierarchy = bvh_export::bvh_hierarchy(&layout);
+        let hierarchy = bvh_export::bvh_hierarchy(layout);
         let order = hierarchy.row_order();
         bvh.text(|w| hierarchy.write_head(w, frames))?;
         joints_csv.text(|w| writeln!(w, "frame,joint,x_m,y_m,z_m"))?;
         let table = mot::MotTable {
             name: "solved".into(),
             in_degrees: true,
-            columns: mot::coordinate_names(&skeleton),
+            columns: mot::coordinate_names(skeleton),
             time_s: Vec::new(),
             rows: Vec::new(),
         };
         mot_file.text(|w| mot::write_mot_head(w, &table, frames))?;
-        angles.text(|w| mot::write_joint_angles_head(w, &skeleton))?;
-        let rotation = mot::coordinate_is_rotation(&skeleton);
-        let mut source = blocks()?;
-        let mut f0 = 0usize;
-        while let Some(coordinates) = source.next()? {
-            let anim = Animation::from_coordinates(&skeleton, &coordinates, rate_hz);
-            let count = anim.frame_count();
-            hierarchy.frame_count = count;
-            hierarchy.motion = vec![0.0; count * hierarchy.channel_count];
-            bvh_export::set_frames(
-                &mut hierarchy,
-                0,
-                AnimationBlock {
-                    rotations: &anim.local_rotations,
-                    translations_m: &anim.local_translations_m,
-                },
-            );
-            bvh.text(|w| (0..count).try_for_each(|f| hierarchy.write_row(w, &order, f)))?;
-            joints_csv.text(|w| {
-                for f in 0..count {
-                    for (j, p) in anim.world_from_joints(f).iter().enumerate() {
-                        let name = anim.joints.get(j).map_or("", |x| x.name.as_str());
-                        writeln!(
-                            w,
-                            "{},{name},{},{},{}",
-                            f0 + f,
-                            p.translation.x,
-                            p.translation.y,
-                            p.translation.z
-                        )?;
-                    }
+        angles.text(|w| mot::write_joint_angles_head(w, skeleton))?;
+        Ok(Self {
+            bvh,
+            joints_csv,
+            mot_file,
+            angles,
+            hierarchy,
+            order,
+            rotation: mot::coordinate_is_rotation(skeleton),
+            dof: skeleton.dof_count(),
+            rate_hz: layout.rate_hz,
+            f0: 0,
+        })
+    }
+
+    /// Writes the rows of the next frames: `anim` holds their local transforms, and
+    /// `coordinates` the same frames' coordinates.
+    fn write_block(&mut self, anim: &Animation, coordinates: &[f64]) -> Result<()> {
+        let (f0, rate_hz) = (self.f0, self.rate_hz);
+        let count = anim.frame_count();
+        let hierarchy = &mut self.hierarchy;
+        hierarchy.frame_count = count;
+        hierarchy.motion = vec![0.0; count * hierarchy.channel_count];
+        bvh_export::set_frames(hierarchy, 0, anim.block());
+        let order = &self.order;
+        self.bvh
+            .text(|w| (0..count).try_for_each(|f| hierarchy.write_row(w, order, f)))?;
+        self.joints_csv.text(|w| {
+            for f in 0..count {
+                for (j, p) in anim.world_from_joints(f).iter().enumerate() {
+                    let name = anim.joints.get(j).map_or("", |x| x.name.as_str());
+                    writeln!(
+                        w,
+                        "{},{name},{},{},{}",
+                        f0 + f,
+                        p.translation.x,
+                        p.translation.y,
+                        p.translation.z
+                    )?;
                 }
-                Ok(())
-            })?;
-            let rows: Vec<(f64, Vec<f64>)> = coordinates
-                .chunks_exact(dof.max(1))
-                .take(count)
+            }
+            Ok(())
+        })?;
+        let rows: Vec<(f64, Vec<f64>)> = coordinates
+            .chunks_exact(self.dof.max(1))
+            .take(count)
+            .enumerate()
+            .map(|(f, q)| ((f0 + f) as f64 / rate_hz, mot::mot_row(q, &self.rotation)))
+            .collect();
+        self.mot_file.text(|w| {
+            rows.iter()
+                .try_for_each(|(t, row)| mot::write_mot_row(w, *t, row))
+        })?;
+        self.angles.text(|w| {
+            rows.iter()
                 .enumerate()
-                .map(|(f, q)| ((f0 + f) as f64 / rate_hz, mot::mot_row(q, &rotation)))
-                .collect();
-            mot_file.text(|w| {
-                rows.iter()
-                    .try_for_each(|(t, row)| mot::write_mot_row(w, *t, row))
-            })?;
-            angles.text(|w| {
-                rows.iter()
-                    .enumerate()
-                    .try_for_each(|(f, (t, row))| mot::write_joint_angles_row(w, *t, f0 + f, row))
-            })?;
-            f0 += count;
-        }
-        drop(spool_guard);
-        Ok(vec![
-            bvh.commit()?,
-            glb.commit()?,
-            ik_frames.commit()?,
-            joints_csv.commit()?,
-            mot_file.commit()?,
-            angles.commit()?,
+                .try_for_each(|(f, (t, row))| mot::write_joint_angles_row(w, *t, f0 + f, row))
+        })?;
+        self.f0 += count;
+        Ok(())
+    }
+
+    /// Renames the files into place: bvh, joints, mot, joint angles.
+    fn commit(self) -> Result<[PathBuf; 4]> {
+        Ok([
+            self.bvh.commit()?,
+            self.joints_csv.commit()?,
+            self.mot_file.commit()?,
+            self.angles.commit()?,
         ])
     }
 }
 
-/// The spooled coordinates, read back a block at a time.
+/// One block read back from the spool: frames × coordinates, frames × joints local
+/// rotations and translations.
+struct SpooledBlock {
+    coordinates: Vec<f64>,
+    rotations: Vec<DQuat>,
+    translations_m: Vec<DVec3>,
+}
+
+/// The spooled frames, read back a block at a time.
 struct SpoolBlocks {
     r: BufReader<File>,
     left: usize,
     dof: usize,
+    joints: usize,
     path: PathBuf,
 }
 
 impl SpoolBlocks {
-    fn next(&mut self) -> Result<Option<Vec<f64>>> {
+    fn next(&mut self) -> Result<Option<SpooledBlock>> {
         if self.left == 0 {
             return Ok(None);
         }
         let frames = self.left.min(READ_FRAMES);
-        let mut bytes = vec![0u8; frames * self.dof * 8];
+        let (dof, n) = (self.dof, self.joints);
+        let mut bytes = vec![0u8; frames * (dof + 7 * n) * 8];
         self.r
             .read_exact(&mut bytes)
             .with_context(|| format!("reading back {}", self.path.display()))?;
         self.left -= frames;
-        Ok(Some(
-            bytes
-                .chunks_exact(8)
-                .map(|b| f64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
-                .collect(),
-        ))
+        let values: Vec<f64> = bytes
+            .chunks_exact(8)
+            .map(|b| f64::from_le_bytes(b.try_into().unwrap_or([0; 8])))
+            .collect();
+        let mut block = SpooledBlock {
+            coordinates: Vec::with_capacity(frames * dof),
+            rotations: Vec::with_capacity(frames * n),
+            translations_m: Vec::with_capacity(frames * n),
+        };
+        for record in values.chunks_exact(dof + 7 * n) {
+            let (q, rest) = record.split_at(dof);
+            let (r, t) = rest.split_at(4 * n);
+            block.coordinates.extend_from_slice(q);
+            block.rotations.extend(
+                r.chunks_exact(4)
+                    .filter_map(|v| <[f64; 4]>::try_from(v).ok())
+                    .map(DQuat::from_array),
+            );
+            block.translations_m.extend(
+                t.chunks_exact(3)
+                    .filter_map(|v| <[f64; 3]>::try_from(v).ok())
+                    .map(DVec3::from_array),
+            );
+        }
+        Ok(Some(block))
     }
 }
 
