@@ -426,6 +426,45 @@ pub fn run(
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    #[test]
+    fn the_peak_of_a_stage_counts_what_it_touched() {
+        let watch = MemoryWatch::start();
+        let Some(before) = watch.before_kib else {
+            eprintln!("no /proc/self/clear_refs here: the peak is not measured");
+            return;
+        };
+        // 64 MiB written page by page, so that it is resident.
+        let block = vec![1u8; 64 << 20];
+        std::hint::black_box(&block);
+        let figure = StageFigure::from_times("x", 0, 0, 1, (1.0, 1.0), 0).with_memory(&watch);
+        let peak = figure.peak_rss_mib.expect("a peak with a reset");
+        assert!(
+            peak - mib(before) >= 60.0,
+            "peak {peak} MiB, before {before} kB"
+        );
+        drop(block);
+        // After a reset the old peak is gone.
+        let again = MemoryWatch::start();
+        let figure = StageFigure::from_times("x", 0, 0, 1, (1.0, 1.0), 0).with_memory(&again);
+        assert!(figure.peak_rss_mib.expect("a peak") < peak - 30.0);
+    }
+
+    #[test]
+    fn the_whole_pipeline_labels_and_solves_warm_and_cold_frames() {
+        let bench = super::super::track::PipelineBench::new(12, 48).expect("builds");
+        let t = bench.time(1, 1).expect("runs");
+        assert!(t.points > 48 * 30, "{} points", t.points);
+        assert!(t.reconstruct_secs > 0.0 && t.track_label_secs > 0.0 && t.ik_secs > 0.0);
+        let cold = bench.cold_frames(3).expect("runs");
+        assert_eq!(cold.len(), 3);
+        assert!(
+            cold.iter().all(|c| c.labelled),
+            "a cold frame was not labelled"
+        );
+    }
+
     #[test]
     fn an_unknown_stage_or_a_camera_count_nothing_runs_at_is_an_error() {
         let e = super::run(false, 1, Some("reconstruct"), None).expect_err("unknown stage");
