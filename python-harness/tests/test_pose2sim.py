@@ -1,4 +1,7 @@
-"""Pose2Sim calibration import/export through capture-solver, on the real Qualisys demo file."""
+"""Pose2Sim calibration import through capture-solver, on the real Qualisys demo file: the
+imported rig projects like cv2.projectPoints, and the harness's own reader agrees with it.
+The import's cameras and sizes and the export round trip are tested in the package
+(``capture-solver-py/tests/test_pose2sim.py``)."""
 
 from __future__ import annotations
 
@@ -15,7 +18,6 @@ from capture_harness.rig import load_rig, sample_points_in_view
 SEED = 20261214
 POINTS_PER_CAMERA = 200
 TOLERANCE_PX = 1e-6
-EXPORT_RTOL = 1e-12
 
 
 @pytest.fixture(scope="module")
@@ -41,14 +43,6 @@ def imported_rig_path(
     return solver.rig_import_pose2sim(qualisys_toml, tmp_path_factory.mktemp("pose2sim"))
 
 
-def test_import_keeps_cameras_and_sizes(original: Pose2SimCalibration, imported_rig_path: Path) -> None:
-    """Every TOML camera is in the rig, by name and in order, with the size the file gives."""
-    rig = load_rig(imported_rig_path)
-    assert [c.name for c in rig.cameras] == [c.name for c in original.cameras]
-    for cam, p2s in zip(rig.cameras, original.cameras, strict=True):
-        assert cam.image_size_px == tuple(int(v) for v in p2s.size), cam.name
-
-
 def test_imported_rig_projects_like_opencv(
     solver: CaptureSolver, original: Pose2SimCalibration, imported_rig_path: Path, tmp_path: Path
 ) -> None:
@@ -72,27 +66,6 @@ def test_imported_rig_projects_like_opencv(
         worst = max(worst, float(np.abs(projection.pixels[c, own] - reference.reshape(-1, 2)).max()))
     print(f"Qualisys rig: max |capture-solver - cv2.projectPoints| = {worst:.3g} px")
     assert worst <= TOLERANCE_PX, f"projection through the imported rig differs by {worst:.3g} px"
-
-
-def test_export_round_trips(
-    solver: CaptureSolver, original: Pose2SimCalibration, imported_rig_path: Path, tmp_path: Path
-) -> None:
-    """import then export gives back the file's values to 1e-12 relative, and a [metadata] table."""
-    exported_path = solver.rig_export_pose2sim(imported_rig_path, tmp_path / "exported")
-    assert exported_path == tmp_path / "exported" / "Calib.toml"
-    exported = load_pose2sim(exported_path)
-    assert "metadata" in exported_path.read_text(encoding="utf-8") and isinstance(exported.metadata, dict)
-    assert [c.name for c in exported.cameras] == [c.name for c in original.cameras]
-    for got, want in zip(exported.cameras, original.cameras, strict=True):
-        assert got.size == want.size, got.name
-        assert got.fisheye == want.fisheye, got.name
-        for field in ("matrix", "distortions", "rotation", "translation"):
-            a, b = getattr(got, field), getattr(want, field)
-            scale = float(np.abs(b).max())
-            err = float(np.abs(a - b).max())
-            assert err <= EXPORT_RTOL * scale, (
-                f"{got.name}.{field}: {a.tolist()} != {b.tolist()} (|Δ| {err:.3g})"
-            )
 
 
 def test_python_import_matches_binary(original: Pose2SimCalibration, imported_rig_path: Path) -> None:
