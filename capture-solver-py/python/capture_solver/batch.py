@@ -48,6 +48,24 @@ SESSION_SCHEMA = "capture-solver/session-report/v1"
 MANIFEST = "session.toml"
 # Keys of a take (and of [defaults]) in session.toml; paths are relative to the manifest.
 _PATH_KEYS = ("centroids", "rig", "model", "skeleton", "config")
+# Dask's monitoring that a batch of takes has no use for. Its defaults sample every worker's
+# stacks every 10 ms (the profiler), check every event loop every 20 ms (tick), poll each
+# process's CPU and memory every 500 ms (system monitor) and each worker's memory every
+# 100 ms (the nanny), and look for tasks to steal every 100 ms: on 40 takes of 0.15 s of CPU
+# each that came to about 3 CPU-seconds of the 9 the batch spent (measured with
+# benches/bench_batch.py's session, 1 and 2 workers), and in the scheduler's process it
+# competes with the workers for the cores. A take runs for seconds, so a tick or a memory
+# check a second apart is still in time; stealing does nothing for tasks without
+# dependencies, which the scheduler queues and hands to whichever worker is free. Workers
+# started by the local cluster get these settings from the nanny; an existing cluster keeps
+# its own.
+_ENGINE_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.scheduler.work-stealing": False,
+}
 
 
 @dataclass(frozen=True)
@@ -323,7 +341,7 @@ def run_batch(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     rows: dict[str, dict[str, Any]] = {}
-    with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
+    with dask.config.set({**_ENGINE_CONFIG, "distributed.scheduler.allowed-failures": retries}):
         if address is None:
             cluster = LocalCluster(
                 n_workers=workers,
