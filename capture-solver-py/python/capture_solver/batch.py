@@ -51,10 +51,10 @@ _PATH_KEYS = ("centroids", "rig", "model", "skeleton", "config")
 # Dask's monitoring that a batch of takes has no use for. Its defaults sample every worker's
 # stacks every 10 ms (the profiler), check every event loop every 20 ms (tick), poll each
 # process's CPU and memory every 500 ms (system monitor) and each worker's memory every
-# 100 ms (the nanny), and look for tasks to steal every 100 ms: on 40 takes of 0.15 s of CPU
-# each that came to about 3 CPU-seconds of the 9 the batch spent (measured with
-# benches/bench_batch.py's session, 1 and 2 workers), and in the scheduler's process it
-# competes with the workers for the cores. A take runs for seconds, so a tick or a memory
+# 100 ms (the nanny), and look for tasks to steal every second: on 40 takes of 2 s (6.6
+# CPU-seconds of the takes' own work) that came to 3.0 CPU-seconds more with one worker and
+# 4.6 with two (benches/bench_batch.py's session), 1.0 and 1.6 with these settings. With two
+# workers on two cores it competes with the takes for the cores. A take runs for seconds, so a tick or a memory
 # check a second apart is still in time; stealing does nothing for tasks without
 # dependencies, which the scheduler queues and hands to whichever worker is free. Workers
 # started by the local cluster get these settings from the nanny; an existing cluster keeps
