@@ -7,6 +7,8 @@
 //! Read from the sources: `use` paths and inline paths (`crate::x::`, `super::super::x`) in
 //! code outside `#[cfg(test)]` items and comments.
 
+#![allow(clippy::expect_used)]
+
 use std::path::{Path, PathBuf};
 
 /// The source text of a file without comments and without `#[cfg(test)]` items.
