@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
 # Runs the cargo-fuzz targets of fuzz/ (one per input format), each for a given time.
 #   tests/fuzz/run.sh SECONDS [TARGET...]        every target when none is named
-# Each target runs under `nice -n 10` with libFuzzer's -rss_limit_mb=1024 (a single
-# allocation above 1 GB is a crash too) and -timeout=10 (an input taking more than 10 s is a
-# hang). Printed per target: executions, seconds, crashes found (and the crashing input,
-# left in fuzz/artifacts/TARGET/); then one JSON line with every target's figures. The exit
-# status is non-zero when any target found a crash, hang or oversized allocation.
+# Each target runs under `nice -n FUZZ_NICE` (10 unless set) with libFuzzer's
+# -rss_limit_mb=1024 (a single allocation above 1 GB is a crash too), -timeout=10 (an input
+# taking more than 10 s is a hang) and a per-target -max_len (see max_len below). Printed
+# per target: executions, seconds, crashes found (and the crashing input, left in
+# fuzz/artifacts/TARGET/); then one JSON line with every target's figures. The exit status
+# is non-zero when any target found a crash, hang or oversized allocation.
 #
 # Needs the nightly toolchain and cargo-fuzz (`cargo install cargo-fuzz --locked`).
-# Environment: FUZZ_JOBS (targets run at once, default 1), CARGO_TARGET_DIR (build folder,
+# Environment: FUZZ_JOBS (targets run at once, default 1), FUZZ_NICE (niceness of the
+# fuzzers, default 10; 19 on a shared machine), CARGO_TARGET_DIR (build folder,
 # default fuzz/target), FUZZ_WORK (corpora, default $TMPDIR/capture-solver-fuzz),
 # FUZZ_SKIP_BUILD (set: run the targets as last built).
 #
@@ -72,6 +74,19 @@ shared_seeds() {
   find "$data" -type f -iname "$pattern" -size "-$size" -printf '%s %p\n' | sort -n | head -n 12 | cut -d' ' -f2-
 }
 
+# libFuzzer's -max_len per target (the longest input it makes; a longer seed is cut to it on
+# loading). Unset, libFuzzer takes the largest seed's length: for c3d (real takes up to
+# 80 KB) and osim (real models of ~400 KB) every mutation then copies and parses a whole
+# take or model, and executions per second fall by an order of magnitude. 64 KB keeps the
+# header, parameter section and first frames of a C3D, and a whole small model
+# (fuzz/seeds/osim); a cut seed still seeds truncated-input paths. Other targets: unset.
+max_len() {
+  case "$1" in
+    c3d | osim) echo 65536 ;;
+    *) echo 0 ;;
+  esac
+}
+
 run_one() {
   local t="$1" corpus="$work/corpus/$t" artifacts="$root/fuzz/artifacts/$t/" log="$work/log/$t.log"
   mkdir -p "$corpus" "$artifacts" "$work/log"
@@ -84,8 +99,9 @@ run_one() {
   local before after start status=0
   before=$(find "$artifacts" -type f | wc -l)
   start=$(date +%s.%N)
-  nice -n 10 "$bin_dir/$t" "$corpus" -max_total_time="$secs" -rss_limit_mb=1024 -timeout=10 \
-    -print_final_stats=1 -artifact_prefix="$artifacts" >"$log" 2>&1 || status=$?
+  nice -n "${FUZZ_NICE:-10}" "$bin_dir/$t" "$corpus" -max_total_time="$secs" -rss_limit_mb=1024 \
+    -timeout=10 -max_len="$(max_len "$t")" -print_final_stats=1 -artifact_prefix="$artifacts" \
+    >"$log" 2>&1 || status=$?
   local seconds execs crashes found
   seconds=$(echo "$(date +%s.%N) - $start" | bc)
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -n 1)

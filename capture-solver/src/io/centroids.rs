@@ -43,7 +43,22 @@ const MAX_HEADER_BYTES: u32 = 64 << 20;
 pub const MAX_TAKE_SECS: f64 = 24.0 * 3600.0;
 /// Longest run of frames without a centroid between two records, or after the last one up
 /// to `frame_count`, seconds (an hour): a longer one is taken for a corrupt frame number.
+/// It is also what a whole take may hold of empty frames without paying for them in
+/// records: see [`MAX_EMPTY_FRAMES_PER_RECORD`].
 pub const MAX_EMPTY_SECS: f64 = 3600.0;
+/// Empty frames a take may hold, beyond its first [`MAX_EMPTY_SECS`] of them, per record
+/// (centroid) it has read so far. Empty frames cost no bytes of the file, so this ties what
+/// a reader streams to the file's length: a take that sees nothing for hours between
+/// sessions still reads (an hour of frames free, then a thousand frames per centroid seen,
+/// far more than any capture with a marker in view), while a few records an hour apart
+/// each, a few hundred bytes that would stream a day of empty frames, are refused at the
+/// record where the empty frames outgrow the records. The same ratio as
+/// [`MAX_CSV_FRAMES_PER_ROW`].
+pub const MAX_EMPTY_FRAMES_PER_RECORD: u64 = MAX_CSV_FRAMES_PER_ROW;
+/// Highest frame rate a take header may give, Hz: ten times the fastest windowed rate of
+/// optical capture cameras (about 10 kHz). The bounds above are in seconds at the take's
+/// rate; an absurd rate would make them billions of frames.
+pub const MAX_RATE_HZ: f64 = 100_000.0;
 /// Most frames a CSV import ([`parse_csv`]) makes per row of the file: a take with fewer
 /// than one centroid in this many frames is taken for corrupt frame numbers.
 pub const MAX_CSV_FRAMES_PER_ROW: u64 = 1000;
@@ -197,6 +212,10 @@ pub struct CentroidReader<R: Read> {
     eof: bool,
     /// Frame of the last record read.
     last_record: Option<u32>,
+    /// Records read.
+    records: u64,
+    /// Frames without a record up to the last record read (or to `frame_count` at the end).
+    empty_frames: u64,
 }
 
 impl<R: Read> CentroidReader<R> {
@@ -218,10 +237,21 @@ impl<R: Read> CentroidReader<R> {
         if n > MAX_HEADER_BYTES {
             return Err(bad(8, format!("header length {n} is implausible")));
         }
-        let mut header = vec![0_u8; n as usize];
-        input
-            .read_exact(&mut header)
-            .map_err(|_| bad(12, format!("header truncated (needs {n} bytes)")))?;
+        // Read through `take` into a growing buffer: memory follows the bytes the input
+        // really has, not the length the file claims (a 20-byte file claiming a 64 MB
+        // header allocates a few bytes, not 64 MB).
+        let mut header = Vec::new();
+        let got = input
+            .by_ref()
+            .take(u64::from(n))
+            .read_to_end(&mut header)
+            .map_err(|e| bad(12, format!("header read failed: {e}")))?;
+        if got < n as usize {
+            return Err(bad(
+                12,
+                format!("header truncated (needs {n} bytes, the input has {got})"),
+            ));
+        }
         let info: TakeInfo = serde_json::from_slice(&header).map_err(|e| {
             bad(
                 12,
@@ -236,6 +266,16 @@ impl<R: Read> CentroidReader<R> {
         }
         if !(info.rate_hz.is_finite() && info.rate_hz > 0.0) {
             return Err(bad(12, format!("header field rate_hz is {}", info.rate_hz)));
+        }
+        if info.rate_hz > MAX_RATE_HZ {
+            return Err(bad(
+                12,
+                format!(
+                    "header field rate_hz {} is implausible (more than {MAX_RATE_HZ} Hz, ten \
+                     times the fastest optical capture cameras)",
+                    info.rate_hz
+                ),
+            ));
         }
         if info.cameras.is_empty() || info.cameras.len() > usize::from(u16::MAX) {
             return Err(bad(
@@ -264,6 +304,8 @@ impl<R: Read> CentroidReader<R> {
             next_frame: 0,
             eof: false,
             last_record: None,
+            records: 0,
+            empty_frames: 0,
         })
     }
 
@@ -294,6 +336,13 @@ impl<R: Read> CentroidReader<R> {
                         self.info.rate_hz
                     )));
                 }
+                self.empty_frames += empty;
+                if let Some(msg) = self.too_empty() {
+                    return Err(self.err(format!(
+                        "the header says frame_count {count} but the records end at frame \
+                         {after}: {msg}"
+                    )));
+                }
             }
             return Ok(None);
         }
@@ -318,9 +367,37 @@ impl<R: Read> CentroidReader<R> {
                 return Err(self.err(format!("frame {frame} but the header says frame_count {n}")));
             }
         }
+        let most = frames_in(MAX_TAKE_SECS, self.info.rate_hz);
+        if u64::from(frame) >= most {
+            return Err(self.err(format!(
+                "frame {frame} is more than a day at {} Hz ({most} frames)",
+                self.info.rate_hz
+            )));
+        }
+        // (Records out of order are reported by `next_frame`; they add no empty frames.)
+        self.empty_frames += empty;
+        self.records += 1;
+        if let Some(msg) = self.too_empty() {
+            return Err(self.err(format!("frame {frame}: {msg}")));
+        }
         self.offset += RECORD_BYTES;
         self.last_record = Some(frame);
         Ok(Some((frame, camera, centroid)))
+    }
+
+    /// Why the take holds more empty frames than its records pay for
+    /// ([`MAX_EMPTY_FRAMES_PER_RECORD`]), if it does.
+    fn too_empty(&self) -> Option<String> {
+        let free = frames_in(MAX_EMPTY_SECS, self.info.rate_hz);
+        let allowed = free.saturating_add(MAX_EMPTY_FRAMES_PER_RECORD.saturating_mul(self.records));
+        (self.empty_frames > allowed).then(|| {
+            format!(
+                "{} frames without a centroid against {} records: more than an hour at {} Hz \
+                 plus {MAX_EMPTY_FRAMES_PER_RECORD} frames per record, taken for corrupt frame \
+                 numbers",
+                self.empty_frames, self.records, self.info.rate_hz
+            )
+        })
     }
 
     fn err(&self, msg: String) -> IoError {
@@ -747,6 +824,120 @@ mod tests {
                 .to_string();
             assert!(e.contains("t.csv") && e.contains(want), "{e}");
         }
+    }
+
+    /// Frames streamed by [`CentroidReader`] (no take held in memory), or the error.
+    fn stream(bytes: &[u8]) -> Result<u64, IoError> {
+        let mut r = CentroidReader::new(bytes, "t.cst")?;
+        let mut n = 0;
+        while r.next_frame()?.is_some() {
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    #[test]
+    fn streaming_bounds_empty_frames_by_the_records_read() {
+        // 10 Hz: an hour is 36 000 frames, a day 864 000.
+        let open = TakeInfo {
+            rate_hz: 10.0,
+            frame_count: None,
+            ..info()
+        };
+        // A legitimate take: two stretches of nearly an hour with nothing seen, between
+        // and after 100 frames with a centroid each; and a take that ends in nearly an hour
+        // of empty frames up to frame_count.
+        let mut records: Vec<(u32, Option<u32>)> = (0..100).map(|f| (f, None)).collect();
+        records.extend((35_100..35_200).map(|f| (f, None)));
+        records.extend((70_200..70_300).map(|f| (f, None)));
+        assert_eq!(stream(&take_with(&open, &records)).expect("reads"), 70_300);
+        let tail = TakeInfo {
+            frame_count: Some(70_300 + 35_000),
+            ..open.clone()
+        };
+        assert_eq!(stream(&take_with(&tail, &records)).expect("reads"), 105_300);
+        // A record every 59 minutes: each gap is under the hour, but 30 records would
+        // stream a day of empty frames (formerly all of them, 30 hours of frames from
+        // 960 bytes); refused at the third record, naming its byte.
+        let sparse: Vec<(u32, Option<u32>)> = (0..30).map(|i| (i * 35_400, None)).collect();
+        let e = stream(&take_with(&open, &sparse))
+            .expect_err("sparse")
+            .to_string();
+        assert!(
+            e.contains("t.cst")
+                && e.contains("byte")
+                && e.contains("frame 70800: 70798 frames without a centroid against 3 records"),
+            "{e}"
+        );
+        // The same ratio holds for the empty tail up to frame_count.
+        let long_tail = TakeInfo {
+            frame_count: Some(35_000 * 2),
+            ..open.clone()
+        };
+        let e = stream(&take_with(&long_tail, &[(0, None), (35_000, None)]))
+            .expect_err("tail")
+            .to_string();
+        assert!(
+            e.contains("frame_count 70000 but the records end at frame 35001"),
+            "{e}"
+        );
+        // A frame number beyond a day at the rate, each gap under an hour and paid for.
+        let slow = TakeInfo {
+            rate_hz: 0.001, // a day is 87 frames, an hour 4
+            ..open.clone()
+        };
+        let steps: Vec<(u32, Option<u32>)> = (0..30).map(|i| (i * 4, None)).collect();
+        let e = stream(&take_with(&slow, &steps))
+            .expect_err("a day")
+            .to_string();
+        assert!(e.contains("frame 88 is more than a day"), "{e}");
+        // A rate that would make the hour and the day billions of frames.
+        let fast = TakeInfo {
+            rate_hz: 1e9,
+            ..open
+        };
+        let e = stream(&take_with(&fast, &[(0, None), (4_000_000_000, None)]))
+            .expect_err("rate")
+            .to_string();
+        assert!(e.contains("rate_hz 1000000000 is implausible"), "{e}");
+    }
+
+    /// A reader that records the largest buffer it was asked to fill.
+    struct Widest<'a> {
+        bytes: &'a [u8],
+        widest: std::rc::Rc<std::cell::Cell<usize>>,
+    }
+
+    impl Read for Widest<'_> {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            self.widest.set(self.widest.get().max(buf.len()));
+            self.bytes.read(buf)
+        }
+    }
+
+    #[test]
+    fn a_claimed_header_length_is_not_allocated_before_the_bytes_are_there() {
+        // 27 bytes claiming a header of 64 MB − 1 (under the limit).
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend((MAX_HEADER_BYTES - 1).to_le_bytes());
+        bytes.extend(b"{\"schema\": \"x\"}");
+        let widest = std::rc::Rc::new(std::cell::Cell::new(0));
+        let input = Widest {
+            bytes: &bytes,
+            widest: widest.clone(),
+        };
+        let e = CentroidReader::new(input, "t.cst")
+            .err()
+            .expect("truncated")
+            .to_string();
+        assert!(
+            e.contains("t.cst")
+                && e.contains("header truncated (needs 67108863 bytes, the input has 15)"),
+            "{e}"
+        );
+        // The buffer handed to the input follows what it returned (formerly the whole
+        // claimed 64 MB, allocated and zeroed up front).
+        assert!(widest.get() <= 1 << 16, "asked for {} bytes", widest.get());
     }
 
     #[test]
