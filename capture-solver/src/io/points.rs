@@ -227,7 +227,10 @@ pub fn read_points_take(
         let label = cell(cl, "label")?;
         let p = glam::DVec3::new(num(cx, "x_m")?, num(cy, "y_m")?, num(cz, "z_m")?);
         let residual_m = match cr.and_then(|c| cells.get(c)).filter(|s| !s.is_empty()) {
-            Some(_) => Some((num(cr.unwrap_or(0), "residual_3d_mm")? * 1e-3) as f32),
+            Some(_) => {
+                let mm = num(cr.unwrap_or(0), "residual_3d_mm")?;
+                Some(single(mm * 1e-3).ok_or_else(|| err(n, out_of_range("residual_3d_mm", mm)))?)
+            }
             None => None,
         };
         let cams: Vec<&str> = cc
@@ -239,12 +242,26 @@ pub fn read_points_take(
             .filter_map(|c| c.strip_prefix('#')?.parse::<u32>().ok())
             .filter(|&c| c < 64)
             .fold(0u64, |m, c| m | (1 << c));
-        let res: Vec<f64> = cres
-            .and_then(|c| cells.get(c))
-            .map(|s| s.split(';').filter_map(|r| r.parse().ok()).collect())
-            .unwrap_or_default();
-        let residual_px =
-            (!res.is_empty()).then(|| (res.iter().sum::<f64>() / res.len() as f64) as f32);
+        let res: Vec<f64> = match cres.and_then(|c| cells.get(c)) {
+            Some(s) => s
+                .split(';')
+                .filter(|r| !r.is_empty())
+                .map(|r| {
+                    r.parse::<f64>()
+                        .ok()
+                        .filter(|v| v.is_finite())
+                        .ok_or_else(|| err(n, format!("residuals_px {r:?} is not a finite number")))
+                })
+                .collect::<Result<_, _>>()?,
+            None => Vec::new(),
+        };
+        let residual_px = match res.len() {
+            0 => None,
+            k => {
+                let mean = res.iter().sum::<f64>() / k as f64;
+                Some(single(mean).ok_or_else(|| err(n, out_of_range("residuals_px", mean)))?)
+            }
+        };
         frame_lines.push((u64::from(frame), n));
         rows.push(Row {
             frame,
@@ -378,6 +395,20 @@ pub fn write_take_csv<W: Write>(
     Ok(())
 }
 
+/// A figure stored as `f32`; `None` when it does not fit one (a finite `f64` beyond
+/// `f32::MAX` would be written back as `inf`).
+fn single(v: f64) -> Option<f32> {
+    let x = v as f32;
+    x.is_finite().then_some(x)
+}
+
+fn out_of_range(name: &str, v: f64) -> String {
+    format!(
+        "{name} {v:e} is out of range (stored as a 32-bit float, at most {:e})",
+        f32::MAX
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -444,6 +475,33 @@ mod tests {
         let e = read_points_take("frame,label,x_m,y_m,z_m\n0,A,1,nan,0\n", "p.csv", 100.0)
             .expect_err("NaN");
         assert!(e.to_string().contains("p.csv: line 2"), "{e}");
+        // A finite figure that a 32-bit float cannot hold would be written back as `inf`.
+        let head = "frame,label,x_m,y_m,z_m,sigma_mm,residual_3d_mm,cameras,residuals_px\n";
+        let e = read_points_take(&format!("{head}0,A,1,0,0,,2e68,,\n"), "p.csv", 100.0)
+            .expect_err("residual beyond f32");
+        assert!(
+            e.to_string()
+                .contains("p.csv: line 2: residual_3d_mm 2e68 is out of range"),
+            "{e}"
+        );
+        let e = read_points_take(
+            &format!("{head}0,A,1,0,0,,1,#0;#1,0.2;inf\n"),
+            "p.csv",
+            100.0,
+        )
+        .expect_err("infinite view residual");
+        assert!(
+            e.to_string()
+                .contains("p.csv: line 2: residuals_px \"inf\""),
+            "{e}"
+        );
+        let ok = read_points_take(
+            &format!("{head}0,A,1,0,0,,1,#0;#1,0.2;0.4\n"),
+            "p.csv",
+            100.0,
+        )
+        .expect("a plain row");
+        assert_eq!(ok.names, vec!["A".to_owned()]);
         let e = read_points_take("x,y\n", "p.csv", 100.0).expect_err("header");
         assert!(e.to_string().contains("no column \"frame\""), "{e}");
     }
