@@ -457,24 +457,34 @@ pub fn run(args: &ProcessArgs) -> Result<()> {
     // the stages on this one through a short queue: the two overlap, and the runs keep
     // their order, so the output is the same as one after the other.
     let (tx, rx) = std::sync::mpsc::sync_channel::<crate::track::take::MarkerTake>(RUN_QUEUE);
+    // The reader's thread is not one of the pool this command runs in (`--threads`), so it
+    // gets a pool of its own of the same size: without one its parallel work would run on
+    // rayon's global pool, one thread per core, whatever the thread count asked for.
+    let reader_pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(rayon::current_num_threads())
+        .thread_name(|i| format!("reconstruct-{i}"))
+        .build()
+        .context("starting the reconstruction's threads")?;
     let (reconstructed, staged) = std::thread::scope(|scope| {
         let reader = scope.spawn(|| {
             let t = Instant::now();
-            let r = super::reconstruct_runs_with(
-                &rig,
-                rig_path,
-                centroids,
-                &config.reconstruct,
-                RUN_FRAMES,
-                |points| match props.as_mut() {
-                    Some(p) => p.stage_mut().push(points),
-                    None => points,
-                },
-                |run| {
-                    tx.send(run)
-                        .map_err(|_| anyhow::anyhow!("the stages after reconstruction stopped"))
-                },
-            );
+            let r = reader_pool.install(|| {
+                super::reconstruct_runs_with(
+                    &rig,
+                    rig_path,
+                    centroids,
+                    &config.reconstruct,
+                    RUN_FRAMES,
+                    |points| match props.as_mut() {
+                        Some(p) => p.stage_mut().push(points),
+                        None => points,
+                    },
+                    |run| {
+                        tx.send(run)
+                            .map_err(|_| anyhow::anyhow!("the stages after reconstruction stopped"))
+                    },
+                )
+            });
             drop(tx);
             r.map(|r| (r, t.elapsed().as_secs_f64()))
         });
