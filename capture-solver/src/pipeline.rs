@@ -15,6 +15,7 @@
 //! runs takes the union of their names in order of first appearance.
 
 use crate::track::take::MarkerTake;
+use crate::track::unnamed::is_unnamed;
 use crate::track::TrackError;
 
 /// A stage of the take pipeline.
@@ -109,7 +110,8 @@ pub struct Window {
     /// `ahead` frames after it (fewer at the ends of the take).
     pub input: MarkerTake,
     /// The stage's own output for the input's frames before the core (the frames it handed
-    /// on in earlier steps; no frames in the first step).
+    /// on in earlier steps; no frames in the first step), without the unnamed markers that
+    /// have no sample in them.
     pub behind_output: MarkerTake,
     /// The frames of `input` the stage returns: `core.start` is the number of frames before.
     pub core: std::ops::Range<usize>,
@@ -179,6 +181,8 @@ pub struct Windowed<F, E> {
     held_frames: usize,
     /// Steps run.
     steps: usize,
+    /// Whether unnamed markers that ended are forgotten ([`Self::forgetting_ended`]).
+    forget_ended: bool,
     error: std::marker::PhantomData<E>,
 }
 
@@ -197,8 +201,22 @@ impl<E: From<TrackError>, F: FnMut(Window) -> Result<MarkerTake, E>> Windowed<F,
             held_from: 0,
             held_frames: 0,
             steps: 0,
+            forget_ended: false,
             error: std::marker::PhantomData,
         }
+    }
+
+    /// Forgets an unnamed input trajectory (`*N`) once it has ended: a marker with no
+    /// sample in the input frames a step keeps for the next (look-behind and look-ahead) is
+    /// removed from them. For a stage whose input names each unnamed trajectory once (the
+    /// labelling's output: every window numbers its own), so that its window holds the
+    /// markers of its frames, not every trajectory the take has had; a name that comes back
+    /// in a later run joins again, after the others. (Not for per-frame slots `*k`, which
+    /// come back every frame.) The stage's own output look-behind always forgets them.
+    #[must_use]
+    pub fn forgetting_ended(mut self) -> Self {
+        self.forget_ended = true;
+        self
     }
 
     /// A stage with its window given in frames.
@@ -227,7 +245,10 @@ impl<E: From<TrackError>, F: FnMut(Window) -> Result<MarkerTake, E>> Windowed<F,
         let keep_from = (self.next + len)
             .saturating_sub(w.behind)
             .max(self.held_from);
-        let kept = all.frames_range(keep_from - self.held_from, all.frames);
+        let mut kept = all.frames_range(keep_from - self.held_from, all.frames);
+        if self.forget_ended {
+            forget_ended(&mut kept);
+        }
         let rate = all.rate_hz;
         let input = if start == self.held_from && end == self.held_from + all.frames {
             all
@@ -270,7 +291,11 @@ impl<E: From<TrackError>, F: FnMut(Window) -> Result<MarkerTake, E>> Windowed<F,
             _ => out.clone(),
         };
         let tail_len = tail.frames.min(w.behind);
-        self.out_tail = Some(tail.frames_range(tail.frames - tail_len, tail_len));
+        // The stage's own output names each unnamed trajectory once (see
+        // `forgetting_ended`), so one that ended is forgotten here whatever the input.
+        let mut tail = tail.frames_range(tail.frames - tail_len, tail_len);
+        forget_ended(&mut tail);
+        self.out_tail = Some(tail);
         Ok(out)
     }
 }
@@ -313,6 +338,11 @@ impl<E: From<TrackError>, F: FnMut(Window) -> Result<MarkerTake, E>> Processor f
         let len = end - self.next;
         Ok(vec![self.step(w, len, true)?])
     }
+}
+
+/// Removes the unnamed (`*N`) markers that have no sample in `take`.
+fn forget_ended(take: &mut MarkerTake) -> usize {
+    take.retain_markers(|name, samples| !is_unnamed(name) || samples.iter().any(Option::is_some))
 }
 
 /// Stages run one after the other: each one's output is the next one's input.
@@ -530,6 +560,69 @@ mod tests {
         );
         assert_eq!(seen[0], (70, 0, 0..50));
         assert_eq!(seen[1], (80, 10, 10..60));
+    }
+
+    /// Named marker `A` in every frame and a new unnamed trajectory `*k` every 10 frames
+    /// (frames 10k..10k + 10), as the labelling hands them on.
+    fn take_with_passing_trajectories(frames: usize) -> MarkerTake {
+        let mut t = MarkerTake::new(vec!["A".into()], frames, 100.0);
+        for f in 0..frames {
+            t.set(0, f, DVec3::X * f as f64, Provenance::MEASURED_UNKNOWN);
+        }
+        for k in 0..frames / 10 {
+            let m = t.push_marker(format!("*{k}"));
+            for f in 10 * k..10 * k + 10 {
+                t.set(m, f, DVec3::Y * f as f64, Provenance::MEASURED_UNKNOWN);
+            }
+        }
+        t
+    }
+
+    #[test]
+    fn an_ended_unnamed_trajectory_leaves_the_window_and_the_output_is_unchanged() {
+        let whole = take_with_passing_trajectories(400);
+        let run = |forget: bool| {
+            let mut widest = 0;
+            let w = WindowFrames {
+                core: Some(20),
+                behind: 5,
+                ahead: 5,
+            };
+            let out = {
+                let stage = Windowed::with_frames("same", w, |win: Window| {
+                    widest = widest
+                        .max(win.input.markers())
+                        .max(win.behind_output.markers());
+                    Ok(win.input.frames_range(win.core.start, win.core.len()))
+                });
+                let stage = if forget {
+                    stage.forgetting_ended()
+                } else {
+                    stage
+                };
+                let mut chain: Chain<'_, TrackError> = Chain::new().then(stage);
+                // What the labelling hands on: runs holding the markers of their frames.
+                let mut out = Vec::new();
+                for f in (0..400).step_by(16) {
+                    let mut run = whole.frames_range(f, 16);
+                    run.retain_markers(|n, s| !is_unnamed(n) || s.iter().any(Option::is_some));
+                    out.extend(chain.push(run).expect("pushes"));
+                }
+                out.extend(chain.finish().expect("finishes"));
+                join(out).expect("joins").expect("frames")
+            };
+            (out, widest)
+        };
+        let (kept, wide) = run(false);
+        let (forgot, narrow) = run(true);
+        assert_eq!(kept, whole);
+        assert_eq!(forgot, whole, "same samples, same names in the same order");
+        assert_eq!(
+            wide, 41,
+            "without forgetting the window holds every trajectory so far"
+        );
+        // The window (30 frames) and the run that completed it (16) see at most 6 of them.
+        assert!(narrow <= 1 + 6, "{narrow} markers");
     }
 
     #[test]

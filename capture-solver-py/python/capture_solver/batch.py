@@ -66,6 +66,15 @@ _ENGINE_CONFIG = {
     "distributed.worker.memory.monitor-interval": "1s",
     "distributed.scheduler.work-stealing": False,
 }
+# How the local cluster starts its worker processes. Dask's default, spawn, starts a fresh
+# interpreter per worker that imports distributed and this package again: about 0.5 s to
+# start a cluster of one or two workers and 0.1-0.2 s to stop it on this project's 2-core
+# machine, against 0.15 s and 0.04 s forked. A batch pays that once, but a batch of short
+# takes is only seconds long. Fork is Linux's long-standing default for multiprocessing; on
+# macOS (where forking a process that has threads is unsafe) and Windows workers are
+# spawned. A worker forked by its nanny does not inherit the batch's open outputs: each
+# take opens its own files.
+_START_METHOD = "fork" if sys.platform.startswith("linux") else "spawn"
 
 
 @dataclass(frozen=True)
@@ -341,7 +350,10 @@ def run_batch(
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     rows: dict[str, dict[str, Any]] = {}
-    with dask.config.set({**_ENGINE_CONFIG, "distributed.scheduler.allowed-failures": retries}):
+    settings = {**_ENGINE_CONFIG, "distributed.scheduler.allowed-failures": retries}
+    if address is None:
+        settings["distributed.worker.multiprocessing-method"] = _START_METHOD
+    with dask.config.set(settings):
         if address is None:
             cluster = LocalCluster(
                 n_workers=workers,

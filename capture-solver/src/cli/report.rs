@@ -12,6 +12,7 @@ use crate::io::html::{
     self, IkFrame, IkFrames, JointAngles, PointsSummary, ReportInputs, SolvedJoints,
 };
 use crate::skeleton::Skeleton;
+use crate::track::take::MarkerTake;
 
 /// Runs `capture-solver report DIR`.
 pub fn run(dir: &Path) -> Result<()> {
@@ -38,11 +39,7 @@ pub fn write_report_with(
     dir: &Path,
     take: Option<crate::track::take::MarkerTake>,
 ) -> Result<PathBuf> {
-    let given = take.is_some();
-    let mut inputs = read_inputs(dir, given)?;
-    if given {
-        inputs.take = take;
-    }
+    let inputs = read_inputs(dir, take)?;
     let page = html::render(&inputs);
     let path = dir.join("report.html");
     crate::io::write_text_atomic(&path, &page)?;
@@ -55,7 +52,8 @@ pub fn write_report_with(
 }
 
 /// The page's inputs from the files found in `dir`.
-fn read_inputs(dir: &Path, take_given: bool) -> Result<ReportInputs> {
+fn read_inputs(dir: &Path, take: Option<MarkerTake>) -> Result<ReportInputs> {
+    let take_given = take.is_some();
     let title = dir
         .canonicalize()
         .ok()
@@ -91,7 +89,10 @@ fn read_inputs(dir: &Path, take_given: bool) -> Result<ReportInputs> {
         files.push("points.csv");
     }
     if found("cleaned.c3d").is_some() && take_given {
+        inputs.take = take;
         files.push("cleaned.c3d");
+    } else if take_given {
+        inputs.take = take;
     } else if let Some(p) = found("cleaned.c3d") {
         inputs.take = Some(super::track::load_take(&p)?.0);
         files.push("cleaned.c3d");
@@ -105,7 +106,7 @@ fn read_inputs(dir: &Path, take_given: bool) -> Result<ReportInputs> {
         files.push("joint_angles.csv");
     }
     if let Some(p) = found("solved_joints.csv") {
-        inputs.joints = Some(read_solved_joints(&p)?);
+        inputs.joints = Some(read_solved_joints(&p, inputs.take.as_ref())?);
         files.push("solved_joints.csv");
     }
     if let Some(p) = found("skeleton.json") {
@@ -248,7 +249,20 @@ fn read_points(path: &Path) -> Result<PointsSummary> {
     Ok(summary)
 }
 
+/// Rows of a CSV file that `counts` says count (the row count sets a reduced series' runs
+/// before the rows are read for their values).
+fn count_rows(path: &Path, counts: impl Fn(&Csv, &[String]) -> Result<bool>) -> Result<usize> {
+    let mut csv = Csv::open(path)?;
+    let (mut n, mut cells) = (0, Vec::new());
+    while csv.next_row(&mut cells)? {
+        n += usize::from(counts(&csv, &cells)?);
+    }
+    Ok(n)
+}
+
+/// `ik_frames.csv`, reduced as it is read (two passes: the rows, then their values).
 fn read_ik_frames(path: &Path) -> Result<IkFrames> {
+    let mut ik = IkFrames::builder(count_rows(path, |_, _| Ok(true))?);
     let mut csv = Csv::open(path)?;
     let (cf, crms, cmax) = (
         csv.column("frame")?,
@@ -260,11 +274,10 @@ fn read_ik_frames(path: &Path) -> Result<IkFrames> {
         csv.column("iterations")?,
         csv.column("termination")?,
     );
-    let mut rows = Vec::new();
     let mut cells = Vec::new();
     while csv.next_row(&mut cells)? {
         let worst = csv.cell(&cells, cw)?;
-        rows.push(IkFrame {
+        ik.push(&IkFrame {
             frame: csv.uint(&cells, cf, "frame")?,
             rms_mm: csv.f64_opt(&cells, crms, "rms_mm")?,
             max_mm: csv.f64_opt(&cells, cmax, "max_mm")?,
@@ -273,38 +286,61 @@ fn read_ik_frames(path: &Path) -> Result<IkFrames> {
             termination: csv.cell(&cells, ct)?.to_owned(),
         });
     }
-    Ok(IkFrames { rows })
+    Ok(ik.finish())
 }
 
+/// The chosen columns of `joint_angles.csv`, reduced as they are read (two passes).
 fn read_joint_angles(path: &Path) -> Result<JointAngles> {
+    let timed = |csv: &Csv, cells: &[String]| -> Result<bool> {
+        let ct = csv.column("time_s")?;
+        Ok(csv.f64_opt(cells, ct, "time_s")?.is_some())
+    };
+    let rows = count_rows(path, timed)?;
     let mut csv = Csv::open(path)?;
     let ct = csv.column("time_s")?;
     let header: Vec<&str> = csv.header.iter().map(String::as_str).collect();
     let chosen = html::chosen_angle_columns(&header);
-    let mut angles = JointAngles {
-        time_s: Vec::new(),
-        columns: chosen
-            .iter()
-            .map(|c| (csv.header[*c].clone(), Vec::new()))
-            .collect(),
-    };
+    let mut angles = JointAngles::builder(
+        rows,
+        chosen.iter().map(|c| csv.header[*c].clone()).collect(),
+    );
     let mut cells = Vec::new();
+    let mut values = Vec::with_capacity(chosen.len());
     while csv.next_row(&mut cells)? {
         let Some(t) = csv.f64_opt(&cells, ct, "time_s")? else {
             continue;
         };
-        angles.time_s.push(t);
-        for (k, c) in chosen.iter().enumerate() {
-            let v = csv.f64_opt(&cells, *c, "angle")?;
-            if let Some(col) = angles.columns.get_mut(k) {
-                col.1.push(v);
-            }
+        values.clear();
+        for c in &chosen {
+            values.push(csv.f64_opt(&cells, *c, "angle")?);
         }
+        angles.push(t, values.iter().copied());
     }
-    Ok(angles)
+    Ok(angles.finish())
 }
 
-fn read_solved_joints(path: &Path) -> Result<SolvedJoints> {
+/// `solved_joints.csv`, holding the positions of the frames the 3D view shows: those of
+/// `take` when it is given, else of the file's own frames (two passes: the frame numbers,
+/// then the positions).
+fn read_solved_joints(path: &Path, take: Option<&MarkerTake>) -> Result<SolvedJoints> {
+    let shown: std::collections::BTreeSet<u32> = match take.filter(|t| t.frames > 0) {
+        Some(t) => {
+            let numbers: Vec<u32> = (0..t.frames).map(|f| t.first_frame + f as u32).collect();
+            html::view_frames(&numbers).0.into_iter().collect()
+        }
+        None => {
+            let mut csv = Csv::open(path)?;
+            let cf = csv.column("frame")?;
+            let (mut numbers, mut cells) = (Vec::new(), Vec::new());
+            while csv.next_row(&mut cells)? {
+                let frame = csv.uint(&cells, cf, "frame")?;
+                if numbers.last() != Some(&frame) {
+                    numbers.push(frame);
+                }
+            }
+            html::view_frames(&numbers).0.into_iter().collect()
+        }
+    };
     let mut csv = Csv::open(path)?;
     let (cf, cj) = (csv.column("frame")?, csv.column("joint")?);
     let (cx, cy, cz) = (csv.column("x_m")?, csv.column("y_m")?, csv.column("z_m")?);
@@ -318,7 +354,8 @@ fn read_solved_joints(path: &Path) -> Result<SolvedJoints> {
             csv.f64_opt(&cells, cz, "z_m")?,
         );
         if let (Some(x), Some(y), Some(z)) = p {
-            joints.push(frame, csv.cell(&cells, cj)?, DVec3::new(x, y, z));
+            let hold = shown.contains(&frame);
+            joints.push_if(frame, csv.cell(&cells, cj)?, DVec3::new(x, y, z), hold);
         }
     }
     Ok(joints)

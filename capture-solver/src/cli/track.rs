@@ -562,42 +562,42 @@ pub fn clean_chain<'a>(s: &'a CleanStages<'a>) -> Result<Chain<'a, anyhow::Error
         (None, None) => {}
     }
     let fill_context = fill_config.max_gap_secs + FILL_CONTEXT_SECS;
-    chain = chain.then(Windowed::new(
-        "fill",
-        window,
-        fill_context,
-        fill_context,
-        move |w: Window| {
-            let mut t = w.input;
-            if let Some(a) = s.filter.spike_accel_m_s2 {
-                remove_spikes(&mut t, a)?;
-            }
-            let r = fill_take(&mut t, &fill_config, s.skeleton)?;
-            let core = t.frames_range(w.core.start, w.core.len());
-            let mut report = s.fill_report.borrow_mut();
-            merge_fill_report(
-                report.get_or_insert_with(FillReport::default),
-                &r,
-                &core,
-                &w.core,
-                t.first_frame as usize,
-            );
-            Ok(core)
-        },
-    ));
+    chain = chain.then(
+        Windowed::new(
+            "fill",
+            window,
+            fill_context,
+            fill_context,
+            move |w: Window| {
+                let mut t = w.input;
+                if let Some(a) = s.filter.spike_accel_m_s2 {
+                    remove_spikes(&mut t, a)?;
+                }
+                let r = fill_take(&mut t, &fill_config, s.skeleton)?;
+                let core = t.frames_range(w.core.start, w.core.len());
+                let mut report = s.fill_report.borrow_mut();
+                merge_fill_report(
+                    report.get_or_insert_with(FillReport::default),
+                    &r,
+                    &core,
+                    &w.core,
+                    t.first_frame as usize,
+                );
+                Ok(core)
+            },
+        )
+        .forgetting_ended(),
+    );
     if let Some(config) = filter_config {
         let context = (FILTER_CONTEXT_CYCLES / config.cutoff_hz).max(FILTER_CONTEXT_MIN_SECS);
-        chain = chain.then(Windowed::new(
-            "filter",
-            window,
-            context,
-            context,
-            move |w: Window| {
+        chain = chain.then(
+            Windowed::new("filter", window, context, context, move |w: Window| {
                 let mut t = w.input;
                 butterworth_with_progress(&mut t, &config, &CliProgress::new())?;
                 Ok(t.frames_range(w.core.start, w.core.len()))
-            },
-        ));
+            })
+            .forgetting_ended(),
+        );
     }
     Ok(chain)
 }

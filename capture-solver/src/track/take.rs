@@ -207,14 +207,42 @@ impl MarkerTake {
         let mut out = Self::new(self.names.clone(), count, self.rate_hz);
         out.first_frame = self.first_frame + first as u32;
         for m in 0..self.markers() {
-            for f in 0..count {
-                if let Some(p) = self.position(m, first + f) {
-                    out.set(m, f, p, self.provenance(m, first + f));
-                    out.set_fill_error_m(m, f, self.fill_error_m(m, first + f));
-                }
-            }
+            let (src, dst) = (m * self.frames + first, m * count);
+            out.positions_m[dst..dst + count].copy_from_slice(&self.positions_m[src..src + count]);
+            out.provenance[dst..dst + count].copy_from_slice(&self.provenance[src..src + count]);
+            out.fill_error_m[dst..dst + count]
+                .copy_from_slice(&self.fill_error_m[src..src + count]);
         }
         out
+    }
+
+    /// Keeps the markers for which `keep(name, trajectory)` is true (in their order) and
+    /// removes the others with their samples; returns how many were removed.
+    pub fn retain_markers(
+        &mut self,
+        mut keep: impl FnMut(&str, &[Option<DVec3>]) -> bool,
+    ) -> usize {
+        let n = self.frames;
+        let mut kept = 0;
+        let before = self.markers();
+        for m in 0..before {
+            let range = m * n..(m + 1) * n;
+            if !keep(&self.names[m], &self.positions_m[range.clone()]) {
+                continue;
+            }
+            if kept != m {
+                self.names.swap(kept, m);
+                self.positions_m.copy_within(range.clone(), kept * n);
+                self.provenance.copy_within(range.clone(), kept * n);
+                self.fill_error_m.copy_within(range, kept * n);
+            }
+            kept += 1;
+        }
+        self.names.truncate(kept);
+        self.positions_m.truncate(kept * n);
+        self.provenance.truncate(kept * n);
+        self.fill_error_m.truncate(kept * n);
+        before - kept
     }
 
     /// Runs of consecutive frames as one take, in one pass (names: the union, in order of
@@ -481,6 +509,38 @@ impl SampleCounts {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn retained_markers_keep_their_samples_and_order() {
+        let mut t = MarkerTake::new(
+            vec!["a".into(), "b".into(), "c".into(), "d".into()],
+            3,
+            100.0,
+        );
+        for m in 0..4 {
+            for f in 0..3 {
+                if (m + f) % 2 == 0 {
+                    t.set(
+                        m,
+                        f,
+                        DVec3::splat((10 * m + f) as f64),
+                        Provenance::Filled(FillMethod::Spline),
+                    );
+                    t.set_fill_error_m(m, f, Some(0.001 * m as f64));
+                }
+            }
+        }
+        let mut kept = t.clone();
+        assert_eq!(kept.retain_markers(|n, _| n == "b" || n == "d"), 2);
+        let mut expected = MarkerTake::new(Vec::new(), 3, 100.0);
+        expected.push_marker_from(&t, 1);
+        expected.push_marker_from(&t, 3);
+        assert_eq!(kept, expected);
+        assert_eq!(kept.names, ["b", "d"]);
+        assert_eq!(kept.position(1, 1), Some(DVec3::splat(31.0)));
+        assert_eq!(kept.retain_markers(|_, _| false), 2);
+        assert_eq!((kept.markers(), kept.present()), (0, 0));
+    }
 
     #[test]
     fn setters_keep_position_and_provenance_in_step() {

@@ -70,20 +70,14 @@ pub fn keep_unnamed(
 
 /// Removes every `*N` marker from a take; returns how many samples they held.
 pub fn drop_unnamed(take: &mut MarkerTake) -> usize {
-    let keep: Vec<usize> = (0..take.markers())
-        .filter(|&m| !is_unnamed(&take.names[m]))
-        .collect();
-    if keep.len() == take.markers() {
-        return 0;
-    }
-    let dropped = take.present();
-    let mut out = MarkerTake::new(Vec::new(), take.frames, take.rate_hz);
-    out.first_frame = take.first_frame;
-    for &m in &keep {
-        out.push_marker_from(take, m);
-    }
-    let dropped = dropped - out.present();
-    *take = out;
+    let mut dropped = 0;
+    take.retain_markers(|name, samples| {
+        let unnamed = is_unnamed(name);
+        if unnamed {
+            dropped += samples.iter().flatten().count();
+        }
+        !unnamed
+    });
     dropped
 }
 

@@ -49,7 +49,10 @@ use crate::track::take::MarkerTake;
 use sections::{calibration, labelling, num, reconstruction, solve, summary, view3d};
 use svg::esc;
 
-pub use data::{chosen_angle_columns, IkFrame, IkFrames, JointAngles, PointsSummary, SolvedJoints};
+pub use data::{
+    chosen_angle_columns, view_frames, Decimated, Decimator, IkFrame, IkFrames, IkFramesBuilder,
+    JointAngles, JointAnglesBuilder, PointsSummary, SolvedJoints, XEnds, CAPPED_LISTED,
+};
 
 /// Most buckets of a decimated line series (each keeps its minimum and maximum).
 pub const MAX_PLOT_BUCKETS: usize = 600;
@@ -224,39 +227,31 @@ mod tests {
                 );
             }
         }
-        let ik = IkFrames {
-            rows: (0..frames)
-                .map(|f| IkFrame {
-                    frame: f as u32,
-                    rms_mm: Some(0.3 + (f as f64 * 0.01).sin().abs()),
-                    max_mm: Some(1.0 + (f as f64 * 0.01).cos().abs()),
-                    worst_marker: Some(format!("M{:02}", f % 3)),
-                    iterations: Some(4),
-                    termination: if f % 500 == 7 {
-                        "max_iterations".into()
-                    } else {
-                        "cost_tolerance".into()
-                    },
-                })
-                .collect(),
-        };
-        let time_s: Vec<f64> = (0..frames).map(|f| f as f64 / 120.0).collect();
-        let angles = JointAngles {
-            columns: ["LeftKnee_rx_deg", "LeftKnee_ry_deg", "LeftKnee_rz_deg"]
-                .iter()
-                .enumerate()
-                .map(|(i, c)| {
-                    (
-                        (*c).to_owned(),
-                        time_s
-                            .iter()
-                            .map(|t| Some(10.0 * (t + i as f64).sin()))
-                            .collect(),
-                    )
-                })
-                .collect(),
-            time_s,
-        };
+        let rows: Vec<IkFrame> = (0..frames)
+            .map(|f| IkFrame {
+                frame: f as u32,
+                rms_mm: Some(0.3 + (f as f64 * 0.01).sin().abs()),
+                max_mm: Some(1.0 + (f as f64 * 0.01).cos().abs()),
+                worst_marker: Some(format!("M{:02}", f % 3)),
+                iterations: Some(4),
+                termination: if f % 500 == 7 {
+                    "max_iterations".into()
+                } else {
+                    "cost_tolerance".into()
+                },
+            })
+            .collect();
+        let ik = IkFrames::from_rows(&rows);
+        let names = ["LeftKnee_rx_deg", "LeftKnee_ry_deg", "LeftKnee_rz_deg"];
+        let mut angles = JointAngles::builder(frames, names.map(str::to_owned).to_vec());
+        for f in 0..frames {
+            let t = f as f64 / 120.0;
+            angles.push(
+                t,
+                (0..names.len()).map(|i| Some(10.0 * (t + i as f64).sin())),
+            );
+        }
+        let angles = angles.finish();
         let mut joints = SolvedJoints::default();
         for f in 0..frames {
             joints.push(f as u32, "Hips", DVec3::new(1.0, 0.0, 1.0));
@@ -389,14 +384,96 @@ mod tests {
         let mut ys: Vec<Option<f64>> = vec![Some(1.0); 100_000];
         ys[54_321] = Some(99.0);
         ys[10] = None;
-        let (lines, decimated) = decimate(&xs, &ys, 500);
+        let Decimated { lines, decimated } = decimate(&xs, &ys, 500);
         assert!(decimated);
         let pts: usize = lines.iter().map(Vec::len).sum();
         assert!(pts <= 1000, "{pts}");
         assert!(lines.iter().flatten().any(|p| p.1 == 99.0), "spike kept");
-        let (lines, decimated) = decimate(&xs[..100], &ys[..100], 500);
+        let Decimated { lines, decimated } = decimate(&xs[..100], &ys[..100], 500);
         assert!(!decimated);
         assert_eq!(lines.len(), 2, "a gap breaks the line when not decimated");
+    }
+
+    /// The whole-series reduction the page made before series were reduced as read: each
+    /// bucket of `ceil(n / buckets)` rows gives its minimum and maximum in row order.
+    fn decimate_whole(xs: &[f64], ys: &[Option<f64>], buckets: usize) -> Decimated {
+        let n = xs.len().min(ys.len());
+        let per = if n <= 2 * buckets {
+            1
+        } else {
+            n.div_ceil(buckets)
+        };
+        let (mut lines, mut current) = (Vec::new(), Vec::new());
+        for start in (0..n).step_by(per) {
+            let end = (start + per).min(n);
+            let finite: Vec<(usize, f64)> = (start..end)
+                .filter_map(|i| ys[i].filter(|v| v.is_finite()).map(|v| (i, v)))
+                .collect();
+            let lo = finite
+                .iter()
+                .copied()
+                .reduce(|a, b| if b.1 < a.1 { b } else { a });
+            let hi = finite
+                .iter()
+                .copied()
+                .reduce(|a, b| if b.1 > a.1 { b } else { a });
+            match (lo, hi) {
+                (Some(a), Some(b)) if a.0 == b.0 => current.push((xs[a.0], a.1)),
+                (Some(a), Some(b)) => {
+                    let (p, q) = if a.0 < b.0 { (a, b) } else { (b, a) };
+                    current.push((xs[p.0], p.1));
+                    current.push((xs[q.0], q.1));
+                }
+                _ if !current.is_empty() => lines.push(std::mem::take(&mut current)),
+                _ => {}
+            }
+        }
+        if !current.is_empty() {
+            lines.push(current);
+        }
+        Decimated {
+            lines,
+            decimated: per > 1,
+        }
+    }
+
+    #[test]
+    fn reducing_rows_as_they_come_gives_the_whole_series_reduction() {
+        let mut state = 12_345_u64;
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1);
+            (state >> 33) as f64 / f64::from(1u32 << 31)
+        };
+        for n in [0, 1, 7, 1000, 1001, 1200, 1201, 4321, 100_000] {
+            let xs: Vec<f64> = (0..n).map(|i| i as f64 * 0.5).collect();
+            let ys: Vec<Option<f64>> = (0..n)
+                .map(|_| {
+                    let u = next();
+                    // Gaps, NaN, ties (rounded values) and spikes.
+                    match u {
+                        u if u < 0.05 => None,
+                        u if u < 0.06 => Some(f64::NAN),
+                        u if u < 0.07 => Some(1e3 * u),
+                        u => Some((u * 8.0).round()),
+                    }
+                })
+                .collect();
+            assert_eq!(
+                decimate(&xs, &ys, 600),
+                decimate_whole(&xs, &ys, 600),
+                "{n} rows"
+            );
+        }
+        // Long runs of no value break the line.
+        let xs: Vec<f64> = (0..5000).map(f64::from).collect();
+        let ys: Vec<Option<f64>> = (0..5000)
+            .map(|i| (i / 700 % 2 == 0).then_some(1.0))
+            .collect();
+        let d = decimate(&xs, &ys, 600);
+        assert_eq!(d, decimate_whole(&xs, &ys, 600));
+        assert!(d.lines.len() > 2);
     }
 
     #[test]

@@ -7,13 +7,14 @@ use calibration::CameraRig;
 use glam::DVec3;
 use serde_json::Value;
 
+use super::data::{view_frames, Decimated, Decimator, XEnds, CAPPED_LISTED};
 use super::svg::{
     bar_list, bucket_mean, esc, heatmap, histogram, line_plot, nice_ticks, padded_range, r1, Plot,
     Series, BLACK, BLUE, GREEN, GREY, ORANGE, PLOT_W, PURPLE, SERIES, SKY_BLUE, VERMILLION, YELLOW,
 };
 use super::{
     Notes, ReportInputs, HEATMAP_COLUMNS, MAX_PLOT_BUCKETS, MAX_UNNAMED_ROWS, RESIDUAL_BINS,
-    RESIDUAL_BIN_PX, SECTIONS, SIGMA_BIN_MM, TIMELINE_CELLS, VIEW_FRAMES, VIEW_JS,
+    RESIDUAL_BIN_PX, SECTIONS, SIGMA_BIN_MM, TIMELINE_CELLS, VIEW_JS,
 };
 use crate::track::take::{FillMethod, MarkerTake, Provenance};
 use crate::track::unnamed::is_unnamed;
@@ -485,25 +486,28 @@ pub(super) fn reconstruction(
         return;
     };
     let frames = p.points_per_frame.len();
-    let xs: Vec<f64> = (0..frames).map(|f| to_x(f as f64)).collect();
-    let ys: Vec<Option<f64>> = p
-        .points_per_frame
-        .iter()
-        .map(|v| Some(f64::from(*v)))
-        .collect();
-    if line_plot(
+    let mut points = Decimator::new(frames, MAX_PLOT_BUCKETS);
+    let mut x_ends = XEnds::default();
+    for (f, v) in p.points_per_frame.iter().enumerate() {
+        let x = to_x(f as f64);
+        x_ends.push(x);
+        points.push(x, Some(f64::from(*v)));
+    }
+    let points = points.finish();
+    line_plot(
         out,
         "Points per frame",
         &time_label,
         "points (count)",
-        &xs,
+        x_ends.0,
         &[Series {
             name: "points".into(),
             colour: BLUE,
-            ys: &ys,
+            lines: &points.lines,
         }],
         true,
-    ) {
+    );
+    if points.decimated {
         notes.decimated.push(format!(
             "points per frame: {frames} frames as {MAX_PLOT_BUCKETS} min/max buckets"
         ));
@@ -914,53 +918,53 @@ pub(super) fn solve(
 ) {
     open_section(out, "solve");
     let (time_label, to_x) = time_axis(rate_hz);
-    match inputs.ik.as_ref().filter(|ik| !ik.rows.is_empty()) {
+    match inputs.ik.as_ref().filter(|ik| ik.rows > 0) {
         None => not_run(
             out,
             "no ik_frames.csv in the folder (the skeleton solve did not run)",
         ),
         Some(ik) => {
-            let xs: Vec<f64> = ik.rows.iter().map(|r| to_x(f64::from(r.frame))).collect();
-            let rms: Vec<Option<f64>> = ik.rows.iter().map(|r| r.rms_mm).collect();
-            let max: Vec<Option<f64>> = ik.rows.iter().map(|r| r.max_mm).collect();
-            if line_plot(
+            // The reduced series hold frame numbers as x.
+            let in_time = |d: &Decimated| -> Vec<Vec<(f64, f64)>> {
+                d.lines
+                    .iter()
+                    .map(|l| l.iter().map(|&(f, y)| (to_x(f), y)).collect())
+                    .collect()
+            };
+            let (rms, max) = (in_time(&ik.rms_mm), in_time(&ik.max_mm));
+            line_plot(
                 out,
                 "Marker error per frame",
                 &time_label,
                 "marker error (mm)",
-                &xs,
+                ik.frames.0.map(|(a, b)| (to_x(a), to_x(b))),
                 &[
                     Series {
                         name: "RMS".into(),
                         colour: BLUE,
-                        ys: &rms,
+                        lines: &rms,
                     },
                     Series {
                         name: "max".into(),
                         colour: VERMILLION,
-                        ys: &max,
+                        lines: &max,
                     },
                 ],
                 true,
-            ) {
+            );
+            if ik.rms_mm.decimated || ik.max_mm.decimated {
                 notes.decimated.push(format!(
                     "marker error: {} frames as {MAX_PLOT_BUCKETS} min/max buckets",
-                    ik.rows.len()
+                    ik.rows
                 ));
             }
-            let mut worst: BTreeMap<&str, usize> = BTreeMap::new();
-            let mut term: BTreeMap<&str, usize> = BTreeMap::new();
-            let mut capped: Vec<u32> = Vec::new();
-            for r in &ik.rows {
-                if let Some(m) = r.worst_marker.as_deref().filter(|m| !m.is_empty()) {
-                    *worst.entry(m).or_default() += 1;
-                }
-                *term.entry(r.termination.as_str()).or_default() += 1;
-                if r.termination == "max_iterations" {
-                    capped.push(r.frame);
-                }
-            }
-            let mut worst: Vec<(&str, usize)> = worst.into_iter().collect();
+            let worst: Vec<(&str, usize)> = ik
+                .worst_marker
+                .iter()
+                .map(|(m, c)| (m.as_str(), *c))
+                .collect();
+            let term = &ik.termination;
+            let mut worst = worst;
             worst.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(b.0)));
             let bars: Vec<(String, f64, &str)> = worst
                 .iter()
@@ -974,20 +978,24 @@ pub(super) fn solve(
                 &bars,
             );
             out.push_str("<table><tr><th>termination</th><th>frames</th></tr>");
-            for (k, v) in &term {
+            for (k, v) in term {
                 w!(out, "<tr><td>{}</td><td>{v}</td></tr>", esc(k));
             }
             out.push_str("</table>");
-            if capped.is_empty() {
+            if ik.capped == 0 {
                 out.push_str("<p class=\"note\">No frame stopped at the iteration cap.</p>");
             } else {
-                let list: Vec<String> = capped.iter().take(40).map(u32::to_string).collect();
+                let list: Vec<String> = ik.capped_first.iter().map(u32::to_string).collect();
                 w!(
                     out,
                     "<p class=\"note\">{} frames stopped at the iteration cap: {}{}.</p>",
-                    capped.len(),
+                    ik.capped,
                     list.join(", "),
-                    if capped.len() > 40 { ", …" } else { "" }
+                    if ik.capped > CAPPED_LISTED {
+                        ", …"
+                    } else {
+                        ""
+                    }
                 );
             }
         }
@@ -1016,21 +1024,24 @@ pub(super) fn solve(
                             .is_some_and(|x| x.0 == j)
                     })
                     .enumerate()
-                    .map(|(i, (c, v))| Series {
-                        name: c
-                            .strip_suffix("_deg")
-                            .and_then(|s| s.rsplit_once('_'))
-                            .map_or(c.clone(), |x| x.1.to_owned()),
-                        colour: SERIES[i % SERIES.len()],
-                        ys: v,
+                    .map(|(i, (c, v))| {
+                        decimated |= v.decimated;
+                        Series {
+                            name: c
+                                .strip_suffix("_deg")
+                                .and_then(|s| s.rsplit_once('_'))
+                                .map_or(c.clone(), |x| x.1.to_owned()),
+                            colour: SERIES[i % SERIES.len()],
+                            lines: &v.lines,
+                        }
                     })
                     .collect();
-                decimated |= line_plot(
+                line_plot(
                     out,
                     &format!("{j} joint angles"),
                     "time (s)",
                     "angle (°)",
-                    &a.time_s,
+                    a.time_s.0,
                     &series,
                     false,
                 );
@@ -1038,7 +1049,7 @@ pub(super) fn solve(
             if decimated {
                 notes.decimated.push(format!(
                     "joint angles: {} rows as {MAX_PLOT_BUCKETS} min/max buckets",
-                    a.time_s.len()
+                    a.rows
                 ));
             }
         }
@@ -1066,13 +1077,12 @@ pub(super) fn view3d(out: &mut String, inputs: &ReportInputs, notes: &mut Notes)
         (None, Some(j)) => j.frames.clone(),
         (None, None) => Vec::new(),
     };
-    let stride = frame_numbers.len().div_ceil(VIEW_FRAMES).max(1);
+    let (shown, stride) = view_frames(&frame_numbers);
     if stride > 1 {
         notes
             .decimated
             .push(format!("3D view: every {stride}th frame"));
     }
-    let shown: Vec<u32> = frame_numbers.iter().step_by(stride).copied().collect();
     let mut data = String::new();
     w!(
         data,
@@ -1111,8 +1121,7 @@ pub(super) fn view3d(out: &mut String, inputs: &ReportInputs, notes: &mut Notes)
     let mut edges: Vec<(usize, usize)> = Vec::new();
     if let Some(j) = joints {
         let n = j.names.len();
-        let index: BTreeMap<u32, usize> =
-            j.frames.iter().enumerate().map(|(i, f)| (*f, i)).collect();
+        let index: BTreeMap<u32, usize> = j.held.iter().enumerate().map(|(i, f)| (*f, i)).collect();
         for (k, fnum) in shown.iter().enumerate() {
             if k > 0 {
                 data.push(',');

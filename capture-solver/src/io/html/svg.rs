@@ -3,7 +3,8 @@
 
 use std::fmt::Write as _;
 
-use super::MAX_PLOT_BUCKETS;
+#[cfg(test)]
+use super::data::{Decimated, Decimator};
 
 // Okabe–Ito.
 pub(super) const BLACK: &str = "#000000";
@@ -196,95 +197,45 @@ impl Plot {
 }
 
 /// Decimates a series into polylines (broken at `None`) of at most 2 × `buckets` points,
-/// keeping each bucket's minimum and maximum in time order. Returns the polylines and
-/// whether it decimated.
-pub(super) fn decimate(
-    xs: &[f64],
-    ys: &[Option<f64>],
-    buckets: usize,
-) -> (Vec<Vec<(f64, f64)>>, bool) {
-    let n = xs.len().min(ys.len());
-    // Up to two samples a bucket, min/max keeps every sample: no decimation then.
-    let per = if n <= 2 * buckets {
-        1
-    } else {
-        n.div_ceil(buckets.max(1))
-    };
-    let mut lines: Vec<Vec<(f64, f64)>> = Vec::new();
-    let mut current: Vec<(f64, f64)> = Vec::new();
-    let mut start = 0;
-    while start < n {
-        let end = (start + per).min(n);
-        let mut lo: Option<(usize, f64)> = None;
-        let mut hi: Option<(usize, f64)> = None;
-        for (i, y) in ys.iter().enumerate().take(end).skip(start) {
-            if let Some(v) = y.filter(|v| v.is_finite()) {
-                if lo.is_none_or(|(_, l)| v < l) {
-                    lo = Some((i, v));
-                }
-                if hi.is_none_or(|(_, h)| v > h) {
-                    hi = Some((i, v));
-                }
-            }
-        }
-        match (lo, hi) {
-            (Some(a), Some(b)) if a.0 == b.0 => current.push((xs[a.0], a.1)),
-            (Some(a), Some(b)) => {
-                let (p, q) = if a.0 < b.0 { (a, b) } else { (b, a) };
-                current.push((xs[p.0], p.1));
-                current.push((xs[q.0], q.1));
-            }
-            _ => {
-                if !current.is_empty() {
-                    lines.push(std::mem::take(&mut current));
-                }
-            }
-        }
-        start = end;
+/// keeping each bucket's minimum and maximum in time order (see [`Decimator`]).
+#[cfg(test)]
+pub(super) fn decimate(xs: &[f64], ys: &[Option<f64>], buckets: usize) -> Decimated {
+    let mut d = Decimator::new(xs.len().min(ys.len()), buckets);
+    for (x, y) in xs.iter().zip(ys) {
+        d.push(*x, *y);
     }
-    if !current.is_empty() {
-        lines.push(current);
-    }
-    (lines, per > 1)
+    d.finish()
 }
 
-/// A series of a line plot.
+/// A series of a line plot, already reduced.
 pub(super) struct Series<'a> {
     pub(super) name: String,
     pub(super) colour: &'a str,
-    pub(super) ys: &'a [Option<f64>],
+    pub(super) lines: &'a [Vec<(f64, f64)>],
 }
 
-/// A line plot of series over a shared x; returns whether it decimated.
+/// A line plot of series over x from `x_ends` (first and last x; `None`: no rows).
 pub(super) fn line_plot(
     out: &mut String,
     title: &str,
     x_label: &str,
     y_label: &str,
-    xs: &[f64],
+    x_ends: Option<(f64, f64)>,
     series: &[Series],
     from_zero: bool,
-) -> bool {
-    let x = padded_range(xs.iter().copied(), false);
-    let x = (
-        xs.first().copied().unwrap_or(x.0),
-        xs.last().copied().unwrap_or(x.1),
-    );
+) {
+    let x = x_ends.unwrap_or((0.0, 1.0));
     let x = if x.1 > x.0 { x } else { (x.0, x.0 + 1.0) };
-    let mut decimated = false;
-    let lines: Vec<Vec<Vec<(f64, f64)>>> = series
-        .iter()
-        .map(|s| {
-            let (l, d) = decimate(xs, s.ys, MAX_PLOT_BUCKETS);
-            decimated |= d;
-            l
-        })
-        .collect();
-    let y = padded_range(lines.iter().flatten().flatten().map(|p| p.1), from_zero);
+    let y = padded_range(
+        series
+            .iter()
+            .flat_map(|s| s.lines.iter().flatten().map(|p| p.1)),
+        from_zero,
+    );
     let plot = Plot::new(280.0, x, y);
     plot.open(out, title, x_label, y_label);
-    for (s, ls) in series.iter().zip(&lines) {
-        for l in ls {
+    for s in series {
+        for l in s.lines {
             if l.len() == 1 {
                 w!(
                     out,
@@ -312,7 +263,6 @@ pub(super) fn line_plot(
         plot.legend(out, &items);
     }
     out.push_str("</svg>");
-    decimated
 }
 
 /// Vertical bars over numeric bins `[edges[i], edges[i+1])`.
