@@ -668,20 +668,54 @@ struct Cleaned<'a> {
 const PREVIEW_FRAMES: usize = 8192;
 
 /// An evenly thinned copy of a take as it streams by: every `stride`-th frame, the stride
-/// doubling whenever more than [`PREVIEW_FRAMES`] frames are kept.
+/// doubling whenever more than [`PREVIEW_FRAMES`] frames are kept. A kept frame holds its
+/// present samples only, and each run's names are kept once, so the copy costs
+/// O(frames kept × markers present), however many trajectories the take has had.
 #[derive(Default)]
 struct Preview {
     stride: usize,
     seen: usize,
-    frames: Vec<crate::track::take::MarkerTake>,
+    rate_hz: f64,
+    /// Names of each run that had a frame kept.
+    runs: Vec<Vec<String>>,
+    /// Per kept frame: its frame number, its run, and its present samples.
+    frames: Vec<PreviewFrame>,
+}
+
+struct PreviewFrame {
+    frame: u32,
+    run: usize,
+    /// (marker index in the run's names, position, provenance, fill error).
+    samples: Vec<(
+        u32,
+        glam::DVec3,
+        crate::track::take::Provenance,
+        Option<f64>,
+    )>,
 }
 
 impl Preview {
     fn add(&mut self, run: &crate::track::take::MarkerTake) {
         self.stride = self.stride.max(1);
+        self.rate_hz = run.rate_hz;
+        let mut run_index = None;
         for f in 0..run.frames {
             if (self.seen + f) % self.stride == 0 {
-                self.frames.push(run.frames_range(f, 1));
+                let r = *run_index.get_or_insert_with(|| {
+                    self.runs.push(run.names.clone());
+                    self.runs.len() - 1
+                });
+                let samples = (0..run.markers())
+                    .filter_map(|m| {
+                        let p = run.position(m, f)?;
+                        Some((m as u32, p, run.provenance(m, f), run.fill_error_m(m, f)))
+                    })
+                    .collect();
+                self.frames.push(PreviewFrame {
+                    frame: run.first_frame + f as u32,
+                    run: r,
+                    samples,
+                });
             }
             if self.frames.len() > PREVIEW_FRAMES {
                 self.frames = std::mem::take(&mut self.frames)
@@ -694,10 +728,43 @@ impl Preview {
         self.seen += run.frames;
     }
 
-    /// The kept frames as one take at the thinned rate.
+    /// The kept frames as one take at the thinned rate (names: the union of the names of the
+    /// runs the kept frames come from, in order of first appearance, as joining the kept
+    /// frames would give).
     fn take(self) -> Option<crate::track::take::MarkerTake> {
-        let mut t = crate::track::take::MarkerTake::concat(&self.frames)?;
+        let first = self.frames.first()?.frame;
+        let mut names: Vec<String> = Vec::new();
+        let mut index: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
+        let mut columns: Vec<Option<Vec<usize>>> = vec![None; self.runs.len()];
+        for f in &self.frames {
+            if columns[f.run].is_some() {
+                continue;
+            }
+            let cols = self.runs[f.run]
+                .iter()
+                .map(|n| {
+                    *index.entry(n.as_str()).or_insert_with(|| {
+                        names.push(n.clone());
+                        names.len() - 1
+                    })
+                })
+                .collect();
+            columns[f.run] = Some(cols);
+        }
+        let mut t = crate::track::take::MarkerTake::new(names, self.frames.len(), self.rate_hz);
+        t.first_frame = first;
         t.rate_hz /= self.stride as f64;
+        for (k, f) in self.frames.iter().enumerate() {
+            let Some(cols) = columns[f.run].as_ref() else {
+                continue;
+            };
+            for &(m, p, provenance, error) in &f.samples {
+                if let Some(&c) = cols.get(m as usize) {
+                    t.set(c, k, p, provenance);
+                    t.set_fill_error_m(c, k, error);
+                }
+            }
+        }
         Some(t)
     }
 }
