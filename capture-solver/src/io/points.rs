@@ -278,18 +278,24 @@ pub fn read_points_take(
     check_frame_span(&frame_lines, what, rate_hz)?;
     let mut names: Vec<String> = Vec::new();
     let mut index = std::collections::HashMap::new();
+    // Rows that take an unnamed slot `*N`, per frame: rows without a label and rows whose
+    // label the frame already has.
     let mut unnamed_per_frame: std::collections::HashMap<u32, usize> =
         std::collections::HashMap::new();
+    let mut labelled: std::collections::HashSet<(u32, &str)> = std::collections::HashSet::new();
     for r in &rows {
         if let Some(l) = &r.label {
             if !index.contains_key(l) {
                 index.insert(l.clone(), names.len());
                 names.push(l.clone());
             }
-        } else {
-            *unnamed_per_frame.entry(r.frame).or_default() += 1;
+            if labelled.insert((r.frame, l.as_str())) {
+                continue;
+            }
         }
+        *unnamed_per_frame.entry(r.frame).or_default() += 1;
     }
+    drop(labelled);
     let first = rows.iter().map(|r| r.frame).min().unwrap_or(0);
     let frames = rows
         .iter()
@@ -467,6 +473,34 @@ mod tests {
                 .map(|t| t.frames)
                 .ok(),
             Some(24)
+        );
+    }
+
+    #[test]
+    fn a_label_twice_in_a_frame_takes_a_slot_and_counts_toward_the_take_size() {
+        let head = "frame,label,x_m,y_m,z_m\n";
+        // Frame 0 names A three times: A and two slots; nothing is lost.
+        let text = format!("{head}0,A,1,0,0\n0,A,2,0,0\n0,A,3,0,0\n1,A,4,0,0\n");
+        let t = read_points_take(&text, "p.csv", 100.0).expect("reads");
+        assert_eq!(t.names, ["A", "*0", "*1"]);
+        assert_eq!(t.present(), 4);
+        // 20 rows of one label in frames 0 and 1, and a row at frame 5000: 10 markers ×
+        // 5001 frames is too sparse for 21 rows (it was counted as 1 marker × 5001 frames,
+        // read, and refused when written back and read again).
+        let mut text = head.to_owned();
+        for f in 0..2 {
+            for k in 0..10 {
+                text.push_str(&format!("{f},A,{k},0,0\n"));
+            }
+        }
+        text.push_str("5000,A,0,0,0\n");
+        let e = read_points_take(&text, "p.csv", 100.0)
+            .err()
+            .map(|e| e.to_string());
+        assert!(
+            e.as_deref()
+                .is_some_and(|e| e.contains("10 markers × 5001 frames")),
+            "{e:?}"
         );
     }
 
