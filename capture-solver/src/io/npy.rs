@@ -6,9 +6,19 @@ use std::io::{Read, Write};
 use super::IoError;
 
 /// Writes an `f64` array of the given shape. `data.len()` must equal the shape's product.
-pub fn write_f64<W: Write>(mut w: W, shape: &[usize], data: &[f64]) -> std::io::Result<()> {
+pub fn write_f64<W: Write>(w: W, shape: &[usize], data: &[f64]) -> std::io::Result<()> {
+    write_f64_values(w, shape, data.iter().copied())
+}
+
+/// Writes an `f64` array of the given shape from its values in C order, as they come (no
+/// copy of the array is made).
+pub fn write_f64_values<W: Write>(
+    mut w: W,
+    shape: &[usize],
+    values: impl IntoIterator<Item = f64>,
+) -> std::io::Result<()> {
     write_f64_header(&mut w, shape)?;
-    for v in data {
+    for v in values {
         w.write_all(&v.to_le_bytes())?;
     }
     Ok(())

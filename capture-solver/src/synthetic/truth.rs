@@ -61,24 +61,19 @@ pub fn write_truth_of_motion(dir: &Path, t: &TruthOf) -> Result<(), IoError> {
     };
     let text = serde_json::to_string_pretty(&file).unwrap_or_default() + "\n";
     write_text_atomic(&dir.join("truth.json"), &text)?;
-    let root: Vec<f64> = t
-        .motion
-        .root_translation_m
-        .iter()
-        .flat_map(glam::DVec3::to_array)
-        .collect();
+    // Written from the motion as they are read out: a copy of an hour's motion would be
+    // as large as the motion itself.
     write_atomic(&dir.join("truth_root_m.npy"), |w| {
-        npy::write_f64(w, &[frames, 3], &root)
+        let values = t
+            .motion
+            .root_translation_m
+            .iter()
+            .flat_map(|p| p.to_array());
+        npy::write_f64_values(w, &[frames, 3], values)
     })?;
-    drop(root);
-    let joints: Vec<f64> = t
-        .motion
-        .local_rotations
-        .iter()
-        .flat_map(glam::DQuat::to_array)
-        .collect();
     write_atomic(&dir.join("truth_joints.npy"), |w| {
-        npy::write_f64(w, &[frames, t.motion.joints.len(), 4], &joints)
+        let values = t.motion.local_rotations.iter().flat_map(|q| q.to_array());
+        npy::write_f64_values(w, &[frames, t.motion.joints.len(), 4], values)
     })?;
     if let Some(prop) = t.prop {
         write_text_atomic(
