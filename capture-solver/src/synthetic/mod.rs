@@ -182,8 +182,9 @@ pub enum SynthError {
     Rig(#[from] calibration::RigError),
 }
 
-/// Longest synthetic scene, seconds (an hour): `synth` holds the whole take and its truth in
-/// memory (about 3.7 MiB per second at 240 Hz with 12 cameras and 39 markers).
+/// Longest synthetic scene, seconds (an hour): `synth` writes its frames as it makes them but
+/// holds the body motion (about 0.2 MiB per second at 240 Hz: 753 MiB peak for an hour with
+/// 12 cameras and 39 markers).
 pub const MAX_SCENE_SECS: f64 = 3600.0;
 /// Most frames of a synthetic scene (an hour at 240 Hz).
 pub const MAX_SCENE_FRAMES: f64 = 864_000.0;
