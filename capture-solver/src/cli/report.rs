@@ -323,24 +323,23 @@ fn read_joint_angles(path: &Path) -> Result<JointAngles> {
 /// `take` when it is given, else of the file's own frames (two passes: the frame numbers,
 /// then the positions).
 fn read_solved_joints(path: &Path, take: Option<&MarkerTake>) -> Result<SolvedJoints> {
-    let shown: std::collections::BTreeSet<u32> = match take.filter(|t| t.frames > 0) {
-        Some(t) => {
-            let numbers: Vec<u32> = (0..t.frames).map(|f| t.first_frame + f as u32).collect();
-            html::view_frames(&numbers).0.into_iter().collect()
-        }
-        None => {
-            let mut csv = Csv::open(path)?;
-            let cf = csv.column("frame")?;
-            let (mut numbers, mut cells) = (Vec::new(), Vec::new());
-            while csv.next_row(&mut cells)? {
-                let frame = csv.uint(&cells, cf, "frame")?;
-                if numbers.last() != Some(&frame) {
-                    numbers.push(frame);
-                }
+    let numbers: Vec<u32> = if let Some(t) = take.filter(|t| t.frames > 0) {
+        (0..t.frames).map(|f| t.first_frame + f as u32).collect()
+    } else {
+        let mut csv = Csv::open(path)?;
+        let cf = csv.column("frame")?;
+        let (mut numbers, mut cells) = (Vec::new(), Vec::new());
+        while csv.next_row(&mut cells)? {
+            let frame = csv.uint(&cells, cf, "frame")?;
+            if numbers.last() != Some(&frame) {
+                numbers.push(frame);
             }
-            html::view_frames(&numbers).0.into_iter().collect()
         }
+        numbers
     };
+    let shown: std::collections::BTreeSet<u32> =
+        html::view_frames(&numbers).0.into_iter().collect();
+    drop(numbers);
     let mut csv = Csv::open(path)?;
     let (cf, cj) = (csv.column("frame")?, csv.column("joint")?);
     let (cx, cy, cz) = (csv.column("x_m")?, csv.column("y_m")?, csv.column("z_m")?);

@@ -490,7 +490,7 @@ mod tests {
         let mut text = head.to_owned();
         for f in 0..2 {
             for k in 0..10 {
-                text.push_str(&format!("{f},A,{k},0,0\n"));
+                text += &[f.to_string(), "A".into(), k.to_string(), "0,0\n".into()].join(",");
             }
         }
         text.push_str("5000,A,0,0,0\n");

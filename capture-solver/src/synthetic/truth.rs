@@ -68,11 +68,15 @@ pub fn write_truth_of_motion(dir: &Path, t: &TruthOf) -> Result<(), IoError> {
             .motion
             .root_translation_m
             .iter()
-            .flat_map(|p| p.to_array());
+            .flat_map(glam::DVec3::to_array);
         npy::write_f64_values(w, &[frames, 3], values)
     })?;
     write_atomic(&dir.join("truth_joints.npy"), |w| {
-        let values = t.motion.local_rotations.iter().flat_map(|q| q.to_array());
+        let values = t
+            .motion
+            .local_rotations
+            .iter()
+            .flat_map(glam::DQuat::to_array);
         npy::write_f64_values(w, &[frames, t.motion.joints.len(), 4], values)
     })?;
     if let Some(prop) = t.prop {
