@@ -6,7 +6,7 @@ or on an existing one (``--address tcp://scheduler:8786``, e.g. started by dask-
 Slurm/PBS, or ``dask scheduler`` + ``dask worker``).
 
 Why Dask distributed (and not Ray): its wheels are pure Python (eight small packages, which
-pin and install in seconds), a local cluster of two worker processes starts in about a
+pin and install in seconds), a local cluster of two worker processes starts in about a fifth of a
 second on a 2-core machine, a task whose worker dies is rescheduled on another worker by the
 scheduler itself (``distributed.scheduler.allowed-failures``, 3 by default; ``--retries``),
 and an existing cluster is one address away. Each take is a self-contained call into the
@@ -67,13 +67,14 @@ _ENGINE_CONFIG = {
     "distributed.scheduler.work-stealing": False,
 }
 # How the local cluster starts its worker processes. Dask's default, spawn, starts a fresh
-# interpreter per worker that imports distributed and this package again: about 0.5 s to
-# start a cluster of one or two workers and 0.1-0.2 s to stop it on this project's 2-core
-# machine, against 0.15 s and 0.04 s forked. A batch pays that once, but a batch of short
-# takes is only seconds long. Fork is Linux's long-standing default for multiprocessing; on
-# macOS (where forking a process that has threads is unsafe) and Windows workers are
-# spawned. A worker forked by its nanny does not inherit the batch's open outputs: each
-# take opens its own files.
+# interpreter per worker that imports distributed and then, in its first take, this package:
+# about 0.5 s to start a cluster of one or two workers and 0.1-0.2 s to stop it on this
+# project's 2-core machine, against 0.15 s and 0.04 s forked (benches/bench_batch.py, 40 takes
+# of 2 s: median 2 vs 1 worker 1.66x spawned, 1.80x and 2.00x forked). A batch pays it once,
+# but a batch of short takes lasts seconds. Fork is Linux's long-standing default for
+# multiprocessing; the nanny forks from the thread running the cluster's event loop while the
+# batch's main thread waits on it. On macOS (where forking a process with threads is unsafe)
+# and Windows workers are spawned. An existing cluster (--address) keeps its own.
 _START_METHOD = "fork" if sys.platform.startswith("linux") else "spawn"
 
 
