@@ -5,7 +5,7 @@
 # percentiles (receive → written to the subscriber, µs), frames dropped, and the counts.
 #
 #   tests/bench/live.sh [SECONDS]        (default: 60)
-#   LIVE_BEHIND_SECS=0.05 tests/bench/live.sh 30   (the labelling look-behind; default 0.25)
+#   LIVE_BEHIND_SECS=0.25 tests/bench/live.sh 30   (the labelling look-behind; default 0.05, as `live`)
 #
 # Needs a release build (cargo build --release). The work folder is removed at the end.
 set -euo pipefail
@@ -32,7 +32,7 @@ sed -e "s/\"duration_secs\": [0-9.]*/\"duration_secs\": $secs.0/" \
 
 "$BIN" live --listen 127.0.0.1:0 --publish 127.0.0.1:0 --rig "$work/take/rig.json" \
   --model "$work/demo/model.json" --skeleton "$work/demo/skeleton.json" \
-  --config "$work/demo/settings.toml" --sigma-px 0.2 --behind-secs "${LIVE_BEHIND_SECS:-0.25}" \
+  --config "$work/demo/settings.toml" --sigma-px 0.2 --behind-secs "${LIVE_BEHIND_SECS:-0.05}" \
   --stats "$work/live.json" \
   > "$work/live.log" 2>&1 &
 live_pid=$!

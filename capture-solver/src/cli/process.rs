@@ -685,13 +685,18 @@ struct Preview {
 struct PreviewFrame {
     frame: u32,
     run: usize,
-    /// (marker index in the run's names, position, provenance, fill error).
-    samples: Vec<(
-        u32,
-        glam::DVec3,
-        crate::track::take::Provenance,
-        Option<f64>,
-    )>,
+    samples: Vec<PreviewSample>,
+}
+
+/// A present sample of a kept frame.
+#[derive(Clone, Copy)]
+struct PreviewSample {
+    p: glam::DVec3,
+    provenance: crate::track::take::Provenance,
+    /// As the take stores it (32 bits).
+    fill_error_m: Option<f32>,
+    /// Index in the run's names.
+    marker: u32,
 }
 
 impl Preview {
@@ -705,12 +710,17 @@ impl Preview {
                     self.runs.push(run.names.clone());
                     self.runs.len() - 1
                 });
-                let samples = (0..run.markers())
+                let mut samples: Vec<PreviewSample> = (0..run.markers())
                     .filter_map(|m| {
-                        let p = run.position(m, f)?;
-                        Some((m as u32, p, run.provenance(m, f), run.fill_error_m(m, f)))
+                        Some(PreviewSample {
+                            p: run.position(m, f)?,
+                            provenance: run.provenance(m, f),
+                            fill_error_m: run.fill_error_m(m, f).map(|e| e as f32),
+                            marker: m as u32,
+                        })
                     })
                     .collect();
+                samples.shrink_to_fit();
                 self.frames.push(PreviewFrame {
                     frame: run.first_frame + f as u32,
                     run: r,
@@ -758,10 +768,10 @@ impl Preview {
             let Some(cols) = columns[f.run].as_ref() else {
                 continue;
             };
-            for &(m, p, provenance, error) in &f.samples {
-                if let Some(&c) = cols.get(m as usize) {
-                    t.set(c, k, p, provenance);
-                    t.set_fill_error_m(c, k, error);
+            for s in &f.samples {
+                if let Some(&c) = cols.get(s.marker as usize) {
+                    t.set(c, k, s.p, s.provenance);
+                    t.set_fill_error_m(c, k, s.fill_error_m.map(f64::from));
                 }
             }
         }
